@@ -1,0 +1,97 @@
+//! Calibration for distance: `Z = f * B / d`, with the focal length `f` in pixels of the image whose
+//! disparity `d` is measured and the baseline `B` in metres.
+
+use crate::error::{CoreError, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The two numbers distance needs, and the image width at which `focal_px` holds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    pub focal_px: f64,
+    pub baseline_m: f64,
+    /// Per-eye image width at which `focal_px` is expressed (to rescale it for resized images).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_width: Option<u32>,
+}
+
+impl Calibration {
+    pub fn new(focal_px: f64, baseline_m: f64) -> Result<Self> {
+        if !(focal_px.is_finite() && focal_px > 0.0) {
+            return Err(CoreError::Invalid(format!(
+                "focal length {focal_px} px: expected a positive number of pixels"
+            )));
+        }
+        if !(baseline_m.is_finite() && baseline_m > 0.0) {
+            return Err(CoreError::Invalid(format!(
+                "baseline {baseline_m} m: expected a positive distance in metres"
+            )));
+        }
+        Ok(Calibration {
+            focal_px,
+            baseline_m,
+            image_width: None,
+        })
+    }
+
+    /// Distance in metres of a disparity `dx` measured in this calibration's pixels; `None` when
+    /// the disparity is not positive (at or beyond infinity).
+    pub fn distance(&self, dx: f64) -> Option<f64> {
+        (dx > 0.0).then(|| self.focal_px * self.baseline_m / dx)
+    }
+
+    /// The calibration for an image resized by `sx` horizontally.
+    pub fn scaled(&self, sx: f64) -> Calibration {
+        Calibration {
+            focal_px: self.focal_px * sx,
+            baseline_m: self.baseline_m,
+            image_width: self.image_width.map(|w| (w as f64 * sx).round() as u32),
+        }
+    }
+
+    /// Read odisp's calibration JSON (`{"focal_px": .., "baseline_m": .., "image_width": ..}`).
+    pub fn load_json(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| CoreError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        let c: Calibration = serde_json::from_str(&text).map_err(|e| {
+            CoreError::Invalid(format!(
+                "{}: invalid calibration JSON: {e} (expected {{\"focal_px\": F, \"baseline_m\": B}})",
+                path.display()
+            ))
+        })?;
+        Calibration::new(c.focal_px, c.baseline_m)
+            .map(|mut k| {
+                k.image_width = c.image_width;
+                k
+            })
+            .map_err(|e| CoreError::Invalid(format!("{}: {e}", path.display())))
+    }
+
+    pub fn save_json(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self).expect("calibration serialises");
+        std::fs::write(path, text + "\n").map_err(|e| CoreError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kitti_like_distance() {
+        // KITTI: f = 721.5377 px, B = 0.5327 m; 33 px -> 11.65 m
+        let c = Calibration::new(721.5377, 0.5327).unwrap();
+        assert!((c.distance(33.0).unwrap() - 11.647).abs() < 1e-2);
+        assert_eq!(c.distance(0.0), None);
+        // at half resolution the same object has half the disparity and the same distance
+        let h = c.scaled(0.5);
+        assert!((h.distance(16.5).unwrap() - c.distance(33.0).unwrap()).abs() < 1e-9);
+        assert!(Calibration::new(-1.0, 0.5).is_err());
+        assert!(Calibration::new(700.0, 0.0).is_err());
+    }
+}

@@ -1,0 +1,23 @@
+//! `odisp-core`: the parts of odisp that need no neural-network framework.
+//!
+//! * [`geometry`]: boxes in continuous 0-based pixel coordinates and IoU.
+//! * [`disparity`]: the paper's object disparity (section 2) with its edge rules.
+//! * [`stereo`]: stacked stereo images (left on top), side-by-side frames, resizing with scale factors.
+//! * [`dispmap`]: dense disparity maps in the KITTI 16-bit encoding.
+//! * [`detection`]: the detections file format shared by the detector and `odisp eval`.
+//! * [`nms`]: per-class hard non-maximum suppression.
+//! * [`metrics`]: precision, recall, AP, disparity-error statistics, dense percentile comparison.
+//! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
+
+pub mod calib;
+pub mod detection;
+pub mod disparity;
+pub mod dispmap;
+pub mod error;
+pub mod geometry;
+pub mod metrics;
+pub mod nms;
+pub mod stereo;
+
+pub use error::{CoreError, Result};
+pub use geometry::BBox;

@@ -1,0 +1,251 @@
+//! Stacked stereo images: the left eye on top, the right eye below, one image of `W x 2H`.
+//!
+//! Also: splitting side-by-side frames (left half, right half), pairing two separate files, and
+//! resizing a pair to a network's per-eye size while reporting the [`Scale`] needed to map boxes and
+//! disparities back to the original resolution.
+
+use crate::error::{CoreError, Result};
+use crate::geometry::BBox;
+use image::{imageops, RgbImage};
+use std::path::Path;
+
+/// A left/right pair of images of identical size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StereoPair {
+    pub left: RgbImage,
+    pub right: RgbImage,
+}
+
+/// Scale factors from an original per-eye resolution to a resized one: `x_new = x_orig * sx`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scale {
+    pub sx: f32,
+    pub sy: f32,
+}
+
+impl Default for Scale {
+    fn default() -> Self {
+        Scale { sx: 1.0, sy: 1.0 }
+    }
+}
+
+impl Scale {
+    /// The scale from `(w, h)` to `(new_w, new_h)`.
+    pub fn between(w: u32, h: u32, new_w: u32, new_h: u32) -> Scale {
+        Scale {
+            sx: new_w as f32 / w as f32,
+            sy: new_h as f32 / h as f32,
+        }
+    }
+    /// A box in original coordinates mapped to the resized image.
+    pub fn box_forward(&self, b: &BBox) -> BBox {
+        b.scale(self.sx, self.sy)
+    }
+    /// A box measured in the resized image mapped back to the original.
+    pub fn box_back(&self, b: &BBox) -> BBox {
+        b.scale(1.0 / self.sx, 1.0 / self.sy)
+    }
+    /// A horizontal disparity measured in the resized image, in original pixels (`dx / sx`).
+    pub fn dx_back(&self, dx: f32) -> f32 {
+        dx / self.sx
+    }
+    /// A vertical disparity measured in the resized image, in original pixels (`dy / sy`).
+    pub fn dy_back(&self, dy: f32) -> f32 {
+        dy / self.sy
+    }
+    pub fn dx_forward(&self, dx: f32) -> f32 {
+        dx * self.sx
+    }
+    pub fn dy_forward(&self, dy: f32) -> f32 {
+        dy * self.sy
+    }
+}
+
+impl StereoPair {
+    /// A pair from two eyes; refuses eyes of different sizes.
+    pub fn new(left: RgbImage, right: RgbImage) -> Result<Self> {
+        if left.dimensions() != right.dimensions() {
+            return Err(CoreError::EyeSizeMismatch {
+                lw: left.width(),
+                lh: left.height(),
+                rw: right.width(),
+                rh: right.height(),
+            });
+        }
+        Ok(StereoPair { left, right })
+    }
+
+    /// Per-eye width.
+    pub fn width(&self) -> u32 {
+        self.left.width()
+    }
+    /// Per-eye height.
+    pub fn height(&self) -> u32 {
+        self.left.height()
+    }
+
+    /// Split a stacked image (left on top). `what` names the source in errors.
+    pub fn from_stacked(img: &RgbImage, what: &str) -> Result<Self> {
+        let (w, h2) = img.dimensions();
+        if h2 % 2 != 0 {
+            return Err(CoreError::OddStackHeight {
+                what: what.to_string(),
+                height: h2,
+            });
+        }
+        if w == 0 || h2 == 0 {
+            return Err(CoreError::Invalid(format!("{what}: image is empty")));
+        }
+        let h = h2 / 2;
+        let left = imageops::crop_imm(img, 0, 0, w, h).to_image();
+        let right = imageops::crop_imm(img, 0, h, w, h).to_image();
+        Ok(StereoPair { left, right })
+    }
+
+    /// Split a side-by-side frame (left half, right half).
+    pub fn from_sbs(img: &RgbImage, what: &str) -> Result<Self> {
+        let (w2, h) = img.dimensions();
+        if w2 % 2 != 0 {
+            return Err(CoreError::OddSbsWidth {
+                what: what.to_string(),
+                width: w2,
+            });
+        }
+        if w2 == 0 || h == 0 {
+            return Err(CoreError::Invalid(format!("{what}: image is empty")));
+        }
+        let w = w2 / 2;
+        let left = imageops::crop_imm(img, 0, 0, w, h).to_image();
+        let right = imageops::crop_imm(img, w, 0, w, h).to_image();
+        Ok(StereoPair { left, right })
+    }
+
+    /// The stacked image: left on top, right below.
+    pub fn stacked(&self) -> RgbImage {
+        let (w, h) = self.left.dimensions();
+        let mut out = RgbImage::new(w, 2 * h);
+        imageops::replace(&mut out, &self.left, 0, 0);
+        imageops::replace(&mut out, &self.right, 0, h as i64);
+        out
+    }
+
+    /// Load a stacked image file.
+    pub fn load_stacked(path: &Path) -> Result<Self> {
+        let img = load_rgb(path)?;
+        Self::from_stacked(&img, &path.display().to_string())
+    }
+
+    /// Load a side-by-side frame file.
+    pub fn load_sbs(path: &Path) -> Result<Self> {
+        let img = load_rgb(path)?;
+        Self::from_sbs(&img, &path.display().to_string())
+    }
+
+    /// Load two separate eye files.
+    pub fn load_pair(left: &Path, right: &Path) -> Result<Self> {
+        let l = load_rgb(left)?;
+        let r = load_rgb(right)?;
+        Self::new(l, r).map_err(|e| {
+            CoreError::Invalid(format!("{} and {}: {e}", left.display(), right.display()))
+        })
+    }
+
+    /// Resize both eyes to `eye_w x eye_h` (bilinear), returning the scale from the original size.
+    pub fn resize(&self, eye_w: u32, eye_h: u32) -> (StereoPair, Scale) {
+        let scale = Scale::between(self.width(), self.height(), eye_w, eye_h);
+        if (eye_w, eye_h) == self.left.dimensions() {
+            return (self.clone(), scale);
+        }
+        let f = imageops::FilterType::Triangle;
+        (
+            StereoPair {
+                left: imageops::resize(&self.left, eye_w, eye_h, f),
+                right: imageops::resize(&self.right, eye_w, eye_h, f),
+            },
+            scale,
+        )
+    }
+}
+
+/// Decode any supported image file (png, jpg) into RGB8; grey images are expanded to RGB.
+pub fn load_rgb(path: &Path) -> Result<RgbImage> {
+    let reader = image::ImageReader::open(path).map_err(|e| CoreError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let reader = reader.with_guessed_format().map_err(|e| CoreError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let img = reader.decode().map_err(|e| CoreError::Decode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    Ok(img.to_rgb8())
+}
+
+/// Save an RGB image; the format follows the extension (png or jpg).
+pub fn save_rgb(img: &RgbImage, path: &Path) -> Result<()> {
+    img.save(path).map_err(|e| CoreError::Encode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Rgb;
+
+    fn eye(w: u32, h: u32, v: u8) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| Rgb([v, x as u8, y as u8]))
+    }
+
+    #[test]
+    fn stack_unstack_round_trip() {
+        let p = StereoPair::new(eye(8, 5, 10), eye(8, 5, 200)).unwrap();
+        let s = p.stacked();
+        assert_eq!(s.dimensions(), (8, 10));
+        assert_eq!(s.get_pixel(3, 2), &Rgb([10, 3, 2]));
+        assert_eq!(s.get_pixel(3, 7), &Rgb([200, 3, 2]));
+        let back = StereoPair::from_stacked(&s, "t").unwrap();
+        assert_eq!(back, p);
+    }
+
+    #[test]
+    fn sbs_split() {
+        let mut f = RgbImage::new(8, 3);
+        for (x, _, p) in f.enumerate_pixels_mut() {
+            *p = Rgb([if x < 4 { 1 } else { 2 }, 0, 0]);
+        }
+        let p = StereoPair::from_sbs(&f, "t").unwrap();
+        assert_eq!(p.left.dimensions(), (4, 3));
+        assert!(p.left.pixels().all(|q| q[0] == 1));
+        assert!(p.right.pixels().all(|q| q[0] == 2));
+    }
+
+    #[test]
+    fn refuses_odd_height_and_mismatched_eyes() {
+        let e = StereoPair::from_stacked(&eye(8, 7, 0), "x.png").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("x.png") && msg.contains("odd"), "{msg}");
+        let e = StereoPair::new(eye(8, 5, 0), eye(8, 6, 0)).unwrap_err();
+        assert!(e.to_string().contains("8x5"));
+        assert!(StereoPair::from_sbs(&eye(7, 4, 0), "y").is_err());
+    }
+
+    #[test]
+    fn resize_reports_scale_and_maps_disparity_back() {
+        let p = StereoPair::new(eye(1242, 375, 0), eye(1242, 375, 0)).unwrap();
+        let (r, s) = p.resize(640, 320);
+        assert_eq!(r.left.dimensions(), (640, 320));
+        assert!((s.sx - 640.0 / 1242.0).abs() < 1e-6);
+        // a 33 px disparity at full size is 17.0 px at network size and back again
+        let dn = s.dx_forward(33.0);
+        assert!((dn - 33.0 * 640.0 / 1242.0).abs() < 1e-4);
+        assert!((s.dx_back(dn) - 33.0).abs() < 1e-4);
+        let b = BBox::new(100.0, 50.0, 300.0, 150.0);
+        let back = s.box_back(&s.box_forward(&b));
+        assert!((back.x1 - 300.0).abs() < 1e-3 && (back.y1 - 150.0).abs() < 1e-3);
+    }
+}
