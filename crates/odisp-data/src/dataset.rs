@@ -1,0 +1,492 @@
+//! Dataset folders.
+//!
+//! **VOC layout** (what odisp writes):
+//! ```text
+//! DIR/JPEGImages/NAME.png|jpg     stacked stereo images (left on top)
+//! DIR/Annotations/NAME.xml        extended Pascal VOC
+//! DIR/ImageSets/Main/{train,val,test}.txt   one NAME per line
+//! DIR/Disparity/NAME.png          optional dense left-eye disparity, KITTI 16-bit encoding
+//! DIR/Calibration/NAME.json       optional {"focal_px", "baseline_m"} for distance
+//! ```
+//! **Flat layout** (labelImg's default): each image beside its same-named `.xml`.
+
+use crate::error::{invalid, io, Result};
+use crate::voc::{self, Annotation, Loaded};
+use odisp_core::calib::Calibration;
+use odisp_core::dispmap::DispMap;
+use odisp_core::metrics::GtObject;
+use odisp_core::stereo::{load_rgb, StereoPair};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+pub const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
+pub const SPLITS: [&str; 3] = ["train", "val", "test"];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    Voc,
+    Flat,
+}
+
+/// One image of a dataset and the files that belong to it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Item {
+    pub id: String,
+    pub image: PathBuf,
+    pub annotation: Option<PathBuf>,
+    pub disparity: Option<PathBuf>,
+    pub calibration: Option<PathBuf>,
+}
+
+/// A dataset folder in either layout.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub root: PathBuf,
+    pub layout: Layout,
+    pub items: Vec<Item>,
+    /// Split name -> ids, as listed in `ImageSets/Main/*.txt` (VOC layout only).
+    pub splits: BTreeMap<String, Vec<String>>,
+}
+
+/// A loaded sample.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub id: String,
+    pub pair: StereoPair,
+    pub annotation: Option<Loaded>,
+    pub dense: Option<DispMap>,
+    pub calibration: Option<Calibration>,
+}
+
+fn is_image(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+fn stem(p: &Path) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+fn existing(p: PathBuf) -> Option<PathBuf> {
+    p.is_file().then_some(p)
+}
+
+fn sorted_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(io(dir))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+impl Dataset {
+    /// Open a dataset folder, detecting its layout.
+    pub fn open(root: &Path) -> Result<Dataset> {
+        if !root.is_dir() {
+            return Err(invalid(root, "not a folder (expected a dataset: JPEGImages/ + Annotations/, or images beside .xml files)"));
+        }
+        let jpeg = root.join("JPEGImages");
+        if jpeg.is_dir() {
+            let mut items = Vec::new();
+            let mut seen = BTreeSet::new();
+            for p in sorted_files(&jpeg)?.into_iter().filter(|p| is_image(p)) {
+                let id = stem(&p);
+                if !seen.insert(id.clone()) {
+                    return Err(invalid(&p, format!("a second image named `{id}` (ids must be unique across extensions)")));
+                }
+                items.push(Item {
+                    annotation: existing(root.join("Annotations").join(format!("{id}.xml"))),
+                    disparity: existing(root.join("Disparity").join(format!("{id}.png"))),
+                    calibration: existing(root.join("Calibration").join(format!("{id}.json"))),
+                    image: p,
+                    id,
+                });
+            }
+            let mut splits = BTreeMap::new();
+            let sets = root.join("ImageSets").join("Main");
+            if sets.is_dir() {
+                for p in sorted_files(&sets)? {
+                    if p.extension().and_then(|e| e.to_str()) != Some("txt") {
+                        continue;
+                    }
+                    let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+                    let ids = text
+                        .lines()
+                        .filter_map(|l| l.split_whitespace().next())
+                        .map(str::to_string)
+                        .collect();
+                    splits.insert(stem(&p), ids);
+                }
+            }
+            Ok(Dataset {
+                root: root.to_path_buf(),
+                layout: Layout::Voc,
+                items,
+                splits,
+            })
+        } else {
+            let items: Vec<Item> = sorted_files(root)?
+                .into_iter()
+                .filter(|p| is_image(p))
+                .map(|p| {
+                    let id = stem(&p);
+                    Item {
+                        annotation: existing(p.with_extension("xml")),
+                        disparity: None,
+                        calibration: None,
+                        image: p,
+                        id,
+                    }
+                })
+                .collect();
+            if items.is_empty() {
+                return Err(invalid(root, "holds no images: expected JPEGImages/ (VOC layout) or .png/.jpg files beside their .xml annotations (flat layout)"));
+            }
+            Ok(Dataset {
+                root: root.to_path_buf(),
+                layout: Layout::Flat,
+                items,
+                splits: BTreeMap::new(),
+            })
+        }
+    }
+
+    /// The items of a split; `all` (or a dataset without split files) gives every item.
+    pub fn split(&self, name: &str) -> Result<Vec<&Item>> {
+        if name == "all" {
+            return Ok(self.items.iter().collect());
+        }
+        let Some(ids) = self.splits.get(name) else {
+            if self.splits.is_empty() {
+                return Err(invalid(&self.root, format!("has no split files (ImageSets/Main/{name}.txt); use --split all to take every image")));
+            }
+            let have: Vec<&str> = self.splits.keys().map(String::as_str).collect();
+            return Err(invalid(&self.root, format!("has no split `{name}`; available: {}, all", have.join(", "))));
+        };
+        let by_id: BTreeMap<&str, &Item> = self.items.iter().map(|i| (i.id.as_str(), i)).collect();
+        ids.iter()
+            .map(|id| {
+                by_id.get(id.as_str()).copied().ok_or_else(|| {
+                    invalid(&self.root.join("ImageSets/Main").join(format!("{name}.txt")), format!("lists `{id}`, which has no image in JPEGImages/"))
+                })
+            })
+            .collect()
+    }
+
+    pub fn item(&self, id: &str) -> Option<&Item> {
+        self.items.iter().find(|i| i.id == id)
+    }
+}
+
+impl Item {
+    pub fn load_annotation(&self) -> Result<Option<Loaded>> {
+        self.annotation.as_deref().map(voc::read).transpose()
+    }
+
+    pub fn load_dense(&self) -> Result<Option<DispMap>> {
+        Ok(self.disparity.as_deref().map(DispMap::load).transpose()?)
+    }
+
+    /// Load image, annotation, dense map and calibration, checking that their sizes agree.
+    pub fn load(&self) -> Result<Sample> {
+        let pair = StereoPair::load_stacked(&self.image)?;
+        let annotation = self.load_annotation()?;
+        if let (Some(a), Some(p)) = (&annotation, &self.annotation) {
+            let (w, h) = (pair.width(), pair.height() * 2);
+            if (a.annotation.width, a.annotation.height) != (w, h) {
+                return Err(invalid(p, format!(
+                    "<size> is {}x{} but its image {} is {w}x{h}",
+                    a.annotation.width, a.annotation.height, self.image.display()
+                )));
+            }
+        }
+        let dense = self.load_dense()?;
+        if let (Some(d), Some(p)) = (&dense, &self.disparity) {
+            if (d.width, d.height) != (pair.width(), pair.height()) {
+                return Err(invalid(p, format!(
+                    "disparity map is {}x{} but the image's eyes are {}x{} (expected the left eye's size)",
+                    d.width, d.height, pair.width(), pair.height()
+                )));
+            }
+        }
+        let calibration = self
+            .calibration
+            .as_deref()
+            .map(Calibration::load_json)
+            .transpose()?;
+        Ok(Sample {
+            id: self.id.clone(),
+            pair,
+            annotation,
+            dense,
+            calibration,
+        })
+    }
+}
+
+/// Ground truth of an annotation, as the metrics need it.
+pub fn ground_truth(a: &Annotation) -> Vec<GtObject> {
+    a.objects
+        .iter()
+        .map(|o| GtObject {
+            class: o.name.clone(),
+            left: o.left,
+            right: o.right,
+            dx: o.delta.map(|d| d.0),
+            dy: o.delta.map(|d| d.1),
+            difficult: o.difficult,
+        })
+        .collect()
+}
+
+/// What `odisp dataset check` found.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CheckReport {
+    pub root: PathBuf,
+    pub layout: Option<Layout>,
+    pub images: usize,
+    pub annotated: usize,
+    pub objects: usize,
+    pub objects_with_disparity: usize,
+    pub difficult: usize,
+    pub per_class: BTreeMap<String, usize>,
+    pub eye_sizes: BTreeMap<String, usize>,
+    pub dx_range: Option<(f32, f32)>,
+    pub dy_range: Option<(f32, f32)>,
+    pub dense_maps: usize,
+    pub dense_range: Option<(f32, f32)>,
+    pub splits: BTreeMap<String, usize>,
+    /// Errors: a file that cannot be used as it is. Each names the file.
+    pub problems: Vec<String>,
+    /// Findings that do not stop the data from being used.
+    pub warnings: Vec<String>,
+}
+
+fn widen(r: &mut Option<(f32, f32)>, lo: f32, hi: f32) {
+    *r = Some(match *r {
+        None => (lo, hi),
+        Some((a, b)) => (a.min(lo), b.max(hi)),
+    });
+}
+
+struct ItemFindings {
+    eye: Option<(u32, u32)>,
+    annotation: Option<Annotation>,
+    dense_range: Option<Option<(f32, f32)>>,
+    problems: Vec<String>,
+    warnings: Vec<String>,
+}
+
+fn check_item(item: &Item) -> ItemFindings {
+    let mut f = ItemFindings {
+        eye: None,
+        annotation: None,
+        dense_range: None,
+        problems: vec![],
+        warnings: vec![],
+    };
+    match load_rgb(&item.image) {
+        Err(e) => f.problems.push(e.to_string()),
+        Ok(img) => {
+            if img.height() % 2 != 0 {
+                f.problems.push(format!("{}: stacked image height {} is odd (expected left eye on top of right eye, even height)", item.image.display(), img.height()));
+            } else {
+                f.eye = Some((img.width(), img.height() / 2));
+            }
+        }
+    }
+    match item.load_annotation() {
+        Err(e) => f.problems.push(e.to_string()),
+        Ok(None) => {}
+        Ok(Some(l)) => {
+            f.warnings.extend(l.warnings);
+            if let (Some((w, h)), Some(p)) = (f.eye, &item.annotation) {
+                if (l.annotation.width, l.annotation.height) != (w, 2 * h) {
+                    f.problems.push(format!("{}: <size> is {}x{} but the image {} is {w}x{}", p.display(), l.annotation.width, l.annotation.height, item.image.display(), 2 * h));
+                }
+            }
+            f.annotation = Some(l.annotation);
+        }
+    }
+    if let Some(p) = &item.disparity {
+        match DispMap::load(p) {
+            Err(e) => f.problems.push(e.to_string()),
+            Ok(d) => {
+                if let Some((w, h)) = f.eye {
+                    if (d.width, d.height) != (w, h) {
+                        f.problems.push(format!("{}: disparity map is {}x{}, expected the left eye's size {w}x{h}", p.display(), d.width, d.height));
+                    }
+                }
+                f.dense_range = Some(d.range());
+            }
+        }
+    }
+    if let Some(p) = &item.calibration {
+        if let Err(e) = Calibration::load_json(p) {
+            f.problems.push(e.to_string());
+        }
+    }
+    f
+}
+
+/// Validate every file of a dataset. `tick` is called once per image (for a progress bar).
+pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
+    let mut r = CheckReport {
+        root: ds.root.clone(),
+        layout: Some(ds.layout),
+        images: ds.items.len(),
+        ..Default::default()
+    };
+    let findings: Vec<ItemFindings> = ds
+        .items
+        .par_iter()
+        .map(|it| {
+            let f = check_item(it);
+            tick();
+            f
+        })
+        .collect();
+    for f in findings {
+        r.problems.extend(f.problems);
+        r.warnings.extend(f.warnings);
+        if let Some((w, h)) = f.eye {
+            *r.eye_sizes.entry(format!("{w}x{h}")).or_default() += 1;
+        }
+        if let Some(dr) = f.dense_range {
+            r.dense_maps += 1;
+            if let Some((lo, hi)) = dr {
+                widen(&mut r.dense_range, lo, hi);
+            }
+        }
+        if let Some(a) = f.annotation {
+            r.annotated += 1;
+            for o in &a.objects {
+                r.objects += 1;
+                r.difficult += o.difficult as usize;
+                *r.per_class.entry(o.name.clone()).or_default() += 1;
+                if let Some((dx, dy)) = o.delta {
+                    r.objects_with_disparity += 1;
+                    widen(&mut r.dx_range, dx, dx);
+                    widen(&mut r.dy_range, dy, dy);
+                }
+            }
+        }
+    }
+    if ds.layout == Layout::Flat {
+        let xmls = std::fs::read_dir(&ds.root)
+            .map(|rd| {
+                rd.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("xml"))
+                    .filter(|p| !ds.items.iter().any(|i| i.annotation.as_deref() == Some(p.as_path())))
+                    .count()
+            })
+            .unwrap_or(0);
+        if xmls > 0 {
+            r.warnings.push(format!("{}: {xmls} .xml files have no image beside them", ds.root.display()));
+        }
+    } else {
+        let ann = ds.root.join("Annotations");
+        if let Ok(files) = sorted_files(&ann) {
+            for p in files.iter().filter(|p| p.extension().and_then(|e| e.to_str()) == Some("xml")) {
+                if ds.item(&stem(p)).is_none() {
+                    r.problems.push(format!("{}: annotation without an image in JPEGImages/", p.display()));
+                }
+            }
+        }
+        let ids: BTreeSet<&str> = ds.items.iter().map(|i| i.id.as_str()).collect();
+        let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
+        for (name, list) in &ds.splits {
+            r.splits.insert(name.clone(), list.len());
+            let file = ds.root.join("ImageSets/Main").join(format!("{name}.txt"));
+            for id in list {
+                if !ids.contains(id.as_str()) {
+                    r.problems.push(format!("{}: lists `{id}`, which has no image in JPEGImages/", file.display()));
+                }
+                if SPLITS.contains(&name.as_str()) {
+                    if let Some(other) = seen.insert(id, name) {
+                        if other != name {
+                            r.problems.push(format!("{}: `{id}` is also in split `{other}` (train, val and test must not overlap)", file.display()));
+                        }
+                    }
+                }
+            }
+        }
+        if ds.splits.is_empty() {
+            r.warnings.push(format!("{}: no ImageSets/Main/*.txt split files", ds.root.display()));
+        }
+    }
+    r
+}
+
+/// Writes a dataset in the VOC layout; refuses to touch a non-empty folder unless `overwrite`.
+pub struct DatasetWriter {
+    pub root: PathBuf,
+}
+
+impl DatasetWriter {
+    pub fn create(root: &Path, overwrite: bool) -> Result<Self> {
+        if root.exists() {
+            let non_empty = std::fs::read_dir(root).map_err(io(root))?.next().is_some();
+            if non_empty && !overwrite {
+                return Err(invalid(root, "exists and is not empty; choose another --out or pass --force to write into it"));
+            }
+        }
+        for sub in ["JPEGImages", "Annotations", "ImageSets/Main"] {
+            let d = root.join(sub);
+            std::fs::create_dir_all(&d).map_err(io(&d))?;
+        }
+        Ok(DatasetWriter {
+            root: root.to_path_buf(),
+        })
+    }
+
+    pub fn image_path(&self, id: &str, ext: &str) -> PathBuf {
+        self.root.join("JPEGImages").join(format!("{id}.{ext}"))
+    }
+
+    pub fn write_annotation(&self, id: &str, a: &Annotation) -> Result<()> {
+        voc::write(a, &self.root.join("Annotations").join(format!("{id}.xml")))
+    }
+
+    pub fn write_dense(&self, id: &str, d: &DispMap) -> Result<()> {
+        let dir = self.root.join("Disparity");
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        Ok(d.save(&dir.join(format!("{id}.png")))?)
+    }
+
+    pub fn write_calibration(&self, id: &str, c: &Calibration) -> Result<()> {
+        let dir = self.root.join("Calibration");
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        Ok(c.save_json(&dir.join(format!("{id}.json")))?)
+    }
+
+    pub fn write_split(&self, name: &str, ids: &[String]) -> Result<()> {
+        let p = self.root.join("ImageSets/Main").join(format!("{name}.txt"));
+        let mut text = ids.join("\n");
+        if !text.is_empty() {
+            text.push('\n');
+        }
+        std::fs::write(&p, text).map_err(io(&p))
+    }
+}
+
+/// Deterministic split of ids into train/val/test by fractions (`val`, `test`), in the given order.
+pub fn split_ids(ids: &[String], val: f64, test: f64) -> [Vec<String>; 3] {
+    let n = ids.len();
+    let n_test = ((n as f64) * test).round() as usize;
+    let n_val = ((n as f64) * val).round() as usize;
+    let n_train = n.saturating_sub(n_test + n_val);
+    [
+        ids[..n_train].to_vec(),
+        ids[n_train..(n_train + n_val).min(n)].to_vec(),
+        ids[(n_train + n_val).min(n)..].to_vec(),
+    ]
+}

@@ -1,0 +1,183 @@
+//! Synthetic stereo street scenes with exact ground truth, deterministic for a seed.
+//!
+//! Each image is drawn from its own random stream (seed and index), so images can be made in
+//! parallel and any one regenerated alone. See [`scene`] for the world model and [`render`] for how
+//! both eyes, the dense disparity and the annotations are produced.
+
+pub mod render;
+pub mod scene;
+pub mod texture;
+
+use crate::dataset::{split_ids, DatasetWriter};
+use crate::error::Result;
+use crate::voc::{Annotation, ObjectPair};
+use odisp_core::disparity::EdgeTolerance;
+use odisp_core::dispmap::DispMap;
+use odisp_core::stereo::{save_rgb, StereoPair};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+pub use render::SynthObject;
+pub use scene::CLASSES;
+
+/// Everything `odisp synth` needs.
+#[derive(Debug, Clone)]
+pub struct SynthConfig {
+    pub count: usize,
+    pub seed: u64,
+    pub eye_width: u32,
+    pub eye_height: u32,
+    pub classes: Vec<String>,
+    pub max_objects: usize,
+    pub dy_max: f32,
+    /// Supersampling per axis (2 = 4 samples per pixel).
+    pub supersample: u32,
+    /// `png` (lossless, default) or `jpg`.
+    pub format: String,
+    pub val_fraction: f64,
+    pub test_fraction: f64,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig {
+            count: 50,
+            seed: 1,
+            eye_width: 640,
+            eye_height: 320,
+            classes: CLASSES.iter().map(|s| s.to_string()).collect(),
+            max_objects: 10,
+            dy_max: 0.0,
+            supersample: 2,
+            format: "png".into(),
+            val_fraction: 0.1,
+            test_fraction: 0.1,
+        }
+    }
+}
+
+/// One generated image.
+pub struct SynthSample {
+    pub id: String,
+    pub pair: StereoPair,
+    pub dense: DispMap,
+    pub annotation: Annotation,
+    pub objects: Vec<SynthObject>,
+}
+
+fn stream_seed(seed: u64, index: usize) -> u64 {
+    // splitmix64 of (seed, index): independent streams per image
+    let mut z = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(index as u64)
+        .wrapping_add(0x632B_E59B_D9B4_E019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The id of image `index`.
+pub fn image_id(index: usize) -> String {
+    format!("{index:06}")
+}
+
+/// Generate image `index` of the set described by `cfg`.
+pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
+    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, index));
+    let scfg = scene::SceneConfig {
+        width: cfg.eye_width,
+        height: cfg.eye_height,
+        classes: cfg.classes.clone(),
+        max_objects: cfg.max_objects,
+        dy_max: cfg.dy_max,
+        d_min: 1.0,
+        d_max: 60.0,
+        min_height: 6.0,
+    };
+    let sc = scene::sample_scene(&scfg, &mut rng);
+    let r = render::render(&sc, cfg.supersample, &mut rng);
+    let objects = render::annotate(&sc, &r);
+    let id = image_id(index);
+    let mut annotation = Annotation::new(&format!("{id}.{}", cfg.format), cfg.eye_width, cfg.eye_height);
+    annotation.database = format!("odisp-synth seed {}", cfg.seed);
+    for o in &objects {
+        let mut p = match o.right {
+            Some(right) => ObjectPair::stereo(
+                &o.class,
+                o.left,
+                right,
+                cfg.eye_width,
+                cfg.eye_height,
+                EdgeTolerance::default(),
+            ),
+            None => ObjectPair {
+                name: o.class.clone(),
+                pose: "Unspecified".into(),
+                truncated: false,
+                difficult: false,
+                left: o.left,
+                right: None,
+                delta: None,
+            },
+        };
+        p.truncated = o.truncated;
+        p.difficult = o.difficult;
+        annotation.objects.push(p);
+    }
+    SynthSample {
+        id,
+        pair: StereoPair {
+            left: r.left,
+            right: r.right,
+        },
+        dense: r.dense,
+        annotation,
+        objects,
+    }
+}
+
+/// What a synth run wrote.
+#[derive(Debug, Clone, Default)]
+pub struct SynthSummary {
+    pub images: usize,
+    pub objects: usize,
+    pub per_class: BTreeMap<String, usize>,
+    pub splits: [usize; 3],
+}
+
+/// Write a whole synthetic dataset in the VOC layout. `tick` is called once per image.
+pub fn write_dataset(cfg: &SynthConfig, out: &Path, overwrite: bool, tick: &(dyn Fn() + Sync)) -> Result<SynthSummary> {
+    let writer = DatasetWriter::create(out, overwrite)?;
+    let results: Vec<Result<(usize, Vec<String>)>> = (0..cfg.count)
+        .into_par_iter()
+        .map(|i| {
+            let s = generate(cfg, i);
+            save_rgb(&s.pair.stacked(), &writer.image_path(&s.id, &cfg.format))?;
+            writer.write_annotation(&s.id, &s.annotation)?;
+            writer.write_dense(&s.id, &s.dense)?;
+            tick();
+            Ok((i, s.annotation.objects.iter().map(|o| o.name.clone()).collect()))
+        })
+        .collect();
+    let mut summary = SynthSummary {
+        images: cfg.count,
+        ..Default::default()
+    };
+    for r in results {
+        let (_, names) = r?;
+        summary.objects += names.len();
+        for n in names {
+            *summary.per_class.entry(n).or_default() += 1;
+        }
+    }
+    let ids: Vec<String> = (0..cfg.count).map(image_id).collect();
+    let [train, val, test] = split_ids(&ids, cfg.val_fraction, cfg.test_fraction);
+    writer.write_split("train", &train)?;
+    writer.write_split("val", &val)?;
+    writer.write_split("test", &test)?;
+    summary.splits = [train.len(), val.len(), test.len()];
+    Ok(summary)
+}

@@ -1,0 +1,484 @@
+//! Rendering a [`Scene`] into both eyes, the exact dense disparity of the left eye, and the
+//! annotation of every visible object.
+//!
+//! Every surface is defined in left-eye coordinates. The left eye samples a surface at `(x, y)`;
+//! the right eye's pixel `(x, y)` sees the surface point `(x + d, y + dy_rig)`, where `d` is that
+//! surface's disparity. So the right view of each surface is its left view shifted by exactly its
+//! disparity, and the dense map holds the disparity of the front-most surface at each left pixel.
+
+use super::scene::{Scene, SceneObject, Shape};
+use super::texture::{fbm, grain, photo_sample, photos, value_noise};
+use odisp_core::dispmap::DispMap;
+use odisp_core::BBox;
+use image::RgbImage;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// Parts of a silhouette, for colouring.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Part {
+    Body,
+    Window,
+    Wheel,
+    Light,
+    Plate,
+    Skin,
+    Shirt,
+    Legs,
+    Frame,
+}
+
+fn in_circle(u: f32, v: f32, cu: f32, cv: f32, r: f32, aspect: f32) -> bool {
+    let du = (u - cu) * aspect;
+    let dv = v - cv;
+    du * du + dv * dv < r * r
+}
+
+/// The part of `shape` at normalised box coordinates `(u, v)` (0..1 each), if any.
+/// `aspect` is the box's width / height, so circles stay round.
+fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
+    match shape {
+        Shape::CarSide => {
+            let r = 0.2;
+            for cu in [r / aspect + 0.1, 1.0 - r / aspect - 0.1] {
+                if in_circle(u, v, cu, 0.8, r, aspect) {
+                    return Some(if in_circle(u, v, cu, 0.8, r * 0.45, aspect) {
+                        Part::Frame
+                    } else {
+                        Part::Wheel
+                    });
+                }
+            }
+            if (0.4..0.86).contains(&v) {
+                if u < 0.035 && (0.45..0.55).contains(&v) {
+                    return Some(Part::Light);
+                }
+                return Some(Part::Body);
+            }
+            if v < 0.42 {
+                let t = 1.0 - v / 0.42;
+                let (l, r) = (0.2 + 0.12 * t, 0.78 - 0.08 * t);
+                if u >= l && u <= r {
+                    let inner = u > l + 0.03 && u < r - 0.03 && v > 0.07 && (u - 0.5).abs() > 0.012;
+                    return Some(if inner { Part::Window } else { Part::Body });
+                }
+            }
+            None
+        }
+        Shape::CarRear => {
+            if v >= 0.86 {
+                if (0.04..0.2).contains(&u) || (0.8..0.96).contains(&u) {
+                    return Some(Part::Wheel);
+                }
+                return None;
+            }
+            if v >= 0.4 {
+                if (0.5..0.6).contains(&v) && ((0.05..0.22).contains(&u) || (0.78..0.95).contains(&u)) {
+                    return Some(Part::Light);
+                }
+                if (0.66..0.76).contains(&v) && (0.38..0.62).contains(&u) {
+                    return Some(Part::Plate);
+                }
+                return Some(Part::Body);
+            }
+            let t = 1.0 - v / 0.4;
+            let (l, r) = (0.1 + 0.08 * t, 0.9 - 0.08 * t);
+            if u >= l && u <= r {
+                let inner = u > l + 0.04 && u < r - 0.04 && v > 0.08;
+                return Some(if inner { Part::Window } else { Part::Body });
+            }
+            None
+        }
+        Shape::TruckSide => {
+            let r = 0.14;
+            for cu in [0.14, 0.3, 0.88] {
+                if in_circle(u, v, cu, 1.0 - r, r, aspect) {
+                    return Some(Part::Wheel);
+                }
+            }
+            if u < 0.72 && v < 0.86 {
+                return Some(Part::Body);
+            }
+            if u >= 0.74 && (0.3..0.86).contains(&v) {
+                if (0.79..0.97).contains(&u) && (0.36..0.56).contains(&v) {
+                    return Some(Part::Window);
+                }
+                return Some(Part::Shirt); // the cab, in the second colour
+            }
+            if (0.72..0.74).contains(&u) && (0.7..0.8).contains(&v) {
+                return Some(Part::Frame);
+            }
+            None
+        }
+        Shape::TruckRear => {
+            if v >= 0.9 {
+                if (0.05..0.28).contains(&u) || (0.72..0.95).contains(&u) {
+                    return Some(Part::Wheel);
+                }
+                return None;
+            }
+            if v > 0.8 && ((0.03..0.15).contains(&u) || (0.85..0.97).contains(&u)) {
+                return Some(Part::Light);
+            }
+            if (u - 0.5).abs() < 0.01 && v < 0.8 {
+                return Some(Part::Frame);
+            }
+            Some(Part::Body)
+        }
+        Shape::Pedestrian => {
+            if in_circle(u, v, 0.5, 0.075, 0.075, aspect) {
+                return Some(Part::Skin);
+            }
+            if (0.14..0.56).contains(&v) && (0.16..0.84).contains(&u) {
+                return Some(Part::Shirt);
+            }
+            if (0.16..0.5).contains(&v) && (u < 0.15 || u > 0.85) {
+                return Some(if v > 0.44 { Part::Skin } else { Part::Shirt });
+            }
+            if v >= 0.56 && ((0.2..0.46).contains(&u) || (0.54..0.8).contains(&u)) {
+                return Some(Part::Legs);
+            }
+            None
+        }
+        Shape::Cyclist => {
+            let r = 0.22;
+            let (c1, c2) = (r / aspect, 1.0 - r / aspect);
+            for cu in [c1, c2] {
+                if in_circle(u, v, cu, 1.0 - r, r, aspect) && !in_circle(u, v, cu, 1.0 - r, r - 0.035, aspect) {
+                    return Some(Part::Wheel);
+                }
+            }
+            if in_circle(u, v, 0.55, 0.07, 0.07, aspect) {
+                return Some(Part::Skin);
+            }
+            if (0.15..0.5).contains(&v) && (0.42..0.66).contains(&u) {
+                return Some(Part::Shirt);
+            }
+            if (0.5..0.78).contains(&v) && (0.46..0.58).contains(&u) {
+                return Some(Part::Legs);
+            }
+            if (0.6..0.66).contains(&v) && u > c1 && u < c2 {
+                return Some(Part::Frame);
+            }
+            if (0.3..0.36).contains(&v) && (0.62..0.8).contains(&u) {
+                return Some(Part::Shirt); // arms to the handlebar
+            }
+            None
+        }
+    }
+}
+
+/// Object-local point `(x, y)` in left-eye pixels: its part and normalised coordinates.
+fn object_hit(o: &SceneObject, x: f32, y: f32) -> Option<(Part, f32, f32)> {
+    let b = &o.amodal;
+    if x < b.x0 || x >= b.x1 || y < b.y0 || y >= b.y1 {
+        return None;
+    }
+    let mut u = (x - b.x0) / b.width();
+    let v = (y - b.y0) / b.height();
+    if o.mirror {
+        u = 1.0 - u;
+    }
+    silhouette(o.shape, u, v, b.width() / b.height()).map(|p| (p, u, v))
+}
+
+fn object_colour(o: &SceneObject, part: Part, u: f32, v: f32) -> [f32; 3] {
+    let n = fbm(u * 9.0, v * 9.0, o.tex_seed);
+    let shade = 0.8 + 0.4 * n;
+    let base = match part {
+        Part::Body => {
+            if let Some((pi, ox, oy, scale)) = o.photo {
+                let p = photo_sample(&photos()[pi], ox + u * scale, oy + v * scale * 0.6);
+                return [0, 1, 2].map(|i| 0.5 * p[i] + 0.5 * o.colour[i] * shade);
+            }
+            o.colour.map(|c| c * (0.95 - 0.25 * v))
+        }
+        Part::Window => {
+            let g = 40.0 + 60.0 * (1.0 - v) + 40.0 * value_noise(u * 3.0, v * 3.0, o.tex_seed ^ 3);
+            [g * 0.8, g * 0.9, g * 1.1]
+        }
+        Part::Wheel => [22.0, 22.0, 24.0],
+        Part::Frame => [150.0, 150.0, 150.0],
+        Part::Light => [250.0, 60.0 + 150.0 * (o.tex_seed % 2) as f32, 40.0],
+        Part::Plate => [235.0, 235.0, 220.0],
+        Part::Skin => [205.0, 160.0, 130.0].map(|c| c * (0.6 + 0.4 * (o.tex_seed % 3) as f32 / 2.0)),
+        Part::Shirt => o.colour2,
+        Part::Legs => [40.0, 45.0, 70.0].map(|c| c * (0.7 + 0.6 * n)),
+    };
+    base.map(|c| (c * shade).clamp(0.0, 255.0))
+}
+
+/// What a sample point sees.
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Surface {
+    Sky,
+    Wall,
+    Ground,
+    Object(usize),
+}
+
+fn sky_colour(x: f32, y: f32, sc: &Scene) -> [f32; 3] {
+    let t = (y / sc.horizon.max(1.0)).clamp(0.0, 1.0);
+    let cloud = fbm(x / 60.0, y / 25.0, sc.seed ^ 0x5c);
+    let c = [90.0 + 110.0 * t, 140.0 + 80.0 * t, 220.0 + 25.0 * t];
+    c.map(|v| v + (cloud - 0.5).max(0.0) * 120.0)
+}
+
+fn building_colour(x: f32, y: f32, sc: &Scene) -> Option<[f32; 3]> {
+    let bw = sc.building_width;
+    let k = ((x + sc.building_offset) / bw).floor();
+    let hb = value_noise(k * 0.71, 0.5, sc.seed ^ 0xb0);
+    let top = sc.wall_bottom() - sc.building_max * (0.25 + 0.75 * hb);
+    if y < top {
+        return None;
+    }
+    let kx = (x + sc.building_offset) - k * bw;
+    let hue = value_noise(k * 1.37, 2.5, sc.seed ^ 0xb1);
+    let s = sc.width as f32 / 640.0;
+    let (wx, wy) = (9.0 * s, 12.0 * s);
+    let window = (kx % wx) < wx * 0.55 && ((y - top) % wy) < wy * 0.55 && kx > wx * 0.5 && kx < bw - wx * 0.5;
+    if hue > 0.55 {
+        let p = photo_sample(&photos()[(k as i64).rem_euclid(2) as usize], x * 1.3 + k * 77.0, y * 1.3);
+        let m = if window { 0.45 } else { 1.0 };
+        return Some(p.map(|c| c * m));
+    }
+    let base = [120.0 + 100.0 * hue, 100.0 + 60.0 * hue, 80.0 + 40.0 * (1.0 - hue)];
+    let n = fbm(x / 8.0, y / 8.0, sc.seed ^ 0xb2);
+    Some(if window {
+        [50.0, 60.0, 75.0].map(|c| c + 50.0 * n)
+    } else {
+        base.map(|c| c * (0.75 + 0.4 * n))
+    })
+}
+
+fn ground_colour(x: f32, d: f32, sc: &Scene) -> [f32; 3] {
+    let wx = (x - sc.width as f32 / 2.0) * sc.baseline / d; // metres across
+    let wz = sc.focal * sc.baseline / d; // metres ahead
+    let ax = wx.abs();
+    let g = grain(wx * 20.0, wz * 8.0, sc.seed ^ 0x9a);
+    let n = fbm(wx * 0.8, wz * 0.3, sc.seed ^ 0x9b);
+    if ax < sc.road_half_width {
+        let marking = (ax < 0.08 && (wz % 6.0) < 3.0)
+            || ((ax - (sc.road_half_width - 0.3)).abs() < 0.1);
+        if marking {
+            return [225.0, 225.0, 215.0].map(|c| c * (0.9 + 0.1 * g));
+        }
+        let v = 75.0 + 40.0 * n + 18.0 * (g - 0.5);
+        [v, v, v * 1.03]
+    } else if ax < sc.road_half_width + 2.5 {
+        let joint = (wz % 1.5) < 0.08 || ((ax - sc.road_half_width) % 1.5) < 0.08;
+        let v = if joint { 90.0 } else { 150.0 + 40.0 * n };
+        [v, v * 0.97, v * 0.92]
+    } else {
+        [60.0 + 50.0 * n, 110.0 + 60.0 * n, 40.0 + 30.0 * g]
+    }
+}
+
+/// Shade a sample of one eye. `right` selects the eye; `(x, y)` is the sample in that eye's pixels.
+fn shade(sc: &Scene, right: bool, x: f32, y: f32) -> ([f32; 3], Surface, f32) {
+    let yy = if right { y + sc.dy_rig } else { y };
+    for (i, o) in sc.objects.iter().enumerate() {
+        let xx = if right { x + o.d } else { x };
+        if let Some((part, u, v)) = object_hit(o, xx, yy) {
+            return (object_colour(o, part, u, v), Surface::Object(i), o.d);
+        }
+    }
+    let dg = sc.ground_d(yy);
+    if dg >= sc.d_wall {
+        let xx = if right { x + dg } else { x };
+        return (ground_colour(xx, dg, sc), Surface::Ground, dg);
+    }
+    let xx = if right { x + sc.d_wall } else { x };
+    match building_colour(xx, yy, sc) {
+        Some(c) => (c, Surface::Wall, sc.d_wall),
+        None => (sky_colour(x, yy, sc), Surface::Sky, 0.0),
+    }
+}
+
+/// The rendered scene before annotation.
+pub struct Rendered {
+    pub left: RgbImage,
+    pub right: RgbImage,
+    pub dense: DispMap,
+    /// Per left pixel: index of the visible object, or -1.
+    pub left_ids: Vec<i32>,
+    /// Per object: left pixels covered by its silhouette, occluded or not.
+    pub amodal_pixels: Vec<usize>,
+}
+
+fn box_blur(img: &mut [[f32; 3]], w: usize, h: usize) {
+    let src = img.to_vec();
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0.0; 3];
+            let mut n = 0.0;
+            for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                    let p = src[yy * w + xx];
+                    acc[0] += p[0];
+                    acc[1] += p[1];
+                    acc[2] += p[2];
+                    n += 1.0;
+                }
+            }
+            img[y * w + x] = acc.map(|a| a / n);
+        }
+    }
+}
+
+/// Render both eyes with `ss x ss` supersampling, then the per-eye photometric differences.
+pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
+    let (w, h) = (sc.width as usize, sc.height as usize);
+    let mut dense = DispMap::new(sc.width, sc.height);
+    let mut left_ids = vec![-1i32; w * h];
+    let mut amodal_pixels = vec![0usize; sc.objects.len()];
+    let ss = ss.max(1);
+    let offs: Vec<f32> = (0..ss).map(|i| (i as f32 + 0.5) / ss as f32).collect();
+    let mut eyes = [vec![[0f32; 3]; w * h], vec![[0f32; 3]; w * h]];
+    for (e, buf) in eyes.iter_mut().enumerate() {
+        let right = e == 1;
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = [0f32; 3];
+                for &oy in &offs {
+                    for &ox in &offs {
+                        let (c, _, _) = shade(sc, right, x as f32 + ox, y as f32 + oy);
+                        acc[0] += c[0];
+                        acc[1] += c[1];
+                        acc[2] += c[2];
+                    }
+                }
+                let n = (ss * ss) as f32;
+                buf[y * w + x] = acc.map(|a| a / n);
+                if !right {
+                    let (cx, cy) = (x as f32 + 0.5, y as f32 + 0.5);
+                    let (_, surf, d) = shade(sc, false, cx, cy);
+                    dense.set(x as u32, y as u32, d);
+                    if let Surface::Object(i) = surf {
+                        left_ids[y * w + x] = i as i32;
+                    }
+                    for (i, o) in sc.objects.iter().enumerate() {
+                        if object_hit(o, cx, cy).is_some() {
+                            amodal_pixels[i] += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let ph = &sc.photometric;
+    let mut out = Vec::with_capacity(2);
+    for (e, mut buf) in eyes.into_iter().enumerate() {
+        if ph.blur[e] {
+            box_blur(&mut buf, w, h);
+        }
+        let mut img = RgbImage::new(sc.width, sc.height);
+        for (i, p) in img.pixels_mut().enumerate() {
+            let c = buf[i];
+            for k in 0..3 {
+                // Box-Muller-free cheap gaussian: sum of uniforms
+                let g: f32 = (0..3).map(|_| rng.gen::<f32>()).sum::<f32>() - 1.5;
+                let v = c[k] * ph.gain[e] * ph.white_balance[e][k] + ph.bias[e] + g * 2.0 * ph.noise_sigma[e];
+                p[k] = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        out.push(img);
+    }
+    let right = out.pop().expect("two eyes");
+    let left = out.pop().expect("two eyes");
+    Rendered {
+        left,
+        right,
+        dense,
+        left_ids,
+        amodal_pixels,
+    }
+}
+
+/// One annotated object of a rendered scene (per-eye coordinates).
+#[derive(Debug, Clone)]
+pub struct SynthObject {
+    pub class: String,
+    pub left: BBox,
+    pub right: Option<BBox>,
+    pub truncated: bool,
+    pub difficult: bool,
+    /// The object's true disparity (constant over its surface).
+    pub d: f32,
+    pub visible_pixels: usize,
+}
+
+/// Smallest number of visible left pixels for an object to be annotated.
+pub const MIN_VISIBLE_PIXELS: usize = 12;
+
+/// Annotate every visible object.
+///
+/// The left box is the visible part's extent in the left eye: where a side is the object's own
+/// outline (or the image edge) it keeps the exact outline coordinate, where an occluder cuts it
+/// it is the pixel boundary. The right box is where that same visible part lies in the right eye:
+/// the left box shifted by the object's disparity, except that a side cut by an image edge in the
+/// left eye takes the object's outline as the right eye sees it (the right eye sees more of an
+/// object cut by the edge), clipped to the image. With these boxes the paper's definition gives the
+/// object's true disparity, including its edge rules, unless an object is cut by both sides.
+pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
+    let (w, h) = (sc.width as usize, sc.height as usize);
+    let (wf, hf) = (w as f32, h as f32);
+    let n = sc.objects.len();
+    let mut pix = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); n];
+    for y in 0..h {
+        for x in 0..w {
+            let id = r.left_ids[y * w + x];
+            if id >= 0 {
+                let p = &mut pix[id as usize];
+                p.0 = p.0.min(x);
+                p.1 = p.1.min(y);
+                p.2 = p.2.max(x + 1);
+                p.3 = p.3.max(y + 1);
+                p.4 += 1;
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (i, o) in sc.objects.iter().enumerate() {
+        let (px0, py0, px1, py1, count) = pix[i];
+        if count < MIN_VISIBLE_PIXELS {
+            continue;
+        }
+        let a = o.amodal.clip(wf, hf);
+        let pick = |p: f32, amodal: f32| if (p - amodal).abs() <= 1.5 { amodal } else { p };
+        let left = BBox::new(
+            pick(px0 as f32, a.x0),
+            pick(py0 as f32, a.y0),
+            pick(px1 as f32, a.x1),
+            pick(py1 as f32, a.y1),
+        );
+        let tol = 0.5;
+        let mut right = left.translate(-o.d, -sc.dy_rig);
+        if left.x0 <= tol {
+            right.x0 = o.amodal.x0 - o.d;
+        }
+        if left.x1 >= wf - tol {
+            right.x1 = o.amodal.x1 - o.d;
+        }
+        if left.y0 <= tol {
+            right.y0 = o.amodal.y0 - sc.dy_rig;
+        }
+        if left.y1 >= hf - tol {
+            right.y1 = o.amodal.y1 - sc.dy_rig;
+        }
+        let right = right.clip(wf, hf);
+        let right = (right.width() >= 1.0 && right.height() >= 1.0).then_some(right);
+        let truncated = o.amodal.x0 < -0.5 || o.amodal.y0 < -0.5 || o.amodal.x1 > wf + 0.5 || o.amodal.y1 > hf + 0.5;
+        let visible_fraction = count as f32 / r.amodal_pixels[i].max(1) as f32;
+        out.push(SynthObject {
+            class: o.class.clone(),
+            left,
+            right,
+            truncated,
+            difficult: visible_fraction < 0.3 || left.height() < 4.0,
+            d: o.d,
+            visible_pixels: count,
+        });
+    }
+    out
+}
