@@ -1,1 +1,69 @@
-fn main() {}
+//! `odisp`: object disparity from stacked stereo images. The binary only parses arguments and
+//! wires the library crates together; each subcommand lives in its own file.
+
+mod dataset;
+mod demo;
+mod eval;
+mod kitti;
+mod progress;
+mod stack;
+mod synth;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "odisp",
+    version,
+    about = "Find objects in a stereo pair and measure each object's disparity (and distance) directly",
+    long_about = "odisp works on stacked stereo images: the left eye on top, the right eye below, one image of W x 2H.\n\
+Objects are annotated as pairs of boxes (left box, right box) in an extended Pascal VOC file, and their\n\
+object disparity (dx, dy) follows the definition of 'Object Disparity' (Wang, 2021), section 2.\n\n\
+Start with `odisp demo`, then see `odisp <command> --help`.",
+    after_help = "Examples:\n  odisp demo\n  odisp synth --out data/synth --count 500 --seed 1\n  odisp dataset check data/synth\n  odisp stack left.png right.png -o pair.png\n  odisp eval --data data/synth --detections dets.json"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the main job on a bundled default: synthesise a small stereo dataset and check it
+    Demo(demo::Args),
+    /// Stack a left and a right image (or a side-by-side frame) into one stacked image
+    Stack(stack::StackArgs),
+    /// Split a stacked image into its left and right eye
+    Unstack(stack::UnstackArgs),
+    /// Generate a synthetic stereo dataset with exact dense disparity and annotations
+    Synth(synth::Args),
+    /// Inspect datasets
+    #[command(subcommand)]
+    Dataset(dataset::Command),
+    /// Import the KITTI stereo 2015 or object benchmark into odisp's dataset layout
+    #[command(subcommand)]
+    Kitti(kitti::Command),
+    /// Score detections against a dataset: precision, recall, AP, disparity error, dense comparison
+    Eval(eval::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(a) => demo::run(a),
+        Command::Stack(a) => stack::run_stack(a),
+        Command::Unstack(a) => stack::run_unstack(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Dataset(c) => dataset::run(c),
+        Command::Kitti(c) => kitti::run(c),
+        Command::Eval(a) => eval::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

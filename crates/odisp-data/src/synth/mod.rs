@@ -66,6 +66,8 @@ pub struct SynthSample {
     pub dense: DispMap,
     pub annotation: Annotation,
     pub objects: Vec<SynthObject>,
+    /// Per left pixel, the scene index of the visible object (`SynthObject::index`) or -1.
+    pub left_ids: Vec<i32>,
 }
 
 fn stream_seed(seed: u64, index: usize) -> u64 {
@@ -136,6 +138,7 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
         dense: r.dense,
         annotation,
         objects,
+        left_ids: r.left_ids,
     }
 }
 

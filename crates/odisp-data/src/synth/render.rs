@@ -406,6 +406,10 @@ pub struct SynthObject {
     /// The object's true disparity (constant over its surface).
     pub d: f32,
     pub visible_pixels: usize,
+    /// Visible share of the object's silhouette inside the left eye.
+    pub visible_fraction: f32,
+    /// Index of the object in the scene (the value of its pixels in `Rendered::left_ids`).
+    pub index: usize,
 }
 
 /// Smallest number of visible left pixels for an object to be annotated.
@@ -478,6 +482,8 @@ pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
             difficult: visible_fraction < 0.3 || left.height() < 4.0,
             d: o.d,
             visible_pixels: count,
+            visible_fraction,
+            index: i,
         });
     }
     out

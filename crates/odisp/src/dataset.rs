@@ -1,0 +1,87 @@
+//! `odisp dataset check`.
+
+use crate::progress::bar;
+use anyhow::Result;
+use odisp_data::dataset::{check, CheckReport, Dataset};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Validate every file of a dataset and print a summary; exits with 1 if problems were found
+    #[command(after_help = "Decodes every image, parses every annotation and disparity map, and checks that sizes agree,\n\
+that left boxes lie in the top half and right boxes in the bottom half, that boxes are non-degenerate,\n\
+that each <delta> agrees with its boxes, and that the splits list existing images without overlap.\n\n\
+Example:\n  odisp dataset check data/synth")]
+    Check {
+        /// Dataset folder (VOC layout or flat labelImg folder)
+        dir: PathBuf,
+        /// Print the report as JSON
+        #[arg(long)]
+        json: bool,
+        /// Print every warning (by default the first 10)
+        #[arg(long)]
+        all_warnings: bool,
+    },
+}
+
+fn range(r: Option<(f32, f32)>) -> String {
+    r.map_or("-".into(), |(a, b)| format!("{a:.2} .. {b:.2} px"))
+}
+
+pub fn print_report(r: &CheckReport, all_warnings: bool) {
+    println!("dataset    {}", r.root.display());
+    if let Some(l) = r.layout {
+        println!("layout     {l:?}");
+    }
+    println!("images     {} ({} annotated)", r.images, r.annotated);
+    let sizes: Vec<String> = r.eye_sizes.iter().map(|(k, v)| format!("{k} x{v}")).collect();
+    println!("eye sizes  {}", if sizes.is_empty() { "-".into() } else { sizes.join(", ") });
+    println!(
+        "objects    {} ({} with disparity, {} difficult)",
+        r.objects, r.objects_with_disparity, r.difficult
+    );
+    for (c, n) in &r.per_class {
+        println!("  {c:<12} {n}");
+    }
+    println!("dx range   {}", range(r.dx_range));
+    println!("dy range   {}", range(r.dy_range));
+    println!("dense maps {} (range {})", r.dense_maps, range(r.dense_range));
+    let splits: Vec<String> = r.splits.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("splits     {}", if splits.is_empty() { "-".into() } else { splits.join(", ") });
+    let shown = if all_warnings { r.warnings.len() } else { r.warnings.len().min(10) };
+    if !r.warnings.is_empty() {
+        println!("warnings   {}", r.warnings.len());
+        for w in &r.warnings[..shown] {
+            println!("  warning: {w}");
+        }
+        if shown < r.warnings.len() {
+            println!("  ... {} more (--all-warnings)", r.warnings.len() - shown);
+        }
+    }
+    if r.problems.is_empty() {
+        println!("problems   none");
+    } else {
+        println!("problems   {}", r.problems.len());
+        for p in &r.problems {
+            println!("  error: {p}");
+        }
+    }
+}
+
+pub fn run(c: Command) -> Result<ExitCode> {
+    match c {
+        Command::Check { dir, json, all_warnings } => {
+            let ds = Dataset::open(&dir)?;
+            let pb = bar(ds.items.len() as u64, "check");
+            let r = check(&ds, &|| pb.inc(1));
+            pb.finish_and_clear();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print_report(&r, all_warnings);
+            }
+            Ok(if r.problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+    }
+}

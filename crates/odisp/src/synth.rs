@@ -1,0 +1,119 @@
+//! `odisp synth`: a synthetic stereo dataset.
+
+use crate::progress::bar;
+use anyhow::{bail, Result};
+use odisp_core::geometry::parse_size;
+use odisp_data::synth::{write_dataset, SynthConfig, CLASSES};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+#[command(after_help = "Writes DIR/JPEGImages (stacked images), DIR/Annotations (extended VOC), DIR/Disparity (exact dense\n\
+left disparity, KITTI 16-bit encoding) and DIR/ImageSets/Main/{train,val,test}.txt. The same seed gives the\n\
+same images. Objects: cars, pedestrians, cyclists, trucks on a road, at disparities of about 1 to 60 px at\n\
+640 px width, occluding each other and cut by all four image edges.\n\n\
+Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2")]
+pub struct Args {
+    /// Output dataset folder (must be empty or absent, unless --force)
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of stereo pairs
+    #[arg(long, default_value_t = 50)]
+    pub count: usize,
+    /// Random seed; the same seed and settings give identical files
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Size of each eye, WIDTHxHEIGHT (the stacked image is WIDTH x 2*HEIGHT)
+    #[arg(long, default_value = "640x320", value_name = "WxH")]
+    pub eye_size: String,
+    /// Largest vertical misalignment between the eyes in pixels (uncalibrated rigs); 0 = rectified
+    #[arg(long, default_value_t = 0.0)]
+    pub dy_max: f32,
+    /// Classes to draw, comma-separated (from: car, pedestrian, cyclist, truck)
+    #[arg(long, value_delimiter = ',', default_value = "car,pedestrian,cyclist,truck")]
+    pub classes: Vec<String>,
+    /// Most objects per image
+    #[arg(long, default_value_t = 10)]
+    pub max_objects: usize,
+    /// Image format: png (lossless) or jpg (smaller, quality 75)
+    #[arg(long, default_value = "png")]
+    pub format: String,
+    /// Supersampling per axis for anti-aliasing (1 = none, 2 = 4 samples per pixel)
+    #[arg(long, default_value_t = 2)]
+    pub supersample: u32,
+    /// Share of images in the validation split
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f64,
+    /// Share of images in the test split
+    #[arg(long, default_value_t = 0.1)]
+    pub test_fraction: f64,
+    /// Write into a non-empty output folder (existing files of the same names are replaced)
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn config(a: &Args) -> Result<SynthConfig> {
+    let (w, h) = parse_size(&a.eye_size)?;
+    if w < 32 || h < 16 {
+        bail!("--eye-size {w}x{h} is too small: each eye must be at least 32x16");
+    }
+    for c in &a.classes {
+        if !CLASSES.contains(&c.as_str()) {
+            bail!("--classes: unknown class `{c}`; choose from {}", CLASSES.join(", "));
+        }
+    }
+    if a.classes.is_empty() {
+        bail!("--classes: give at least one class");
+    }
+    if !["png", "jpg"].contains(&a.format.as_str()) {
+        bail!("--format `{}`: expected png or jpg", a.format);
+    }
+    if a.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    if !(0.0..=1.0).contains(&(a.val_fraction + a.test_fraction)) || a.val_fraction < 0.0 || a.test_fraction < 0.0 {
+        bail!("--val-fraction and --test-fraction must be non-negative and sum to at most 1");
+    }
+    if !(a.dy_max >= 0.0 && a.dy_max.is_finite()) {
+        bail!("--dy-max must be a non-negative number of pixels");
+    }
+    Ok(SynthConfig {
+        count: a.count,
+        seed: a.seed,
+        eye_width: w,
+        eye_height: h,
+        classes: a.classes.clone(),
+        max_objects: a.max_objects.max(2),
+        dy_max: a.dy_max,
+        supersample: a.supersample.clamp(1, 4),
+        format: a.format.clone(),
+        val_fraction: a.val_fraction,
+        test_fraction: a.test_fraction,
+    })
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let cfg = config(&a)?;
+    let pb = bar(cfg.count as u64, "synth");
+    let t = Instant::now();
+    let s = write_dataset(&cfg, &a.out, a.force, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    let secs = t.elapsed().as_secs_f64();
+    let classes: Vec<String> = s.per_class.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!(
+        "wrote {} stereo pairs ({}x{} per eye) with {} objects ({}) to {} in {:.1} s ({:.1} images/s); splits train {} / val {} / test {}",
+        s.images,
+        cfg.eye_width,
+        cfg.eye_height,
+        s.objects,
+        classes.join(", "),
+        a.out.display(),
+        secs,
+        s.images as f64 / secs,
+        s.splits[0],
+        s.splits[1],
+        s.splits[2]
+    );
+    Ok(ExitCode::SUCCESS)
+}
