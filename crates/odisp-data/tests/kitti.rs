@@ -1,0 +1,139 @@
+//! KITTI import against fixture files in the published formats (tests/fixtures/kitti).
+
+use odisp_core::calib::Calibration;
+use odisp_core::dispmap::DispMap;
+use odisp_data::dataset::{check, Dataset};
+use odisp_data::kitti::{object, stereo2015};
+use odisp_data::voc;
+use std::path::{Path, PathBuf};
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/kitti")
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let t = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &t);
+        } else {
+            std::fs::copy(e.path(), t).unwrap();
+        }
+    }
+}
+
+fn eye(seed: u8) -> image::RgbImage {
+    image::RgbImage::from_fn(1242, 375, |x, y| image::Rgb([(x / 5) as u8 ^ seed, (y / 3) as u8, seed]))
+}
+
+#[test]
+fn stereo2015_import() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("kitti2015");
+    copy_dir(&fixtures().join("stereo2015"), &root);
+    let t = root.join("training");
+    for d in ["image_2", "image_3", "disp_occ_0", "disp_noc_0"] {
+        std::fs::create_dir_all(t.join(d)).unwrap();
+    }
+    eye(1).save(t.join("image_2/000000_10.png")).unwrap();
+    eye(2).save(t.join("image_3/000000_10.png")).unwrap();
+    eye(3).save(t.join("image_2/000000_11.png")).unwrap(); // _11 frames have no ground truth
+    let mut occ = DispMap::new(1242, 375);
+    occ.set(10, 20, 33.5);
+    occ.save(&t.join("disp_occ_0/000000_10.png")).unwrap();
+    let mut noc = DispMap::new(1242, 375);
+    noc.set(10, 20, 12.0);
+    noc.save(&t.join("disp_noc_0/000000_10.png")).unwrap();
+
+    let out = tmp.path().join("out");
+    let s = stereo2015::import(&root, &out, stereo2015::DispKind::Occ, false, &|_| {}).unwrap();
+    assert_eq!((s.images, s.with_disparity, s.with_calibration), (1, 1, 1));
+    let ds = Dataset::open(&out).unwrap();
+    assert_eq!(ds.items.len(), 1);
+    let sample = ds.items[0].load().unwrap();
+    assert_eq!(sample.pair.left, eye(1));
+    assert_eq!(sample.pair.right, eye(2));
+    assert_eq!(sample.dense.as_ref().unwrap().get(10, 20), 33.5);
+    let c: Calibration = sample.calibration.unwrap();
+    // f = P_rect_02[0,0], B = (P_rect_02[0,3] - P_rect_03[0,3]) / f
+    assert!((c.focal_px - 721.5377).abs() < 1e-9);
+    assert!((c.baseline_m - (44.85728 + 339.5242) / 721.5377).abs() < 1e-9);
+    assert_eq!(c.image_width, Some(1242));
+    let r = check(&ds, &|| {});
+    assert!(r.problems.is_empty(), "{:?}", r.problems);
+
+    // --noc picks the other maps; an existing output is refused
+    assert!(stereo2015::import(&root, &out, stereo2015::DispKind::Noc, false, &|_| {}).is_err());
+    stereo2015::import(&root, &out, stereo2015::DispKind::Noc, true, &|_| {}).unwrap();
+    assert_eq!(DispMap::load(&out.join("Disparity/000000.png")).unwrap().get(10, 20), 12.0);
+}
+
+#[derive(serde::Deserialize)]
+struct Expected {
+    focal_px: f64,
+    baseline_m: f64,
+    objects: Vec<ExpectedObject>,
+}
+#[derive(serde::Deserialize)]
+struct ExpectedObject {
+    class: String,
+    right: [f32; 4],
+}
+
+#[test]
+fn object_import_projects_right_boxes_with_p3() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("object");
+    copy_dir(&fixtures().join("object"), &root);
+    let t = root.join("training");
+    std::fs::create_dir_all(t.join("image_2")).unwrap();
+    std::fs::create_dir_all(t.join("image_3")).unwrap();
+    eye(1).save(t.join("image_2/000000.png")).unwrap();
+    eye(2).save(t.join("image_3/000000.png")).unwrap();
+    let out = tmp.path().join("out");
+    let s = object::import(&root, &out, false, &|_| {}).unwrap();
+    assert_eq!((s.images, s.objects, s.skipped_objects), (1, 3, 0));
+
+    let exp: Expected = serde_json::from_str(&std::fs::read_to_string(fixtures().join("expected_right_boxes.json")).unwrap()).unwrap();
+    let a = voc::read(&out.join("Annotations/000000.xml")).unwrap().annotation;
+    assert_eq!((a.width, a.height), (1242, 750));
+    assert_eq!(a.objects.len(), exp.objects.len()); // DontCare skipped
+    for (o, e) in a.objects.iter().zip(&exp.objects) {
+        assert_eq!(o.name, e.class.to_lowercase());
+        let r = o.right.unwrap();
+        for (got, want) in [r.x0, r.y0, r.x1, r.y1].iter().zip(e.right) {
+            // the XML keeps two decimals
+            assert!((got - want).abs() < 0.006, "{}: {got} vs {want}", o.name);
+        }
+    }
+    // label 0: 2-D box as given; truncated/occluded mapping on label 2
+    assert_eq!(a.objects[0].left, odisp_core::BBox::new(712.4, 143.0, 810.73, 307.92));
+    assert!(!a.objects[0].truncated && !a.objects[0].difficult);
+    assert!(a.objects[2].truncated && a.objects[2].difficult);
+    // label 2 touches the left edge: dx from the right sides
+    let (dx, _) = a.objects[2].delta.unwrap();
+    assert!((dx - (402.31 - 325.98)).abs() < 0.02, "{dx}");
+
+    let c = Calibration::load_json(&out.join("Calibration/000000.json")).unwrap();
+    assert!((c.focal_px - exp.focal_px).abs() < 1e-9);
+    assert!((c.baseline_m - exp.baseline_m).abs() < 1e-9);
+    let r = check(&Dataset::open(&out).unwrap(), &|| {});
+    assert!(r.problems.is_empty(), "{:?}", r.problems);
+}
+
+#[test]
+fn bad_label_line_names_file_and_line() {
+    let e = object::parse_labels("Car 0 0 0 1 2 3\n", Path::new("label_2/000007.txt")).unwrap_err().to_string();
+    assert!(e.contains("000007.txt") && e.contains("line 1") && e.contains("15"), "{e}");
+    let e = object::parse_labels("Car 0.00 0 1.85 x 181 423 203 1.67 1.87 3.69 -16.53 2.39 58.49 1.57", Path::new("l.txt")).unwrap_err().to_string();
+    assert!(e.contains("field 5") && e.contains("`x`"), "{e}");
+}
+
+#[test]
+fn missing_root_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let e = object::import(&tmp.path().join("nope"), &tmp.path().join("o"), false, &|_| {}).unwrap_err().to_string();
+    assert!(e.contains("image_2") && e.contains("not found"), "{e}");
+}
