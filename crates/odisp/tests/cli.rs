@@ -1,0 +1,189 @@
+//! The `odisp` binary end to end: the happy path and the one-line errors on bad input.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn odisp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_odisp")).args(args).output().expect("odisp runs")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// A failure: non-zero exit, exactly one `error:` line naming `file`, no panic.
+fn assert_one_line_error(o: &Output, file: &str, cause: &str) {
+    let (_, err) = text(o);
+    assert!(!o.status.success(), "expected failure, got success: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "expected one line, got: {err}");
+    assert!(lines[0].starts_with("error: ") && lines[0].contains(file) && lines[0].contains(cause), "{}", lines[0]);
+}
+
+fn synth(dir: &Path, count: &str) {
+    let o = odisp(&["synth", "--out", dir.to_str().unwrap(), "--count", count, "--seed", "4", "--eye-size", "160x80"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+}
+
+#[test]
+fn synth_then_check_reports_no_problems() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("s");
+    synth(&d, "8");
+    let o = odisp(&["dataset", "check", d.to_str().unwrap()]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}{err}");
+    assert!(out.contains("images     8 (8 annotated)") && out.contains("problems   none"), "{out}");
+    let o = odisp(&["dataset", "check", d.to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["images"], 8);
+    // refusing to overwrite
+    let o = odisp(&["synth", "--out", d.to_str().unwrap(), "--count", "2"]);
+    assert_one_line_error(&o, d.to_str().unwrap(), "--force");
+}
+
+#[test]
+fn stack_and_unstack_round_trip_and_refuse_overwrite() {
+    let tmp = tempfile::tempdir().unwrap();
+    let l = tmp.path().join("l.png");
+    let r = tmp.path().join("r.png");
+    image::RgbImage::from_fn(40, 30, |x, y| image::Rgb([x as u8, y as u8, 1])).save(&l).unwrap();
+    image::RgbImage::from_fn(40, 30, |x, y| image::Rgb([x as u8, y as u8, 2])).save(&r).unwrap();
+    let s = tmp.path().join("pair.png");
+    let o = odisp(&["stack", l.to_str().unwrap(), r.to_str().unwrap(), "-o", s.to_str().unwrap()]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert_eq!(image::image_dimensions(&s).unwrap(), (40, 60));
+    let eyes = tmp.path().join("eyes");
+    let o = odisp(&["unstack", s.to_str().unwrap(), "-o", eyes.to_str().unwrap()]);
+    assert!(o.status.success());
+    let back = image::open(eyes.join("pair_right.png")).unwrap().to_rgb8();
+    assert_eq!(back, image::open(&r).unwrap().to_rgb8());
+    let o = odisp(&["stack", l.to_str().unwrap(), r.to_str().unwrap(), "-o", s.to_str().unwrap()]);
+    assert_one_line_error(&o, "pair.png", "already exists");
+    // resize reports the scale for disparities
+    let s2 = tmp.path().join("small.png");
+    let o = odisp(&["stack", l.to_str().unwrap(), r.to_str().unwrap(), "-o", s2.to_str().unwrap(), "--resize", "20x15"]);
+    assert!(text(&o).0.contains("sx=0.500000"), "{:?}", text(&o));
+    // side-by-side frame
+    let sbs = tmp.path().join("sbs.png");
+    image::RgbImage::new(80, 30).save(&sbs).unwrap();
+    let s3 = tmp.path().join("from_sbs.png");
+    let o = odisp(&["stack", "--sbs", sbs.to_str().unwrap(), "-o", s3.to_str().unwrap()]);
+    assert!(o.status.success());
+    assert_eq!(image::image_dimensions(&s3).unwrap(), (40, 60));
+}
+
+#[test]
+fn bad_inputs_give_one_line_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    // truncated PNG
+    let good = tmp.path().join("good.png");
+    image::RgbImage::from_fn(64, 64, |x, y| image::Rgb([x as u8 * 3, y as u8 * 3, 7])).save(&good).unwrap();
+    let bytes = std::fs::read(&good).unwrap();
+    let trunc = tmp.path().join("trunc.png");
+    std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
+    let out = tmp.path().join("o");
+    assert_one_line_error(&odisp(&["unstack", trunc.to_str().unwrap(), "-o", out.to_str().unwrap()]), "trunc.png", "decode");
+    // odd-height stacked image
+    let odd = tmp.path().join("odd.png");
+    image::RgbImage::new(64, 63).save(&odd).unwrap();
+    assert_one_line_error(&odisp(&["unstack", odd.to_str().unwrap(), "-o", out.to_str().unwrap()]), "odd.png", "odd");
+    // eyes of different sizes
+    let small = tmp.path().join("small.png");
+    image::RgbImage::new(32, 32).save(&small).unwrap();
+    let o = odisp(&["stack", good.to_str().unwrap(), small.to_str().unwrap(), "-o", tmp.path().join("x.png").to_str().unwrap()]);
+    assert_one_line_error(&o, "small.png", "same size");
+    // missing file
+    assert_one_line_error(&odisp(&["unstack", "/nonexistent/a.png", "-o", out.to_str().unwrap()]), "/nonexistent/a.png", "No such file");
+    // bad size
+    let o = odisp(&["synth", "--out", out.to_str().unwrap(), "--eye-size", "640"]);
+    assert_one_line_error(&o, "640", "WIDTHxHEIGHT");
+}
+
+#[test]
+fn bad_annotations_fail_dataset_check_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("s");
+    synth(&d, "3");
+    let f = d.join("Annotations/000001.xml");
+    let t = std::fs::read_to_string(&f).unwrap();
+    let start = t.find("<xmax>").unwrap();
+    let end = start + t[start..].find('\n').unwrap();
+    std::fs::write(&f, format!("{}{}", &t[..start], &t[end..])).unwrap();
+    let o = odisp(&["dataset", "check", d.to_str().unwrap()]);
+    let (out, _) = text(&o);
+    assert_eq!(o.status.code(), Some(1));
+    let errs: Vec<&str> = out.lines().filter(|l| l.trim_start().starts_with("error:")).collect();
+    assert_eq!(errs.len(), 1, "{out}");
+    assert!(errs[0].contains("000001.xml") && errs[0].contains("<xmax>"), "{}", errs[0]);
+}
+
+/// Detections equal to the ground truth score perfectly; shifted disparities show up as errors.
+#[test]
+fn eval_of_ground_truth_detections() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("s");
+    synth(&d, "10");
+    let ds = odisp_data::dataset::Dataset::open(&d).unwrap();
+    let mut images = Vec::new();
+    for it in ds.split("all").unwrap() {
+        let a = it.load_annotation().unwrap().unwrap().annotation;
+        let dets = a
+            .objects
+            .iter()
+            .filter(|o| o.right.is_some() && !o.difficult)
+            .map(|o| odisp_core::detection::Detection {
+                class: o.name.clone(),
+                score: 0.9,
+                // detections made at twice the size: eval must rescale them
+                left: o.left.scale(2.0, 2.0),
+                right: o.right.unwrap().scale(2.0, 2.0),
+                dx: 2.0 * (o.delta.unwrap().0 + 1.5),
+                dy: 0.0,
+                distance_m: None,
+            })
+            .collect();
+        images.push(odisp_core::detection::ImageDetections {
+            id: it.id.clone(),
+            image: None,
+            eye_width: 320,
+            eye_height: 160,
+            detections: dets,
+        });
+    }
+    let f = tmp.path().join("dets.json");
+    odisp_core::detection::DetectionsFile::new(images).save(&f).unwrap();
+    let o = odisp(&["eval", "--data", d.to_str().unwrap(), "--detections", f.to_str().unwrap(), "--json", "--split", "all"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["images"], 10);
+    assert_eq!(v["precision"], 1.0);
+    let matched = v["disparity"]["matched"].as_u64().unwrap();
+    assert!(matched > 0);
+    assert_eq!(v["tp"].as_u64().unwrap(), matched);
+    assert!((v["disparity"]["mean_abs_error"].as_f64().unwrap() - 1.5).abs() < 1e-4);
+    assert_eq!(v["disparity"]["within_1px"], 0.0);
+    assert_eq!(v["disparity"]["within_3px"], 1.0);
+    assert!(v["dense"]["p95_mean_abs_diff"].is_number());
+    for k in ["per_class", "recall", "recall_by_height"] {
+        assert!(!v[k].is_null(), "{k}");
+    }
+    // the table form names the paper's rows
+    let o = odisp(&["eval", "--data", d.to_str().unwrap(), "--detections", f.to_str().unwrap()]);
+    assert!(text(&o).0.contains("Mean abs obj disparity error"));
+    // a corrupt detections file is a one-line error
+    std::fs::write(&f, "{\"format\": 3").unwrap();
+    let o = odisp(&["eval", "--data", d.to_str().unwrap(), "--detections", f.to_str().unwrap()]);
+    assert_one_line_error(&o, "dets.json", "invalid detections file");
+}
+
+#[test]
+fn help_teaches() {
+    let (out, _) = text(&odisp(&["--help"]));
+    for c in ["demo", "stack", "unstack", "synth", "dataset", "kitti", "eval"] {
+        assert!(out.contains(c), "{c} missing from --help");
+    }
+    let (out, _) = text(&odisp(&["synth", "--help"]));
+    assert!(out.contains("--dy-max") && out.contains("Examples"));
+}
