@@ -1,0 +1,227 @@
+//! Stereo-aware augmentation. Every geometric operation is applied identically to both eyes
+//! (or, for the vertical offset, to the right eye only by design), and every object's disparity
+//! is recomputed from its transformed boxes with the paper's definition, so that labels stay true:
+//!
+//! * [`crop_window`]: the same crop / expand window in both eyes, resized to the output size;
+//!   disparity scales with the width.
+//! * [`flip_stereo`]: mirror both eyes **and swap them**, so disparities stay positive; the new
+//!   left box is the mirrored old right box and vice versa.
+//! * [`vertical_offset`]: shift the right eye by whole rows (uncalibrated rigs).
+//! * [`photometric`]: shared brightness / contrast / saturation, plus a small gain and noise per eye.
+
+use image::{imageops, Rgb, RgbImage};
+use odisp_core::disparity::{object_disparity, EdgeTolerance};
+use odisp_core::stereo::StereoPair;
+use odisp_core::BBox;
+use rand::Rng;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct AugObject {
+    pub class: usize,
+    pub left: BBox,
+    pub right: Option<BBox>,
+    pub disparity: Option<(f32, f32)>,
+}
+
+#[derive(Debug, Clone)]
+pub struct AugSample {
+    pub pair: StereoPair,
+    pub objects: Vec<AugObject>,
+}
+
+/// Recompute every disparity from the boxes (per-eye size of the pair).
+pub fn recompute_disparity(s: &mut AugSample) {
+    let (w, h) = (s.pair.width() as f32, s.pair.height() as f32);
+    for o in &mut s.objects {
+        o.disparity = o.right.map(|r| {
+            let d = object_disparity(&o.left, &r, w, h, EdgeTolerance::default());
+            (d.dx, d.dy)
+        });
+    }
+}
+
+/// Mirror both eyes and swap them. Returns `false` (and changes nothing) when an object has no
+/// right box, since its mirrored left box would be unknown.
+pub fn flip_stereo(s: &mut AugSample) -> bool {
+    if s.objects.iter().any(|o| o.right.is_none()) {
+        return false;
+    }
+    let w = s.pair.width() as f32;
+    let left = imageops::flip_horizontal(&s.pair.right);
+    let right = imageops::flip_horizontal(&s.pair.left);
+    s.pair = StereoPair { left, right };
+    for o in &mut s.objects {
+        let r = o.right.expect("checked above");
+        let new_left = r.flip_x(w);
+        o.right = Some(o.left.flip_x(w));
+        o.left = new_left;
+    }
+    recompute_disparity(s);
+    true
+}
+
+fn crop_eye(img: &RgbImage, win: &BBox, out_w: u32, out_h: u32, fill: [u8; 3]) -> RgbImage {
+    // place the window (which may extend beyond the image) onto a canvas, then resize
+    let (ww, wh) = (win.width().round().max(1.0) as u32, win.height().round().max(1.0) as u32);
+    let mut canvas = RgbImage::from_pixel(ww, wh, Rgb(fill));
+    imageops::replace(&mut canvas, img, -(win.x0.round() as i64), -(win.y0.round() as i64));
+    if (ww, wh) == (out_w, out_h) {
+        canvas
+    } else {
+        imageops::resize(&canvas, out_w, out_h, imageops::FilterType::Triangle)
+    }
+}
+
+/// Crop (or, with a window larger than the image, expand) the same window from both eyes and
+/// resize to `out_w x out_h`. Objects whose left-box centre falls outside the window are dropped;
+/// boxes are clipped; a right box that vanishes leaves the object without disparity.
+pub fn crop_window(s: &mut AugSample, win: BBox, out_w: u32, out_h: u32) {
+    let win = BBox::new(win.x0.round(), win.y0.round(), win.x1.round(), win.y1.round());
+    let fill = [127, 127, 127];
+    let left = crop_eye(&s.pair.left, &win, out_w, out_h, fill);
+    let right = crop_eye(&s.pair.right, &win, out_w, out_h, fill);
+    s.pair = StereoPair { left, right };
+    let sx = out_w as f32 / win.width();
+    let sy = out_h as f32 / win.height();
+    let (fw, fh) = (out_w as f32, out_h as f32);
+    let map = |b: &BBox| b.translate(-win.x0, -win.y0).scale(sx, sy).clip(fw, fh);
+    s.objects.retain_mut(|o| {
+        let (cx, cy) = (o.left.cx(), o.left.cy());
+        if cx < win.x0 || cx >= win.x1 || cy < win.y0 || cy >= win.y1 {
+            return false;
+        }
+        o.left = map(&o.left);
+        if o.left.width() < 1.0 || o.left.height() < 1.0 {
+            return false;
+        }
+        o.right = o.right.map(|r| map(&r)).filter(|r| r.width() >= 1.0 && r.height() >= 1.0);
+        true
+    });
+    recompute_disparity(s);
+}
+
+/// Shift the right eye down by `k` rows (up for negative `k`), filling with grey.
+pub fn vertical_offset(s: &mut AugSample, k: i32) {
+    let (w, h) = (s.pair.width(), s.pair.height());
+    let mut shifted = RgbImage::from_pixel(w, h, Rgb([127, 127, 127]));
+    imageops::replace(&mut shifted, &s.pair.right, 0, k as i64);
+    s.pair.right = shifted;
+    for o in &mut s.objects {
+        o.right = o
+            .right
+            .map(|r| r.translate(0.0, k as f32).clip(w as f32, h as f32))
+            .filter(|r| r.width() >= 1.0 && r.height() >= 1.0);
+    }
+    recompute_disparity(s);
+}
+
+#[derive(Debug, Clone)]
+pub struct PhotometricConfig {
+    pub brightness: f32,
+    pub contrast: (f32, f32),
+    pub saturation: (f32, f32),
+    /// Per-eye gain range around 1 (e.g. 0.05 = +-5 %).
+    pub eye_gain: f32,
+    pub eye_noise_sigma: f32,
+}
+
+impl Default for PhotometricConfig {
+    fn default() -> Self {
+        PhotometricConfig {
+            brightness: 32.0,
+            contrast: (0.6, 1.4),
+            saturation: (0.6, 1.4),
+            eye_gain: 0.05,
+            eye_noise_sigma: 3.0,
+        }
+    }
+}
+
+/// Photometric distortion shared by both eyes plus a small independent gain and noise per eye.
+pub fn photometric<R: Rng>(s: &mut AugSample, cfg: &PhotometricConfig, rng: &mut R) {
+    let b = if rng.gen_bool(0.5) { rng.gen_range(-cfg.brightness..=cfg.brightness) } else { 0.0 };
+    let c = if rng.gen_bool(0.5) { rng.gen_range(cfg.contrast.0..=cfg.contrast.1) } else { 1.0 };
+    let sat = if rng.gen_bool(0.5) { rng.gen_range(cfg.saturation.0..=cfg.saturation.1) } else { 1.0 };
+    for eye in [&mut s.pair.left, &mut s.pair.right] {
+        let gain = rng.gen_range(1.0 - cfg.eye_gain..=1.0 + cfg.eye_gain);
+        let sigma = rng.gen_range(0.0..=cfg.eye_noise_sigma);
+        for p in eye.pixels_mut() {
+            let grey = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
+            let n: f32 = if sigma > 0.0 { (rng.gen::<f32>() + rng.gen::<f32>() + rng.gen::<f32>() - 1.5) * 2.0 * sigma } else { 0.0 };
+            for k in 0..3 {
+                let v = p[k] as f32;
+                let v = grey + (v - grey) * sat;
+                let v = (v - 127.0) * c + 127.0 + b;
+                p[k] = (v * gain + n).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+}
+
+/// Settings of the random geometric pipeline.
+#[derive(Debug, Clone)]
+pub struct AugmentConfig {
+    pub out_width: u32,
+    pub out_height: u32,
+    pub flip_probability: f64,
+    pub crop_probability: f64,
+    pub expand_probability: f64,
+    /// Largest expansion of the canvas (1 = none).
+    pub max_expand: f32,
+    /// Smallest crop as a share of the image side.
+    pub min_crop: f32,
+    /// Largest vertical offset of the right eye in rows (0 = off).
+    pub max_vertical_offset: i32,
+    pub photometric: Option<PhotometricConfig>,
+}
+
+impl AugmentConfig {
+    pub fn training(out_width: u32, out_height: u32) -> Self {
+        AugmentConfig {
+            out_width,
+            out_height,
+            flip_probability: 0.5,
+            crop_probability: 0.4,
+            expand_probability: 0.2,
+            max_expand: 1.6,
+            min_crop: 0.5,
+            max_vertical_offset: 2,
+            photometric: Some(PhotometricConfig::default()),
+        }
+    }
+}
+
+/// The whole random pipeline: photometric, crop or expand (same window in both eyes, resized to
+/// the output size), stereo flip, vertical offset.
+pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
+    if let Some(p) = &cfg.photometric {
+        photometric(s, p, rng);
+    }
+    let (w, h) = (s.pair.width() as f32, s.pair.height() as f32);
+    let r: f64 = rng.gen();
+    let win = if r < cfg.crop_probability {
+        let k = rng.gen_range(cfg.min_crop..=1.0);
+        let (cw, ch) = (w * k, h * k);
+        let x0 = rng.gen_range(0.0..=(w - cw));
+        let y0 = rng.gen_range(0.0..=(h - ch));
+        BBox::new(x0, y0, x0 + cw, y0 + ch)
+    } else if r < cfg.crop_probability + cfg.expand_probability && cfg.max_expand > 1.0 {
+        let k = rng.gen_range(1.0..=cfg.max_expand);
+        let (cw, ch) = (w * k, h * k);
+        let x0 = -rng.gen_range(0.0..=(cw - w));
+        let y0 = -rng.gen_range(0.0..=(ch - h));
+        BBox::new(x0, y0, x0 + cw, y0 + ch)
+    } else {
+        BBox::new(0.0, 0.0, w, h)
+    };
+    crop_window(s, win, cfg.out_width, cfg.out_height);
+    if rng.gen_bool(cfg.flip_probability) {
+        flip_stereo(s);
+    }
+    if cfg.max_vertical_offset > 0 {
+        let k = rng.gen_range(-cfg.max_vertical_offset..=cfg.max_vertical_offset);
+        if k != 0 {
+            vertical_offset(s, k);
+        }
+    }
+}

@@ -1,0 +1,91 @@
+//! Regression targets: SSD's centre/size encoding with variances 0.1 / 0.2, plus the disparity.
+//!
+//! For a prior `(pcx, pcy, pw, ph)` and a ground truth left box `(cx, cy, w, h)` with disparity
+//! `(dx, dy)`, all in left-eye pixels:
+//!
+//! ```text
+//! t_cx = (cx - pcx) / (0.1 * pw)       t_cy = (cy - pcy) / (0.1 * ph)
+//! t_w  = ln(w / pw) / 0.2              t_h  = ln(h / ph) / 0.2
+//! t_dx = dx / (0.2 * pw)               t_dy = dy / (0.1 * ph)
+//! ```
+//!
+//! Disparity is relative to the prior's width because, for one kind of object, disparity grows
+//! with apparent size (both are proportional to 1 / depth): `dx / w` stays in about 0.05..0.8 for
+//! street objects, so `t_dx` is of order 1 like the other targets.
+
+use crate::priors::Prior;
+use odisp_core::BBox;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Variances {
+    pub center: f32,
+    pub size: f32,
+    pub dx: f32,
+    pub dy: f32,
+}
+
+impl Default for Variances {
+    fn default() -> Self {
+        Variances {
+            center: 0.1,
+            size: 0.2,
+            dx: 0.2,
+            dy: 0.1,
+        }
+    }
+}
+
+/// Encode a left box and disparity against a prior.
+pub fn encode(p: &Prior, b: &BBox, dx: f32, dy: f32, v: &Variances) -> [f32; 6] {
+    [
+        (b.cx() - p.cx) / (v.center * p.w),
+        (b.cy() - p.cy) / (v.center * p.h),
+        (b.width() / p.w).ln() / v.size,
+        (b.height() / p.h).ln() / v.size,
+        dx / (v.dx * p.w),
+        dy / (v.dy * p.h),
+    ]
+}
+
+/// Decode regression outputs against a prior: the left box and `(dx, dy)`.
+pub fn decode(p: &Prior, t: &[f32; 6], v: &Variances) -> (BBox, f32, f32) {
+    let cx = p.cx + t[0] * v.center * p.w;
+    let cy = p.cy + t[1] * v.center * p.h;
+    // clamp the exponent so an untrained network cannot produce infinite boxes
+    let w = p.w * (t[2] * v.size).clamp(-10.0, 10.0).exp();
+    let h = p.h * (t[3] * v.size).clamp(-10.0, 10.0).exp();
+    (
+        BBox::from_center(cx, cy, w, h),
+        t[4] * v.dx * p.w,
+        t[5] * v.dy * p.h,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip() {
+        let v = Variances::default();
+        let p = Prior { cx: 100.0, cy: 50.0, w: 20.0, h: 10.0 };
+        for (b, dx, dy) in [
+            (BBox::new(80.0, 40.0, 130.0, 70.0), 12.5, -1.0),
+            (BBox::new(99.0, 49.0, 101.0, 51.0), 0.3, 0.0),
+            (BBox::new(0.0, 0.0, 300.0, 160.0), 59.0, 2.0),
+        ] {
+            let t = encode(&p, &b, dx, dy, &v);
+            let (b2, dx2, dy2) = decode(&p, &t, &v);
+            for (a, c) in [(b.x0, b2.x0), (b.y0, b2.y0), (b.x1, b2.x1), (b.y1, b2.y1), (dx, dx2), (dy, dy2)] {
+                assert!((a - c).abs() < 1e-3, "{a} vs {c}");
+            }
+        }
+        // a box equal to the prior with zero disparity encodes to zeros
+        let t = encode(&p, &p.to_box(), 0.0, 0.0, &v);
+        assert!(t.iter().all(|x| x.abs() < 1e-6));
+        // hand-worked: centre 10 px right of a 20 px prior -> 10 / (0.1 * 20) = 5; dx 8 -> 8 / (0.2 * 20) = 2
+        let t = encode(&p, &BBox::from_center(110.0, 50.0, 20.0, 10.0), 8.0, 0.0, &v);
+        assert!((t[0] - 5.0).abs() < 1e-5 && (t[4] - 2.0).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,16 @@
+//! `odisp-ssd`: everything of OD-SSD that is not the neural network itself, so that it compiles and
+//! tests without a framework.
+//!
+//! * [`preset`]: the input presets `od320` and `od640` and their feature-map sizes.
+//! * [`priors`]: prior (anchor) boxes on the left eye's image plane, non-square maps.
+//! * [`encode`]: SSD centre/size encoding plus the disparity encoding, and its inverse.
+//! * [`matching`]: priors to ground truth (IoU >= 0.5 plus each ground truth's best prior).
+//! * [`decode`]: network outputs to detections (per-class NMS).
+//! * [`augment`]: stereo-aware augmentation that keeps the object-disparity definition true.
+
+pub mod augment;
+pub mod decode;
+pub mod encode;
+pub mod matching;
+pub mod preset;
+pub mod priors;

@@ -1,0 +1,116 @@
+//! Matching priors to ground truth, as SSD does: every prior whose IoU with a ground-truth left box
+//! is at least the threshold (0.5) is a positive for the best such box, and each ground truth also
+//! claims its single best prior (so that no object goes unmatched). Everything else is background.
+
+use crate::encode::{encode, Variances};
+use crate::priors::Prior;
+use odisp_core::BBox;
+
+/// One ground-truth object as training sees it: class index (0-based, without background),
+/// left box and optional disparity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainObject {
+    pub class: usize,
+    pub left: BBox,
+    pub disparity: Option<(f32, f32)>,
+}
+
+/// Targets for every prior.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Targets {
+    /// 0 = background, `c + 1` = class `c`.
+    pub labels: Vec<u32>,
+    /// Encoded `(cx, cy, w, h, dx, dy)` per prior (zeros for background).
+    pub regression: Vec<[f32; 6]>,
+    /// Whether the matched object has a disparity (dx, dy count in the loss).
+    pub has_disparity: Vec<bool>,
+}
+
+impl Targets {
+    pub fn positives(&self) -> usize {
+        self.labels.iter().filter(|&&l| l > 0).count()
+    }
+}
+
+pub fn match_priors(priors: &[Prior], objects: &[TrainObject], iou_threshold: f32, v: &Variances) -> Targets {
+    let n = priors.len();
+    let mut labels = vec![0u32; n];
+    let mut regression = vec![[0f32; 6]; n];
+    let mut has_disparity = vec![false; n];
+    if objects.is_empty() {
+        return Targets { labels, regression, has_disparity };
+    }
+    let pboxes: Vec<BBox> = priors.iter().map(Prior::to_box).collect();
+    // best object per prior
+    let mut best_obj = vec![(usize::MAX, 0f32); n];
+    // best prior per object
+    let mut best_prior = vec![(usize::MAX, -1f32); objects.len()];
+    for (i, pb) in pboxes.iter().enumerate() {
+        for (j, o) in objects.iter().enumerate() {
+            let iou = pb.iou(&o.left);
+            if iou > best_obj[i].1 {
+                best_obj[i] = (j, iou);
+            }
+            if iou > best_prior[j].1 {
+                best_prior[j] = (i, iou);
+            }
+        }
+    }
+    let mut assigned: Vec<Option<usize>> = best_obj
+        .iter()
+        .map(|&(j, iou)| (j != usize::MAX && iou >= iou_threshold).then_some(j))
+        .collect();
+    for (j, &(i, _)) in best_prior.iter().enumerate() {
+        if i != usize::MAX {
+            assigned[i] = Some(j);
+        }
+    }
+    for (i, a) in assigned.iter().enumerate() {
+        if let Some(j) = *a {
+            let o = &objects[j];
+            labels[i] = o.class as u32 + 1;
+            let (dx, dy) = o.disparity.unwrap_or((0.0, 0.0));
+            regression[i] = encode(&priors[i], &o.left, dx, dy, v);
+            has_disparity[i] = o.disparity.is_some();
+        }
+    }
+    Targets { labels, regression, has_disparity }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::encode::decode;
+    use crate::preset::Preset;
+    use crate::priors::PriorConfig;
+
+    #[test]
+    fn every_object_gets_a_prior_and_targets_decode_back() {
+        let priors = PriorConfig::for_preset(&Preset::od320()).priors();
+        let v = Variances::default();
+        let objs = vec![
+            TrainObject { class: 0, left: BBox::new(114.0, 60.0, 174.0, 100.0), disparity: Some((12.0, 0.5)) },
+            // tiny and oddly shaped: no prior reaches IoU 0.5, the best prior is forced
+            TrainObject { class: 2, left: BBox::new(10.0, 10.0, 13.0, 30.0), disparity: None },
+        ];
+        let t = match_priors(&priors, &objs, 0.5, &v);
+        for (j, o) in objs.iter().enumerate() {
+            let mine: Vec<usize> = (0..priors.len()).filter(|&i| t.labels[i] == o.class as u32 + 1).collect();
+            assert!(!mine.is_empty(), "object {j} unmatched");
+            for &i in &mine {
+                let (b, dx, _) = decode(&priors[i], &t.regression[i], &v);
+                assert!((b.x0 - o.left.x0).abs() < 1e-3 && (b.y1 - o.left.y1).abs() < 1e-3);
+                assert_eq!(t.has_disparity[i], o.disparity.is_some());
+                if o.disparity.is_some() {
+                    assert!((dx - 12.0).abs() < 1e-3);
+                }
+            }
+        }
+        // every prior with IoU >= 0.5 is positive, plus the forced best prior of each object
+        let over: usize = (0..priors.len()).filter(|&i| objs.iter().any(|o| priors[i].to_box().iou(&o.left) >= 0.5)).count();
+        assert!(over >= 1);
+        assert!(t.positives() >= over && t.positives() <= over + objs.len(), "{} positives, {over} over 0.5", t.positives());
+        let empty = match_priors(&priors, &[], 0.5, &v);
+        assert_eq!(empty.positives(), 0);
+    }
+}

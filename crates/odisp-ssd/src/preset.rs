@@ -1,0 +1,79 @@
+//! Input presets. `od640`: 640x320 per eye (the paper's 640x640 stacked input); `od320`: 320x160.
+//!
+//! The base network reduces the stacked image by `fold_stride` before folding; each folded map
+//! has `eye_h / stride` rows and `eye_w / stride` columns (rounded up, as ceil-mode pooling and
+//! stride-2 convolutions with padding give), and the SSD-lite extras halve it until one row is left.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Preset {
+    pub name: String,
+    pub eye_width: u32,
+    pub eye_height: u32,
+    /// Stride (in stacked-image pixels) of the base map that is folded: 8 or 16.
+    pub fold_stride: u32,
+}
+
+impl Preset {
+    pub fn od320() -> Self {
+        Preset {
+            name: "od320".into(),
+            eye_width: 320,
+            eye_height: 160,
+            fold_stride: 8,
+        }
+    }
+    pub fn od640() -> Self {
+        Preset {
+            name: "od640".into(),
+            eye_width: 640,
+            eye_height: 320,
+            fold_stride: 16,
+        }
+    }
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "od320" => Some(Self::od320()),
+            "od640" => Some(Self::od640()),
+            _ => None,
+        }
+    }
+
+    /// Folded feature-map sizes `(rows, cols)` for the heads, first (largest) map first,
+    /// down to a map one cell high.
+    pub fn feature_maps(&self) -> Vec<(u32, u32)> {
+        let mut maps = Vec::new();
+        let (mut h, mut w) = (
+            self.eye_height.div_ceil(self.fold_stride),
+            self.eye_width.div_ceil(self.fold_stride),
+        );
+        loop {
+            maps.push((h, w));
+            if h == 1 {
+                break;
+            }
+            h = h.div_ceil(2);
+            w = w.div_ceil(2);
+        }
+        maps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn map_sizes() {
+        // od640 with the paper's stride-16 fold: stacked [256, 40, 40] -> folded [512, 20, 40]
+        assert_eq!(
+            Preset::od640().feature_maps(),
+            vec![(20, 40), (10, 20), (5, 10), (3, 5), (2, 3), (1, 2)]
+        );
+        assert_eq!(
+            Preset::od320().feature_maps(),
+            vec![(20, 40), (10, 20), (5, 10), (3, 5), (2, 3), (1, 2)]
+        );
+    }
+}

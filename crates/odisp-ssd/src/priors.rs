@@ -1,0 +1,108 @@
+//! Prior boxes on the left eye's image plane.
+//!
+//! Map `k` of `rows x cols` cells has separate strides `eye_w / cols` and `eye_h / rows`; each
+//! cell centre carries 6 priors: a square of size `s_k`, a square of `sqrt(s_k * s_{k+1})`, and
+//! `s_k` at aspect ratios (width / height) 2, 1/2, 3, 1/3 (configurable). Sizes are in left-eye
+//! pixels. Priors are stored in pixels as `(cx, cy, w, h)`.
+
+use crate::preset::Preset;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prior {
+    pub cx: f32,
+    pub cy: f32,
+    pub w: f32,
+    pub h: f32,
+}
+
+impl Prior {
+    pub fn to_box(&self) -> odisp_core::BBox {
+        odisp_core::BBox::from_center(self.cx, self.cy, self.w, self.h)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PriorConfig {
+    pub eye_width: u32,
+    pub eye_height: u32,
+    /// `(rows, cols)` of each head's folded map.
+    pub maps: Vec<(u32, u32)>,
+    /// `s_k` per map plus one extra (for the last map's second square), in left-eye pixels.
+    pub sizes: Vec<f32>,
+    /// Aspect ratios besides 1 (each gives one prior per cell); four gives 6 priors per cell.
+    pub aspect_ratios: Vec<f32>,
+}
+
+impl PriorConfig {
+    /// Sizes from `min_size` up to about the eye height, geometric, scaled with the eye width.
+    /// At 320 px width the smallest prior is 7 px (small objects dominate street scenes).
+    pub fn for_preset(p: &Preset) -> Self {
+        let maps = p.feature_maps();
+        let s = p.eye_width as f32 / 320.0;
+        let n = maps.len();
+        let (lo, hi) = (7.0 * s, 0.95 * p.eye_height as f32 * 1.6);
+        let sizes = (0..=n)
+            .map(|k| lo * (hi / lo).powf(k as f32 / n as f32))
+            .collect();
+        PriorConfig {
+            eye_width: p.eye_width,
+            eye_height: p.eye_height,
+            maps,
+            sizes,
+            aspect_ratios: vec![2.0, 0.5, 3.0, 1.0 / 3.0],
+        }
+    }
+
+    pub fn per_cell(&self) -> usize {
+        2 + self.aspect_ratios.len()
+    }
+
+    /// All priors, map by map, row-major over cells, `per_cell` consecutive priors per cell
+    /// (the order the heads' outputs are flattened in).
+    pub fn priors(&self) -> Vec<Prior> {
+        let mut out = Vec::new();
+        for (k, &(rows, cols)) in self.maps.iter().enumerate() {
+            let sx = self.eye_width as f32 / cols as f32;
+            let sy = self.eye_height as f32 / rows as f32;
+            let s = self.sizes[k];
+            let s2 = (s * self.sizes[k + 1]).sqrt();
+            for r in 0..rows {
+                for c in 0..cols {
+                    let cx = (c as f32 + 0.5) * sx;
+                    let cy = (r as f32 + 0.5) * sy;
+                    out.push(Prior { cx, cy, w: s, h: s });
+                    out.push(Prior { cx, cy, w: s2, h: s2 });
+                    for &ar in &self.aspect_ratios {
+                        let q = ar.sqrt();
+                        out.push(Prior { cx, cy, w: s * q, h: s / q });
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_and_layout() {
+        let cfg = PriorConfig::for_preset(&Preset::od320());
+        let p = cfg.priors();
+        let cells: u32 = cfg.maps.iter().map(|(r, c)| r * c).sum();
+        assert_eq!(p.len(), cells as usize * 6);
+        // first map 20x40 on a 320x160 eye: 8 px strides both ways
+        assert_eq!((p[0].cx, p[0].cy), (4.0, 4.0));
+        assert_eq!((p[6].cx, p[6].cy), (12.0, 4.0));
+        assert_eq!(p[40 * 6].cy, 12.0);
+        assert!((p[0].w - 7.0).abs() < 1e-4);
+        // aspect 2: twice as wide as tall, same area as the square
+        assert!((p[2].w / p[2].h - 2.0).abs() < 1e-4);
+        assert!((p[2].w * p[2].h - 49.0).abs() < 1e-2);
+        // sizes grow
+        assert!(cfg.sizes.windows(2).all(|w| w[1] > w[0]));
+    }
+}
