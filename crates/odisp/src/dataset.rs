@@ -26,7 +26,9 @@ Example:\n  odisp dataset check data/synth")]
 }
 
 fn range(r: Option<(f32, f32)>) -> String {
-    r.map_or("-".into(), |(a, b)| format!("{a:.2} .. {b:.2} px"))
+    // round first so that -0.001 prints as 0.00, not -0.00
+    let r2 = |v: f32| (v * 100.0).round() / 100.0 + 0.0;
+    r.map_or("-".into(), |(a, b)| format!("{:.2} .. {:.2} px", r2(a), r2(b)))
 }
 
 pub fn print_report(r: &CheckReport, all_warnings: bool) {
