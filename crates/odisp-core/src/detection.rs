@@ -132,9 +132,7 @@ mod tests {
         f.save(&p).unwrap();
         assert_eq!(DetectionsFile::load(&p).unwrap(), f);
 
-        let bad = std::fs::read_to_string(&p)
-            .unwrap()
-            .replace("0.9", "1.5");
+        let bad = std::fs::read_to_string(&p).unwrap().replace("0.9", "1.5");
         std::fs::write(&p, bad).unwrap();
         let e = DetectionsFile::load(&p).unwrap_err().to_string();
         assert!(e.contains("d.json") && e.contains("score"), "{e}");

@@ -49,17 +49,17 @@ impl DispMap {
                 path: path.to_path_buf(),
                 message: e.to_string(),
             })?;
-        let g = match img {
-            image::DynamicImage::ImageLuma16(g) => g,
-            other => {
-                return Err(CoreError::DispMapFormat {
+        let g =
+            match img {
+                image::DynamicImage::ImageLuma16(g) => g,
+                other => return Err(CoreError::DispMapFormat {
                     path: path.to_path_buf(),
                     found: format!("{:?}", other.color()),
-                    expected: "a 16-bit grey PNG (KITTI encoding: disparity = value / 256, 0 = unknown)"
-                        .into(),
-                })
-            }
-        };
+                    expected:
+                        "a 16-bit grey PNG (KITTI encoding: disparity = value / 256, 0 = unknown)"
+                            .into(),
+                }),
+            };
         let (w, h) = g.dimensions();
         let data = g.into_raw().into_iter().map(|v| v as f32 / 256.0).collect();
         Ok(DispMap {

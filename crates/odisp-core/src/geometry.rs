@@ -136,10 +136,7 @@ pub fn parse_size(text: &str) -> crate::Result<(u32, u32)> {
     let bad = || crate::CoreError::BadSize {
         text: text.to_string(),
     };
-    let (w, h) = text
-        .trim()
-        .split_once(['x', 'X'])
-        .ok_or_else(bad)?;
+    let (w, h) = text.trim().split_once(['x', 'X']).ok_or_else(bad)?;
     let w: u32 = w.trim().parse().map_err(|_| bad())?;
     let h: u32 = h.trim().parse().map_err(|_| bad())?;
     if w == 0 || h == 0 {

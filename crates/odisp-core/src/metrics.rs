@@ -341,10 +341,12 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
 
 fn disparity_report(abs_err: &[f64], abs_dy: &[f64]) -> DisparityReport {
     let n = abs_err.len();
-    let share = |t: f64| (n > 0).then(|| abs_err.iter().filter(|&&e| e < t).count() as f64 / n as f64);
-    let max = abs_err.iter().copied().fold(None, |m: Option<f64>, e| {
-        Some(m.map_or(e, |m| m.max(e)))
-    });
+    let share =
+        |t: f64| (n > 0).then(|| abs_err.iter().filter(|&&e| e < t).count() as f64 / n as f64);
+    let max = abs_err
+        .iter()
+        .copied()
+        .fold(None, |m: Option<f64>, e| Some(m.map_or(e, |m| m.max(e))));
     let mut histogram = vec![0usize; max.map_or(0, |m| m.floor() as usize + 1)];
     for &e in abs_err {
         histogram[e.floor() as usize] += 1;
@@ -384,7 +386,13 @@ fn dense_report(images: &[EvalImage<'_>], score_thr: f32) -> Option<DenseReport>
         return None;
     }
     let n = d95.len();
-    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+    let mean = |v: &[f64]| {
+        if v.is_empty() {
+            0.0
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
     Some(DenseReport {
         boxes: n,
         p95_mean_abs_diff: mean(&d95),
@@ -428,8 +436,8 @@ mod tests {
             gt("person", [100.0, 0.0, 110.0, 70.0], 5.0),
         ];
         let d = vec![
-            det("car", 0.9, [0.0, 0.0, 10.0, 10.0], 10.5),  // TP, err 0.5
-            det("car", 0.8, [0.5, 0.0, 10.0, 10.0], 10.0),  // duplicate -> FP
+            det("car", 0.9, [0.0, 0.0, 10.0, 10.0], 10.5), // TP, err 0.5
+            det("car", 0.8, [0.5, 0.0, 10.0, 10.0], 10.0), // duplicate -> FP
             det("car", 0.7, [51.0, 0.0, 61.0, 40.0], 23.5), // TP, err 3.5
             det("car", 0.3, [200.0, 0.0, 210.0, 10.0], 1.0), // below threshold
             det("person", 0.6, [300.0, 0.0, 310.0, 10.0], 1.0), // FP

@@ -41,7 +41,11 @@ pub fn per_class_nms(
         }
         let b: Vec<BBox> = idx.iter().map(|&i| boxes[i]).collect();
         let s: Vec<f32> = idx.iter().map(|&i| scores[i]).collect();
-        kept.extend(nms(&b, &s, iou_threshold, candidates).into_iter().map(|k| idx[k]));
+        kept.extend(
+            nms(&b, &s, iou_threshold, candidates)
+                .into_iter()
+                .map(|k| idx[k]),
+        );
     }
     kept.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
     kept
@@ -67,9 +71,15 @@ mod tests {
 
     #[test]
     fn classes_do_not_suppress_each_other() {
-        let boxes = [BBox::new(0.0, 0.0, 10.0, 10.0), BBox::new(0.0, 0.0, 10.0, 10.0)];
+        let boxes = [
+            BBox::new(0.0, 0.0, 10.0, 10.0),
+            BBox::new(0.0, 0.0, 10.0, 10.0),
+        ];
         let scores = [0.9, 0.8];
-        assert_eq!(per_class_nms(&boxes, &scores, &[0, 1], 0.45, 200), vec![0, 1]);
+        assert_eq!(
+            per_class_nms(&boxes, &scores, &[0, 1], 0.45, 200),
+            vec![0, 1]
+        );
         assert_eq!(per_class_nms(&boxes, &scores, &[0, 0], 0.45, 200), vec![0]);
     }
 }

@@ -24,10 +24,16 @@ struct RefBox {
 fn dense_percentiles_match_numpy_on_middlebury() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/middlebury-cones");
     let m = DispMap::load(&dir.join("disp_left_gt_x256.png")).unwrap();
-    let r: Reference = serde_json::from_str(&std::fs::read_to_string(dir.join("reference_percentiles.json")).unwrap()).unwrap();
+    let r: Reference = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("reference_percentiles.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!((m.width, m.height), (r.width, r.height));
     let (lo, hi) = m.range().unwrap();
-    assert!(lo > 0.0 && hi < 64.0, "Cones disparities lie in about 0..55 px: {lo}..{hi}");
+    assert!(
+        lo > 0.0 && hi < 64.0,
+        "Cones disparities lie in about 0..55 px: {lo}..{hi}"
+    );
     for rb in &r.boxes {
         let b = BBox::from(rb.b);
         assert_eq!(m.values_in(&b).len(), rb.valid, "box {:?}", rb.b);

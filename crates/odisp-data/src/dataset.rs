@@ -100,7 +100,12 @@ impl Dataset {
             for p in sorted_files(&jpeg)?.into_iter().filter(|p| is_image(p)) {
                 let id = stem(&p);
                 if !seen.insert(id.clone()) {
-                    return Err(invalid(&p, format!("a second image named `{id}` (ids must be unique across extensions)")));
+                    return Err(invalid(
+                        &p,
+                        format!(
+                            "a second image named `{id}` (ids must be unique across extensions)"
+                        ),
+                    ));
                 }
                 items.push(Item {
                     annotation: existing(root.join("Annotations").join(format!("{id}.xml"))),
@@ -169,13 +174,19 @@ impl Dataset {
                 return Err(invalid(&self.root, format!("has no split files (ImageSets/Main/{name}.txt); use --split all to take every image")));
             }
             let have: Vec<&str> = self.splits.keys().map(String::as_str).collect();
-            return Err(invalid(&self.root, format!("has no split `{name}`; available: {}, all", have.join(", "))));
+            return Err(invalid(
+                &self.root,
+                format!("has no split `{name}`; available: {}, all", have.join(", ")),
+            ));
         };
         let by_id: BTreeMap<&str, &Item> = self.items.iter().map(|i| (i.id.as_str(), i)).collect();
         ids.iter()
             .map(|id| {
                 by_id.get(id.as_str()).copied().ok_or_else(|| {
-                    invalid(&self.root.join("ImageSets/Main").join(format!("{name}.txt")), format!("lists `{id}`, which has no image in JPEGImages/"))
+                    invalid(
+                        &self.root.join("ImageSets/Main").join(format!("{name}.txt")),
+                        format!("lists `{id}`, which has no image in JPEGImages/"),
+                    )
                 })
             })
             .collect()
@@ -202,10 +213,15 @@ impl Item {
         if let (Some(a), Some(p)) = (&annotation, &self.annotation) {
             let (w, h) = (pair.width(), pair.height() * 2);
             if (a.annotation.width, a.annotation.height) != (w, h) {
-                return Err(invalid(p, format!(
-                    "<size> is {}x{} but its image {} is {w}x{h}",
-                    a.annotation.width, a.annotation.height, self.image.display()
-                )));
+                return Err(invalid(
+                    p,
+                    format!(
+                        "<size> is {}x{} but its image {} is {w}x{h}",
+                        a.annotation.width,
+                        a.annotation.height,
+                        self.image.display()
+                    ),
+                ));
             }
         }
         let dense = self.load_dense()?;
@@ -310,7 +326,14 @@ fn check_item(item: &Item) -> ItemFindings {
             f.warnings.extend(l.warnings);
             if let (Some((w, h)), Some(p)) = (f.eye, &item.annotation) {
                 if (l.annotation.width, l.annotation.height) != (w, 2 * h) {
-                    f.problems.push(format!("{}: <size> is {}x{} but the image {} is {w}x{}", p.display(), l.annotation.width, l.annotation.height, item.image.display(), 2 * h));
+                    f.problems.push(format!(
+                        "{}: <size> is {}x{} but the image {} is {w}x{}",
+                        p.display(),
+                        l.annotation.width,
+                        l.annotation.height,
+                        item.image.display(),
+                        2 * h
+                    ));
                 }
             }
             f.annotation = Some(l.annotation);
@@ -322,7 +345,12 @@ fn check_item(item: &Item) -> ItemFindings {
             Ok(d) => {
                 if let Some((w, h)) = f.eye {
                     if (d.width, d.height) != (w, h) {
-                        f.problems.push(format!("{}: disparity map is {}x{}, expected the left eye's size {w}x{h}", p.display(), d.width, d.height));
+                        f.problems.push(format!(
+                            "{}: disparity map is {}x{}, expected the left eye's size {w}x{h}",
+                            p.display(),
+                            d.width,
+                            d.height
+                        ));
                     }
                 }
                 f.dense_range = Some(d.range());
@@ -385,19 +413,32 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
             .map(|rd| {
                 rd.filter_map(|e| e.ok().map(|e| e.path()))
                     .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("xml"))
-                    .filter(|p| !ds.items.iter().any(|i| i.annotation.as_deref() == Some(p.as_path())))
+                    .filter(|p| {
+                        !ds.items
+                            .iter()
+                            .any(|i| i.annotation.as_deref() == Some(p.as_path()))
+                    })
                     .count()
             })
             .unwrap_or(0);
         if xmls > 0 {
-            r.warnings.push(format!("{}: {xmls} .xml files have no image beside them", ds.root.display()));
+            r.warnings.push(format!(
+                "{}: {xmls} .xml files have no image beside them",
+                ds.root.display()
+            ));
         }
     } else {
         let ann = ds.root.join("Annotations");
         if let Ok(files) = sorted_files(&ann) {
-            for p in files.iter().filter(|p| p.extension().and_then(|e| e.to_str()) == Some("xml")) {
+            for p in files
+                .iter()
+                .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("xml"))
+            {
                 if ds.item(&stem(p)).is_none() {
-                    r.problems.push(format!("{}: annotation without an image in JPEGImages/", p.display()));
+                    r.problems.push(format!(
+                        "{}: annotation without an image in JPEGImages/",
+                        p.display()
+                    ));
                 }
             }
         }
@@ -408,7 +449,10 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
             let file = ds.root.join("ImageSets/Main").join(format!("{name}.txt"));
             for id in list {
                 if !ids.contains(id.as_str()) {
-                    r.problems.push(format!("{}: lists `{id}`, which has no image in JPEGImages/", file.display()));
+                    r.problems.push(format!(
+                        "{}: lists `{id}`, which has no image in JPEGImages/",
+                        file.display()
+                    ));
                 }
                 if SPLITS.contains(&name.as_str()) {
                     if let Some(other) = seen.insert(id, name) {
@@ -420,7 +464,10 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
             }
         }
         if ds.splits.is_empty() {
-            r.warnings.push(format!("{}: no ImageSets/Main/*.txt split files", ds.root.display()));
+            r.warnings.push(format!(
+                "{}: no ImageSets/Main/*.txt split files",
+                ds.root.display()
+            ));
         }
     }
     r

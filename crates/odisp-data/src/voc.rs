@@ -176,9 +176,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
     let raw: RawAnnotation = quick_xml::de::from_str(text)
         .map_err(|e| invalid(path, format!("not a valid Pascal VOC XML file: {e}")))?;
     let mut warnings = Vec::new();
-    let size = raw
-        .size
-        .ok_or_else(|| invalid(path, "missing <size> (expected width, height, depth of the stacked image)"))?;
+    let size = raw.size.ok_or_else(|| {
+        invalid(
+            path,
+            "missing <size> (expected width, height, depth of the stacked image)",
+        )
+    })?;
     let dim = |v: &Option<String>, what: &str| -> Result<u32> {
         let s = v
             .as_deref()
@@ -188,7 +191,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
             .ok()
             .filter(|f| *f >= 1.0 && f.fract() == 0.0)
             .map(|f| f as u32)
-            .ok_or_else(|| invalid(path, format!("<size><{what}> is `{s}`, expected a positive integer")))
+            .ok_or_else(|| {
+                invalid(
+                    path,
+                    format!("<size><{what}> is `{s}`, expected a positive integer"),
+                )
+            })
     };
     let width = dim(&size.width, "width")?;
     let height = dim(&size.height, "height")?;
@@ -209,7 +217,10 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
     let filename = match raw.filename.map(|s| s.trim().to_string()) {
         Some(f) if !f.is_empty() => f,
         _ => {
-            warnings.push(format!("{}: no <filename>; using the file's own name", path.display()));
+            warnings.push(format!(
+                "{}: no <filename>; using the file's own name",
+                path.display()
+            ));
             path.file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_default()
@@ -271,11 +282,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
         }
         if !left.is_inside(wf, hf, INSIDE_TOL) {
             let msg = if left.y1 > hf + INSIDE_TOL && left.y0 < hf {
-                format!("<bndbox> reaches row {} but the left eye is the top half (rows 1..={eye_h})", left.y1)
+                format!(
+                    "<bndbox> reaches row {} but the left eye is the top half (rows 1..={eye_h})",
+                    left.y1
+                )
             } else if left.y0 >= hf {
                 format!("<bndbox> lies in the bottom half (ymin {}); the left box must be in the top half (rows 1..={eye_h})", left.y0 + 1.0)
             } else {
-                format!("<bndbox> {} is outside the {width}x{eye_h} left eye", fmt_box(&l))
+                format!(
+                    "<bndbox> {} is outside the {width}x{eye_h} left eye",
+                    fmt_box(&l)
+                )
             };
             return Err(err(msg));
         }
@@ -334,14 +351,18 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
                         ));
                     }
                 } else {
-                    warnings.push(format!("{tag}: has <bndbox2> but no <delta>; computed it from the boxes"));
+                    warnings.push(format!(
+                        "{tag}: has <bndbox2> but no <delta>; computed it from the boxes"
+                    ));
                 }
                 (Some(r), Some((od.dx, od.dy)))
             }
             (None, Some((dx, dy))) => {
                 let r = left.translate(-dx, -dy);
                 if r.is_valid() && r.is_inside(wf, hf, INSIDE_TOL) {
-                    warnings.push(format!("{tag}: has <delta> but no <bndbox2>; derived the right box from the delta"));
+                    warnings.push(format!(
+                        "{tag}: has <delta> but no <bndbox2>; derived the right box from the delta"
+                    ));
                     (Some(r), Some((dx, dy)))
                 } else {
                     warnings.push(format!("{tag}: has <delta> but no <bndbox2>, and the shifted left box leaves the image; object kept without disparity"));
@@ -378,7 +399,10 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
         annotation: Annotation {
             folder: raw.folder.unwrap_or_default().trim().to_string(),
             filename,
-            path: raw.path.map(|p| p.trim().to_string()).filter(|p| !p.is_empty()),
+            path: raw
+                .path
+                .map(|p| p.trim().to_string())
+                .filter(|p| !p.is_empty()),
             database: raw
                 .source
                 .and_then(|s| s.database)
@@ -448,8 +472,14 @@ pub fn to_xml(a: &Annotation) -> String {
         out.push_str("\t<object>\n");
         out.push_str(&format!("\t\t<name>{}</name>\n", e(&o.name)));
         out.push_str(&format!("\t\t<pose>{}</pose>\n", e(&o.pose)));
-        out.push_str(&format!("\t\t<truncated>{}</truncated>\n", o.truncated as u8));
-        out.push_str(&format!("\t\t<difficult>{}</difficult>\n", o.difficult as u8));
+        out.push_str(&format!(
+            "\t\t<truncated>{}</truncated>\n",
+            o.truncated as u8
+        ));
+        out.push_str(&format!(
+            "\t\t<difficult>{}</difficult>\n",
+            o.difficult as u8
+        ));
         push_box(&mut out, "bndbox", &o.left, 0.0);
         if let Some(r) = &o.right {
             push_box(&mut out, "bndbox2", r, eye_h);
@@ -469,10 +499,15 @@ pub fn to_xml(a: &Annotation) -> String {
 
 /// Write an annotation file atomically (temporary file in the same folder, then rename).
 pub fn write(a: &Annotation, path: &Path) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let tmp = dir.join(format!(
         ".{}.tmp-{}",
-        path.file_name().map(|s| s.to_string_lossy()).unwrap_or_default(),
+        path.file_name()
+            .map(|s| s.to_string_lossy())
+            .unwrap_or_default(),
         std::process::id()
     ));
     std::fs::write(&tmp, to_xml(a)).map_err(io(&tmp))?;
@@ -586,7 +621,10 @@ mod tests {
     #[test]
     fn errors_name_file_object_and_expectation() {
         let e = err_of(&LABELIMG.replace("<xmax>30</xmax>", ""));
-        assert!(e.starts_with("bad.xml: object 0 (car):") && e.contains("<xmax>"), "{e}");
+        assert!(
+            e.starts_with("bad.xml: object 0 (car):") && e.contains("<xmax>"),
+            "{e}"
+        );
         let e = err_of(&LABELIMG.replace("<xmax>30</xmax>", "<xmax>abc</xmax>"));
         assert!(e.contains("`abc`") && e.contains("number"), "{e}");
         let e = err_of(&LABELIMG.replace("<xmax>30</xmax>", "<xmax>5</xmax>"));

@@ -33,7 +33,11 @@ fn synthetic_dataset_checks_clean() {
     assert_eq!(ds.split("train").unwrap().len(), 6);
     assert_eq!(ds.split("test").unwrap().len(), 2);
     assert_eq!(ds.split("all").unwrap().len(), 10);
-    assert!(ds.split("nope").unwrap_err().to_string().contains("available"));
+    assert!(ds
+        .split("nope")
+        .unwrap_err()
+        .to_string()
+        .contains("available"));
     let r = check(&ds, &|| {});
     assert!(r.problems.is_empty(), "{:?}", r.problems);
     assert_eq!((r.images, r.annotated, r.dense_maps), (10, 10, 10));
@@ -44,7 +48,10 @@ fn synthetic_dataset_checks_clean() {
     let s = ds.items[0].load().unwrap();
     assert_eq!(s.dense.unwrap().width, 160);
     // an existing non-empty folder is not overwritten without asking
-    let e = write_dataset(&small(2), &d, false, &|| {}).err().unwrap().to_string();
+    let e = write_dataset(&small(2), &d, false, &|| {})
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("--force"), "{e}");
 }
 
@@ -64,7 +71,11 @@ fn truncated_png_is_reported_with_its_file() {
         std::fs::write(&f, &bytes[..bytes.len() / 3]).unwrap();
     });
     assert_eq!(p.len(), 1, "{p:?}");
-    assert!(p[0].contains("000001.png") && p[0].contains("decode"), "{}", p[0]);
+    assert!(
+        p[0].contains("000001.png") && p[0].contains("decode"),
+        "{}",
+        p[0]
+    );
 }
 
 #[test]
@@ -77,7 +88,11 @@ fn xml_with_missing_xmax_is_reported() {
         std::fs::write(&f, format!("{}{}", &t[..start], &t[end..])).unwrap();
     });
     assert_eq!(p.len(), 1, "{p:?}");
-    assert!(p[0].contains("000002.xml") && p[0].contains("object 0") && p[0].contains("<xmax>"), "{}", p[0]);
+    assert!(
+        p[0].contains("000002.xml") && p[0].contains("object 0") && p[0].contains("<xmax>"),
+        "{}",
+        p[0]
+    );
 }
 
 #[test]
@@ -91,17 +106,33 @@ fn bndbox2_in_top_half_is_reported() {
         std::fs::write(&f, format!("{}3{}", &t[..j], &t[k..])).unwrap();
     });
     assert_eq!(p.len(), 1, "{p:?}");
-    assert!(p[0].contains("000000.xml") && p[0].contains("bottom half"), "{}", p[0]);
+    assert!(
+        p[0].contains("000000.xml") && p[0].contains("bottom half"),
+        "{}",
+        p[0]
+    );
 }
 
 #[test]
 fn odd_height_image_and_size_mismatches_are_reported() {
     let p = problems_after(|d| {
-        image::RgbImage::new(160, 161).save(d.join("JPEGImages/000001.png")).unwrap();
-        DispMap::new(10, 10).save(&d.join("Disparity/000002.png")).unwrap();
+        image::RgbImage::new(160, 161)
+            .save(d.join("JPEGImages/000001.png"))
+            .unwrap();
+        DispMap::new(10, 10)
+            .save(&d.join("Disparity/000002.png"))
+            .unwrap();
     });
-    assert!(p.iter().any(|m| m.contains("000001.png") && m.contains("odd")), "{p:?}");
-    assert!(p.iter().any(|m| m.contains("Disparity/000002.png") && m.contains("10x10")), "{p:?}");
+    assert!(
+        p.iter()
+            .any(|m| m.contains("000001.png") && m.contains("odd")),
+        "{p:?}"
+    );
+    assert!(
+        p.iter()
+            .any(|m| m.contains("Disparity/000002.png") && m.contains("10x10")),
+        "{p:?}"
+    );
 }
 
 #[test]
@@ -110,7 +141,11 @@ fn split_problems_are_reported() {
         std::fs::write(d.join("ImageSets/Main/test.txt"), "000000\nghost\n").unwrap();
     });
     assert!(p.iter().any(|m| m.contains("ghost")), "{p:?}");
-    assert!(p.iter().any(|m| m.contains("000000") && m.contains("also in split")), "{p:?}");
+    assert!(
+        p.iter()
+            .any(|m| m.contains("000000") && m.contains("also in split")),
+        "{p:?}"
+    );
 }
 
 #[test]
@@ -121,10 +156,20 @@ fn flat_labelimg_folder() {
     let flat = tmp.path().join("flat");
     std::fs::create_dir(&flat).unwrap();
     for id in ["000000", "000001"] {
-        std::fs::copy(d.join(format!("JPEGImages/{id}.png")), flat.join(format!("{id}.png"))).unwrap();
-        std::fs::copy(d.join(format!("Annotations/{id}.xml")), flat.join(format!("{id}.xml"))).unwrap();
+        std::fs::copy(
+            d.join(format!("JPEGImages/{id}.png")),
+            flat.join(format!("{id}.png")),
+        )
+        .unwrap();
+        std::fs::copy(
+            d.join(format!("Annotations/{id}.xml")),
+            flat.join(format!("{id}.xml")),
+        )
+        .unwrap();
     }
-    image::RgbImage::new(16, 16).save(flat.join("unlabelled.png")).unwrap();
+    image::RgbImage::new(16, 16)
+        .save(flat.join("unlabelled.png"))
+        .unwrap();
     let ds = Dataset::open(&flat).unwrap();
     assert_eq!(ds.layout, Layout::Flat);
     assert_eq!(ds.items.len(), 3);
@@ -134,5 +179,8 @@ fn flat_labelimg_folder() {
     assert_eq!(r.annotated, 2);
     let empty = tmp.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
-    assert!(Dataset::open(&empty).unwrap_err().to_string().contains("no images"));
+    assert!(Dataset::open(&empty)
+        .unwrap_err()
+        .to_string()
+        .contains("no images"));
 }

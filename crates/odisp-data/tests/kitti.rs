@@ -25,7 +25,9 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 fn eye(seed: u8) -> image::RgbImage {
-    image::RgbImage::from_fn(1242, 375, |x, y| image::Rgb([(x / 5) as u8 ^ seed, (y / 3) as u8, seed]))
+    image::RgbImage::from_fn(1242, 375, |x, y| {
+        image::Rgb([(x / 5) as u8 ^ seed, (y / 3) as u8, seed])
+    })
 }
 
 #[test]
@@ -67,7 +69,12 @@ fn stereo2015_import() {
     // --noc picks the other maps; an existing output is refused
     assert!(stereo2015::import(&root, &out, stereo2015::DispKind::Noc, false, &|_| {}).is_err());
     stereo2015::import(&root, &out, stereo2015::DispKind::Noc, true, &|_| {}).unwrap();
-    assert_eq!(DispMap::load(&out.join("Disparity/000000.png")).unwrap().get(10, 20), 12.0);
+    assert_eq!(
+        DispMap::load(&out.join("Disparity/000000.png"))
+            .unwrap()
+            .get(10, 20),
+        12.0
+    );
 }
 
 #[derive(serde::Deserialize)]
@@ -96,8 +103,13 @@ fn object_import_projects_right_boxes_with_p3() {
     let s = object::import(&root, &out, false, &|_| {}).unwrap();
     assert_eq!((s.images, s.objects, s.skipped_objects), (1, 3, 0));
 
-    let exp: Expected = serde_json::from_str(&std::fs::read_to_string(fixtures().join("expected_right_boxes.json")).unwrap()).unwrap();
-    let a = voc::read(&out.join("Annotations/000000.xml")).unwrap().annotation;
+    let exp: Expected = serde_json::from_str(
+        &std::fs::read_to_string(fixtures().join("expected_right_boxes.json")).unwrap(),
+    )
+    .unwrap();
+    let a = voc::read(&out.join("Annotations/000000.xml"))
+        .unwrap()
+        .annotation;
     assert_eq!((a.width, a.height), (1242, 750));
     assert_eq!(a.objects.len(), exp.objects.len()); // DontCare skipped
     for (o, e) in a.objects.iter().zip(&exp.objects) {
@@ -109,7 +121,10 @@ fn object_import_projects_right_boxes_with_p3() {
         }
     }
     // label 0: 2-D box as given; truncated/occluded mapping on label 2
-    assert_eq!(a.objects[0].left, odisp_core::BBox::new(712.4, 143.0, 810.73, 307.92));
+    assert_eq!(
+        a.objects[0].left,
+        odisp_core::BBox::new(712.4, 143.0, 810.73, 307.92)
+    );
     assert!(!a.objects[0].truncated && !a.objects[0].difficult);
     assert!(a.objects[2].truncated && a.objects[2].difficult);
     // label 2 touches the left edge: dx from the right sides
@@ -125,15 +140,32 @@ fn object_import_projects_right_boxes_with_p3() {
 
 #[test]
 fn bad_label_line_names_file_and_line() {
-    let e = object::parse_labels("Car 0 0 0 1 2 3\n", Path::new("label_2/000007.txt")).unwrap_err().to_string();
-    assert!(e.contains("000007.txt") && e.contains("line 1") && e.contains("15"), "{e}");
-    let e = object::parse_labels("Car 0.00 0 1.85 x 181 423 203 1.67 1.87 3.69 -16.53 2.39 58.49 1.57", Path::new("l.txt")).unwrap_err().to_string();
+    let e = object::parse_labels("Car 0 0 0 1 2 3\n", Path::new("label_2/000007.txt"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("000007.txt") && e.contains("line 1") && e.contains("15"),
+        "{e}"
+    );
+    let e = object::parse_labels(
+        "Car 0.00 0 1.85 x 181 423 203 1.67 1.87 3.69 -16.53 2.39 58.49 1.57",
+        Path::new("l.txt"),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("field 5") && e.contains("`x`"), "{e}");
 }
 
 #[test]
 fn missing_root_is_a_clear_error() {
     let tmp = tempfile::tempdir().unwrap();
-    let e = object::import(&tmp.path().join("nope"), &tmp.path().join("o"), false, &|_| {}).unwrap_err().to_string();
+    let e = object::import(
+        &tmp.path().join("nope"),
+        &tmp.path().join("o"),
+        false,
+        &|_| {},
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("image_2") && e.contains("not found"), "{e}");
 }

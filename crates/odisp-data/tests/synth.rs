@@ -44,8 +44,15 @@ fn annotated_disparity_matches_dense_map() {
             let mut n = 0;
             for (p, &id) in s.left_ids.iter().enumerate() {
                 if id == o.index as i32 {
-                    let (x, y) = ((p % c.eye_width as usize) as u32, (p / c.eye_width as usize) as u32);
-                    assert_eq!(s.dense.get(x, y), o.d, "image {i}: dense map disagrees with object");
+                    let (x, y) = (
+                        (p % c.eye_width as usize) as u32,
+                        (p / c.eye_width as usize) as u32,
+                    );
+                    assert_eq!(
+                        s.dense.get(x, y),
+                        o.d,
+                        "image {i}: dense map disagrees with object"
+                    );
                     n += 1;
                 }
             }
@@ -53,13 +60,20 @@ fn annotated_disparity_matches_dense_map() {
             let Some((dx, dy)) = a.delta else { continue };
             // an object cut by both side edges (in either eye) cannot satisfy the definition
             let r = a.right.unwrap();
-            let cut_both = (a.left.x0 <= 0.5 || r.x0 <= 0.5) && (a.left.x1 >= w - 0.5 || r.x1 >= w - 0.5);
-            let cut_both_y = (a.left.y0 <= 0.5 || r.y0 <= 0.5) && (a.left.y1 >= h - 0.5 || r.y1 >= h - 0.5);
+            let cut_both =
+                (a.left.x0 <= 0.5 || r.x0 <= 0.5) && (a.left.x1 >= w - 0.5 || r.x1 >= w - 0.5);
+            let cut_both_y =
+                (a.left.y0 <= 0.5 || r.y0 <= 0.5) && (a.left.y1 >= h - 0.5 || r.y1 >= h - 0.5);
             if cut_both {
                 exempt += 1;
                 continue;
             }
-            assert!((dx - o.d).abs() <= 0.5, "image {i} {}: annotated dx {dx} vs dense {}", a.name, o.d);
+            assert!(
+                (dx - o.d).abs() <= 0.5,
+                "image {i} {}: annotated dx {dx} vs dense {}",
+                a.name,
+                o.d
+            );
             if !cut_both_y {
                 assert!(dy.abs() <= 0.01, "image {i}: dy {dy} in a rectified set");
             }

@@ -62,9 +62,17 @@ pub fn flip_stereo(s: &mut AugSample) -> bool {
 
 fn crop_eye(img: &RgbImage, win: &BBox, out_w: u32, out_h: u32, fill: [u8; 3]) -> RgbImage {
     // place the window (which may extend beyond the image) onto a canvas, then resize
-    let (ww, wh) = (win.width().round().max(1.0) as u32, win.height().round().max(1.0) as u32);
+    let (ww, wh) = (
+        win.width().round().max(1.0) as u32,
+        win.height().round().max(1.0) as u32,
+    );
     let mut canvas = RgbImage::from_pixel(ww, wh, Rgb(fill));
-    imageops::replace(&mut canvas, img, -(win.x0.round() as i64), -(win.y0.round() as i64));
+    imageops::replace(
+        &mut canvas,
+        img,
+        -(win.x0.round() as i64),
+        -(win.y0.round() as i64),
+    );
     if (ww, wh) == (out_w, out_h) {
         canvas
     } else {
@@ -76,7 +84,12 @@ fn crop_eye(img: &RgbImage, win: &BBox, out_w: u32, out_h: u32, fill: [u8; 3]) -
 /// resize to `out_w x out_h`. Objects whose left-box centre falls outside the window are dropped;
 /// boxes are clipped; a right box that vanishes leaves the object without disparity.
 pub fn crop_window(s: &mut AugSample, win: BBox, out_w: u32, out_h: u32) {
-    let win = BBox::new(win.x0.round(), win.y0.round(), win.x1.round(), win.y1.round());
+    let win = BBox::new(
+        win.x0.round(),
+        win.y0.round(),
+        win.x1.round(),
+        win.y1.round(),
+    );
     let fill = [127, 127, 127];
     let left = crop_eye(&s.pair.left, &win, out_w, out_h, fill);
     let right = crop_eye(&s.pair.right, &win, out_w, out_h, fill);
@@ -94,7 +107,10 @@ pub fn crop_window(s: &mut AugSample, win: BBox, out_w: u32, out_h: u32) {
         if o.left.width() < 1.0 || o.left.height() < 1.0 {
             return false;
         }
-        o.right = o.right.map(|r| map(&r)).filter(|r| r.width() >= 1.0 && r.height() >= 1.0);
+        o.right = o
+            .right
+            .map(|r| map(&r))
+            .filter(|r| r.width() >= 1.0 && r.height() >= 1.0);
         true
     });
     recompute_disparity(s);
@@ -139,15 +155,31 @@ impl Default for PhotometricConfig {
 
 /// Photometric distortion shared by both eyes plus a small independent gain and noise per eye.
 pub fn photometric<R: Rng>(s: &mut AugSample, cfg: &PhotometricConfig, rng: &mut R) {
-    let b = if rng.gen_bool(0.5) { rng.gen_range(-cfg.brightness..=cfg.brightness) } else { 0.0 };
-    let c = if rng.gen_bool(0.5) { rng.gen_range(cfg.contrast.0..=cfg.contrast.1) } else { 1.0 };
-    let sat = if rng.gen_bool(0.5) { rng.gen_range(cfg.saturation.0..=cfg.saturation.1) } else { 1.0 };
+    let b = if rng.gen_bool(0.5) {
+        rng.gen_range(-cfg.brightness..=cfg.brightness)
+    } else {
+        0.0
+    };
+    let c = if rng.gen_bool(0.5) {
+        rng.gen_range(cfg.contrast.0..=cfg.contrast.1)
+    } else {
+        1.0
+    };
+    let sat = if rng.gen_bool(0.5) {
+        rng.gen_range(cfg.saturation.0..=cfg.saturation.1)
+    } else {
+        1.0
+    };
     for eye in [&mut s.pair.left, &mut s.pair.right] {
         let gain = rng.gen_range(1.0 - cfg.eye_gain..=1.0 + cfg.eye_gain);
         let sigma = rng.gen_range(0.0..=cfg.eye_noise_sigma);
         for p in eye.pixels_mut() {
             let grey = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
-            let n: f32 = if sigma > 0.0 { (rng.gen::<f32>() + rng.gen::<f32>() + rng.gen::<f32>() - 1.5) * 2.0 * sigma } else { 0.0 };
+            let n: f32 = if sigma > 0.0 {
+                (rng.gen::<f32>() + rng.gen::<f32>() + rng.gen::<f32>() - 1.5) * 2.0 * sigma
+            } else {
+                0.0
+            };
             for k in 0..3 {
                 let v = p[k] as f32;
                 let v = grey + (v - grey) * sat;

@@ -18,7 +18,12 @@ pub struct DecodeConfig {
 
 impl Default for DecodeConfig {
     fn default() -> Self {
-        DecodeConfig { score_threshold: 0.5, nms_iou: 0.45, candidates: 200, max_detections: 100 }
+        DecodeConfig {
+            score_threshold: 0.5,
+            nms_iou: 0.45,
+            candidates: 200,
+            max_detections: 100,
+        }
     }
 }
 
@@ -98,14 +103,26 @@ mod tests {
         }
         let gt = BBox::new(100.0, 60.0, 160.0, 100.0);
         // three priors all pointing at the same car, different scores
-        let near: Vec<usize> = (0..priors.len()).filter(|&i| priors[i].to_box().iou(&gt) > 0.15).take(3).collect();
+        let near: Vec<usize> = (0..priors.len())
+            .filter(|&i| priors[i].to_box().iou(&gt) > 0.15)
+            .take(3)
+            .collect();
         assert_eq!(near.len(), 3);
         for (k, &i) in near.iter().enumerate() {
             probs[i * nc] = 0.1;
             probs[i * nc + 1] = 0.9 - 0.1 * k as f32;
             reg[i * 6..i * 6 + 6].copy_from_slice(&encode(&priors[i], &gt, 14.0, 0.0, &v));
         }
-        let d = decode_detections(&priors, &probs, &reg, &names, 320.0, 160.0, &v, &DecodeConfig::default());
+        let d = decode_detections(
+            &priors,
+            &probs,
+            &reg,
+            &names,
+            320.0,
+            160.0,
+            &v,
+            &DecodeConfig::default(),
+        );
         assert_eq!(d.len(), 1);
         assert_eq!(d[0].class, "car");
         assert!((d[0].score - 0.9).abs() < 1e-6);

@@ -69,7 +69,12 @@ mod tests {
     #[test]
     fn round_trip() {
         let v = Variances::default();
-        let p = Prior { cx: 100.0, cy: 50.0, w: 20.0, h: 10.0 };
+        let p = Prior {
+            cx: 100.0,
+            cy: 50.0,
+            w: 20.0,
+            h: 10.0,
+        };
         for (b, dx, dy) in [
             (BBox::new(80.0, 40.0, 130.0, 70.0), 12.5, -1.0),
             (BBox::new(99.0, 49.0, 101.0, 51.0), 0.3, 0.0),
@@ -77,7 +82,14 @@ mod tests {
         ] {
             let t = encode(&p, &b, dx, dy, &v);
             let (b2, dx2, dy2) = decode(&p, &t, &v);
-            for (a, c) in [(b.x0, b2.x0), (b.y0, b2.y0), (b.x1, b2.x1), (b.y1, b2.y1), (dx, dx2), (dy, dy2)] {
+            for (a, c) in [
+                (b.x0, b2.x0),
+                (b.y0, b2.y0),
+                (b.x1, b2.x1),
+                (b.y1, b2.y1),
+                (dx, dx2),
+                (dy, dy2),
+            ] {
                 assert!((a - c).abs() < 1e-3, "{a} vs {c}");
             }
         }
@@ -85,7 +97,13 @@ mod tests {
         let t = encode(&p, &p.to_box(), 0.0, 0.0, &v);
         assert!(t.iter().all(|x| x.abs() < 1e-6));
         // hand-worked: centre 10 px right of a 20 px prior -> 10 / (0.1 * 20) = 5; dx 8 -> 8 / (0.2 * 20) = 2
-        let t = encode(&p, &BBox::from_center(110.0, 50.0, 20.0, 10.0), 8.0, 0.0, &v);
+        let t = encode(
+            &p,
+            &BBox::from_center(110.0, 50.0, 20.0, 10.0),
+            8.0,
+            0.0,
+            &v,
+        );
         assert!((t[0] - 5.0).abs() < 1e-5 && (t[4] - 2.0).abs() < 1e-5);
     }
 }

@@ -32,13 +32,22 @@ impl Targets {
     }
 }
 
-pub fn match_priors(priors: &[Prior], objects: &[TrainObject], iou_threshold: f32, v: &Variances) -> Targets {
+pub fn match_priors(
+    priors: &[Prior],
+    objects: &[TrainObject],
+    iou_threshold: f32,
+    v: &Variances,
+) -> Targets {
     let n = priors.len();
     let mut labels = vec![0u32; n];
     let mut regression = vec![[0f32; 6]; n];
     let mut has_disparity = vec![false; n];
     if objects.is_empty() {
-        return Targets { labels, regression, has_disparity };
+        return Targets {
+            labels,
+            regression,
+            has_disparity,
+        };
     }
     let pboxes: Vec<BBox> = priors.iter().map(Prior::to_box).collect();
     // best object per prior
@@ -74,7 +83,11 @@ pub fn match_priors(priors: &[Prior], objects: &[TrainObject], iou_threshold: f3
             has_disparity[i] = o.disparity.is_some();
         }
     }
-    Targets { labels, regression, has_disparity }
+    Targets {
+        labels,
+        regression,
+        has_disparity,
+    }
 }
 
 #[cfg(test)]
@@ -89,13 +102,23 @@ mod tests {
         let priors = PriorConfig::for_preset(&Preset::od320()).priors();
         let v = Variances::default();
         let objs = vec![
-            TrainObject { class: 0, left: BBox::new(114.0, 60.0, 174.0, 100.0), disparity: Some((12.0, 0.5)) },
+            TrainObject {
+                class: 0,
+                left: BBox::new(114.0, 60.0, 174.0, 100.0),
+                disparity: Some((12.0, 0.5)),
+            },
             // tiny and oddly shaped: no prior reaches IoU 0.5, the best prior is forced
-            TrainObject { class: 2, left: BBox::new(10.0, 10.0, 13.0, 30.0), disparity: None },
+            TrainObject {
+                class: 2,
+                left: BBox::new(10.0, 10.0, 13.0, 30.0),
+                disparity: None,
+            },
         ];
         let t = match_priors(&priors, &objs, 0.5, &v);
         for (j, o) in objs.iter().enumerate() {
-            let mine: Vec<usize> = (0..priors.len()).filter(|&i| t.labels[i] == o.class as u32 + 1).collect();
+            let mine: Vec<usize> = (0..priors.len())
+                .filter(|&i| t.labels[i] == o.class as u32 + 1)
+                .collect();
             assert!(!mine.is_empty(), "object {j} unmatched");
             for &i in &mine {
                 let (b, dx, _) = decode(&priors[i], &t.regression[i], &v);
@@ -107,9 +130,15 @@ mod tests {
             }
         }
         // every prior with IoU >= 0.5 is positive, plus the forced best prior of each object
-        let over: usize = (0..priors.len()).filter(|&i| objs.iter().any(|o| priors[i].to_box().iou(&o.left) >= 0.5)).count();
+        let over: usize = (0..priors.len())
+            .filter(|&i| objs.iter().any(|o| priors[i].to_box().iou(&o.left) >= 0.5))
+            .count();
         assert!(over >= 1);
-        assert!(t.positives() >= over && t.positives() <= over + objs.len(), "{} positives, {over} over 0.5", t.positives());
+        assert!(
+            t.positives() >= over && t.positives() <= over + objs.len(),
+            "{} positives, {over} over 0.5",
+            t.positives()
+        );
         let empty = match_priors(&priors, &[], 0.5, &v);
         assert_eq!(empty.positives(), 0);
     }

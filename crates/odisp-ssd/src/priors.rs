@@ -72,10 +72,20 @@ impl PriorConfig {
                     let cx = (c as f32 + 0.5) * sx;
                     let cy = (r as f32 + 0.5) * sy;
                     out.push(Prior { cx, cy, w: s, h: s });
-                    out.push(Prior { cx, cy, w: s2, h: s2 });
+                    out.push(Prior {
+                        cx,
+                        cy,
+                        w: s2,
+                        h: s2,
+                    });
                     for &ar in &self.aspect_ratios {
                         let q = ar.sqrt();
-                        out.push(Prior { cx, cy, w: s * q, h: s / q });
+                        out.push(Prior {
+                            cx,
+                            cy,
+                            w: s * q,
+                            h: s / q,
+                        });
                     }
                 }
             }

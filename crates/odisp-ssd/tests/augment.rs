@@ -8,7 +8,13 @@ use odisp_ssd::augment::*;
 use rand::SeedableRng;
 
 fn sample(i: usize) -> AugSample {
-    let cfg = SynthConfig { eye_width: 320, eye_height: 160, supersample: 1, seed: 21, ..SynthConfig::default() };
+    let cfg = SynthConfig {
+        eye_width: 320,
+        eye_height: 160,
+        supersample: 1,
+        seed: 21,
+        ..SynthConfig::default()
+    };
     let s = generate(&cfg, i);
     let objects = s
         .annotation
@@ -16,10 +22,20 @@ fn sample(i: usize) -> AugSample {
         .iter()
         .zip(&s.objects)
         // clean objects: fully visible, not cut by an edge, big enough to match
-        .filter(|(a, o)| a.right.is_some() && !a.truncated && o.visible_fraction > 0.97 && a.left.width() > 12.0)
-        .map(|(a, _)| AugObject { class: 0, left: a.left, right: a.right, disparity: a.delta })
+        .filter(|(a, o)| {
+            a.right.is_some() && !a.truncated && o.visible_fraction > 0.97 && a.left.width() > 12.0
+        })
+        .map(|(a, _)| AugObject {
+            class: 0,
+            left: a.left,
+            right: a.right,
+            disparity: a.delta,
+        })
         .collect();
-    AugSample { pair: s.pair, objects }
+    AugSample {
+        pair: s.pair,
+        objects,
+    }
 }
 
 fn bilinear(img: &image::RgbImage, x: f32, y: f32) -> Option<[f32; 3]> {
@@ -31,7 +47,9 @@ fn bilinear(img: &image::RgbImage, x: f32, y: f32) -> Option<[f32; 3]> {
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
     let p = |a, b| img.get_pixel(a, b).0.map(|v| v as f32);
     let (a, b, c, d) = (p(x0, y0), p(x0 + 1, y0), p(x0, y0 + 1), p(x0 + 1, y0 + 1));
-    Some([0, 1, 2].map(|k| (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy))
+    Some([0, 1, 2].map(|k| {
+        (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
+    }))
 }
 
 /// Mean absolute difference between the left patch and the right eye shifted by (dx, dy).
@@ -54,7 +72,9 @@ fn consistent_share(s: &AugSample) -> (usize, usize) {
     let mut good = 0;
     let mut total = 0;
     for o in &s.objects {
-        let Some((dx, dy)) = o.disparity else { continue };
+        let Some((dx, dy)) = o.disparity else {
+            continue;
+        };
         let (Some(e), Some(a), Some(b)) = (
             match_error(s, &o.left, dx, dy),
             match_error(s, &o.left, dx + 2.0, dy),
@@ -76,7 +96,10 @@ fn check(samples: &[AugSample], what: &str) {
         t += b;
     }
     assert!(t >= 15, "{what}: only {t} objects could be checked");
-    assert!(g as f32 >= 0.9 * t as f32, "{what}: {g} of {t} objects consistent with the pixels");
+    assert!(
+        g as f32 >= 0.9 * t as f32,
+        "{what}: {g} of {t} objects consistent with the pixels"
+    );
 }
 
 fn samples() -> Vec<AugSample> {
@@ -107,13 +130,23 @@ fn stereo_flip_keeps_disparity_positive_and_consistent() {
 fn crop_and_expand_scale_disparity_with_width() {
     let mut v = samples();
     for (i, s) in v.iter_mut().enumerate() {
-        let before: Vec<(BBox, f32)> = s.objects.iter().map(|o| (o.left, o.disparity.unwrap().0)).collect();
+        let before: Vec<(BBox, f32)> = s
+            .objects
+            .iter()
+            .map(|o| (o.left, o.disparity.unwrap().0))
+            .collect();
         // crop half-way windows on even samples, expand on odd ones; output 240x120
-        let win = if i % 2 == 0 { BBox::new(40.0, 20.0, 280.0, 140.0) } else { BBox::new(-80.0, -40.0, 400.0, 200.0) };
+        let win = if i % 2 == 0 {
+            BBox::new(40.0, 20.0, 280.0, 140.0)
+        } else {
+            BBox::new(-80.0, -40.0, 400.0, 200.0)
+        };
         crop_window(s, win, 240, 120);
         let sx = 240.0 / win.width();
         for o in &s.objects {
-            let inside = before.iter().find(|(l, _)| (l.translate(-win.x0, -win.y0).scale(sx, sx).x0 - o.left.x0).abs() < 1e-3);
+            let inside = before.iter().find(|(l, _)| {
+                (l.translate(-win.x0, -win.y0).scale(sx, sx).x0 - o.left.x0).abs() < 1e-3
+            });
             if let (Some((l, d)), Some((dx, _))) = (inside, o.disparity) {
                 let cut = l.x0 < win.x0 || l.x1 > win.x1 || l.x0 - d < win.x0;
                 if !cut {
@@ -142,7 +175,10 @@ fn vertical_offset_moves_dy() {
 fn random_pipeline_keeps_labels_true() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let mut cfg = AugmentConfig::training(320, 160);
-    cfg.photometric = Some(PhotometricConfig { eye_noise_sigma: 1.0, ..PhotometricConfig::default() });
+    cfg.photometric = Some(PhotometricConfig {
+        eye_noise_sigma: 1.0,
+        ..PhotometricConfig::default()
+    });
     let mut v = samples();
     for s in &mut v {
         augment(s, &cfg, &mut rng);

@@ -9,10 +9,12 @@ use std::process::ExitCode;
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// Validate every file of a dataset and print a summary; exits with 1 if problems were found
-    #[command(after_help = "Decodes every image, parses every annotation and disparity map, and checks that sizes agree,\n\
+    #[command(
+        after_help = "Decodes every image, parses every annotation and disparity map, and checks that sizes agree,\n\
 that left boxes lie in the top half and right boxes in the bottom half, that boxes are non-degenerate,\n\
 that each <delta> agrees with its boxes, and that the splits list existing images without overlap.\n\n\
-Example:\n  odisp dataset check data/synth")]
+Example:\n  odisp dataset check data/synth"
+    )]
     Check {
         /// Dataset folder (VOC layout or flat labelImg folder)
         dir: PathBuf,
@@ -28,7 +30,9 @@ Example:\n  odisp dataset check data/synth")]
 fn range(r: Option<(f32, f32)>) -> String {
     // round first so that -0.001 prints as 0.00, not -0.00
     let r2 = |v: f32| (v * 100.0).round() / 100.0 + 0.0;
-    r.map_or("-".into(), |(a, b)| format!("{:.2} .. {:.2} px", r2(a), r2(b)))
+    r.map_or("-".into(), |(a, b)| {
+        format!("{:.2} .. {:.2} px", r2(a), r2(b))
+    })
 }
 
 pub fn print_report(r: &CheckReport, all_warnings: bool) {
@@ -37,8 +41,19 @@ pub fn print_report(r: &CheckReport, all_warnings: bool) {
         println!("layout     {l:?}");
     }
     println!("images     {} ({} annotated)", r.images, r.annotated);
-    let sizes: Vec<String> = r.eye_sizes.iter().map(|(k, v)| format!("{k} x{v}")).collect();
-    println!("eye sizes  {}", if sizes.is_empty() { "-".into() } else { sizes.join(", ") });
+    let sizes: Vec<String> = r
+        .eye_sizes
+        .iter()
+        .map(|(k, v)| format!("{k} x{v}"))
+        .collect();
+    println!(
+        "eye sizes  {}",
+        if sizes.is_empty() {
+            "-".into()
+        } else {
+            sizes.join(", ")
+        }
+    );
     println!(
         "objects    {} ({} with disparity, {} difficult)",
         r.objects, r.objects_with_disparity, r.difficult
@@ -48,10 +63,25 @@ pub fn print_report(r: &CheckReport, all_warnings: bool) {
     }
     println!("dx range   {}", range(r.dx_range));
     println!("dy range   {}", range(r.dy_range));
-    println!("dense maps {} (range {})", r.dense_maps, range(r.dense_range));
+    println!(
+        "dense maps {} (range {})",
+        r.dense_maps,
+        range(r.dense_range)
+    );
     let splits: Vec<String> = r.splits.iter().map(|(k, v)| format!("{k} {v}")).collect();
-    println!("splits     {}", if splits.is_empty() { "-".into() } else { splits.join(", ") });
-    let shown = if all_warnings { r.warnings.len() } else { r.warnings.len().min(10) };
+    println!(
+        "splits     {}",
+        if splits.is_empty() {
+            "-".into()
+        } else {
+            splits.join(", ")
+        }
+    );
+    let shown = if all_warnings {
+        r.warnings.len()
+    } else {
+        r.warnings.len().min(10)
+    };
     if !r.warnings.is_empty() {
         println!("warnings   {}", r.warnings.len());
         for w in &r.warnings[..shown] {
@@ -73,7 +103,11 @@ pub fn print_report(r: &CheckReport, all_warnings: bool) {
 
 pub fn run(c: Command) -> Result<ExitCode> {
     match c {
-        Command::Check { dir, json, all_warnings } => {
+        Command::Check {
+            dir,
+            json,
+            all_warnings,
+        } => {
             let ds = Dataset::open(&dir)?;
             let pb = bar(ds.items.len() as u64, "check");
             let r = check(&ds, &|| pb.inc(1));
@@ -83,7 +117,11 @@ pub fn run(c: Command) -> Result<ExitCode> {
             } else {
                 print_report(&r, all_warnings);
             }
-            Ok(if r.problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+            Ok(if r.problems.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
         }
     }
 }

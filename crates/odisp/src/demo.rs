@@ -23,13 +23,21 @@ pub struct Args {
 pub fn run(a: Args) -> Result<ExitCode> {
     let ours = a.out.join(MARKER).is_file();
     if a.out.exists() && !ours && std::fs::read_dir(&a.out)?.next().is_some() {
-        bail!("{} exists and was not made by `odisp demo`; choose another --out", a.out.display());
+        bail!(
+            "{} exists and was not made by `odisp demo`; choose another --out",
+            a.out.display()
+        );
     }
     let cfg = SynthConfig {
         count: a.count.max(1),
         ..SynthConfig::default()
     };
-    println!("1/2 synthesising {} stereo pairs (640x320 per eye, seed {}) into {}", cfg.count, cfg.seed, a.out.display());
+    println!(
+        "1/2 synthesising {} stereo pairs (640x320 per eye, seed {}) into {}",
+        cfg.count,
+        cfg.seed,
+        a.out.display()
+    );
     let pb = bar(cfg.count as u64, "synth");
     let s = write_dataset(&cfg, &a.out, true, &|| pb.inc(1))?;
     pb.finish_and_clear();
@@ -39,6 +47,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let ds = Dataset::open(&a.out)?;
     let r = check(&ds, &|| {});
     crate::dataset::print_report(&r, false);
-    println!("\nLook at {}/JPEGImages/*.png (left eye on top) and {}/Annotations/*.xml.", a.out.display(), a.out.display());
-    Ok(if r.problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    println!(
+        "\nLook at {}/JPEGImages/*.png (left eye on top) and {}/Annotations/*.xml.",
+        a.out.display(),
+        a.out.display()
+    );
+    Ok(if r.problems.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

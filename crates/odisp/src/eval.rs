@@ -10,13 +10,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
-#[command(after_help = "Matches detections (docs/FORMAT.md, 'Detections file') to the split's annotations by image id\n\
+#[command(
+    after_help = "Matches detections (docs/FORMAT.md, 'Detections file') to the split's annotations by image id\n\
 at IoU >= --iou (greedy by score, each ground truth once, difficult objects ignored), and reports\n\
 precision, recall and AP per class, the absolute dx error of matched objects (mean, max, share within\n\
 1/2/3/5 px, 1-px histogram as the paper's Table 2), recall by object height, and, where Disparity/\n\
 maps exist, the 95th / 97th percentile of ground-truth disparity inside each predicted left box.\n\
 Disparity errors are in the dataset's per-eye pixels: detections made at another size are rescaled.\n\n\
-Example:\n  odisp eval --data data/synth-test --detections dets.json --split test --json")]
+Example:\n  odisp eval --data data/synth-test --detections dets.json --split test --json"
+)]
 pub struct Args {
     /// Dataset folder with annotations
     #[arg(long)]
@@ -48,12 +50,24 @@ fn px(v: Option<f64>) -> String {
 
 pub fn print_report(r: &EvalReport) {
     println!("Total test stereo images            {}", r.images);
-    println!("Score threshold / IoU               {} / {}", r.score_threshold, r.iou_threshold);
-    println!("Precision (all classes)             {}", pct(Some(r.precision)));
-    println!("Recall (all classes)                {}", pct(Some(r.recall)));
+    println!(
+        "Score threshold / IoU               {} / {}",
+        r.score_threshold, r.iou_threshold
+    );
+    println!(
+        "Precision (all classes)             {}",
+        pct(Some(r.precision))
+    );
+    println!(
+        "Recall (all classes)                {}",
+        pct(Some(r.recall))
+    );
     println!("mAP (VOC all points)                {}", pct(r.map));
     println!();
-    println!("{:<12} {:>9} {:>9} {:>9} {:>6} {:>6} {:>6}", "class", "precision", "recall", "AP", "tp", "fp", "fn");
+    println!(
+        "{:<12} {:>9} {:>9} {:>9} {:>6} {:>6} {:>6}",
+        "class", "precision", "recall", "AP", "tp", "fp", "fn"
+    );
     for (c, k) in &r.per_class {
         println!(
             "{:<12} {:>9} {:>9} {:>9} {:>6} {:>6} {:>6}",
@@ -69,10 +83,25 @@ pub fn print_report(r: &EvalReport) {
     println!();
     let d = &r.disparity;
     println!("Matched objects with disparity      {}", d.matched);
-    println!("Mean abs obj disparity error        {}", px(d.mean_abs_error));
-    println!("Max abs obj disparity error         {}", px(d.max_abs_error));
-    println!("Within 1 / 2 / 3 / 5 px             {} / {} / {} / {}", pct(d.within_1px), pct(d.within_2px), pct(d.within_3px), pct(d.within_5px));
-    println!("Mean abs dy error                   {}", px(d.mean_abs_dy_error));
+    println!(
+        "Mean abs obj disparity error        {}",
+        px(d.mean_abs_error)
+    );
+    println!(
+        "Max abs obj disparity error         {}",
+        px(d.max_abs_error)
+    );
+    println!(
+        "Within 1 / 2 / 3 / 5 px             {} / {} / {} / {}",
+        pct(d.within_1px),
+        pct(d.within_2px),
+        pct(d.within_3px),
+        pct(d.within_5px)
+    );
+    println!(
+        "Mean abs dy error                   {}",
+        px(d.mean_abs_dy_error)
+    );
     if !d.histogram.is_empty() {
         println!("Abs obj disparity error histogram (pixel)   Number of objects");
         for (k, n) in d.histogram.iter().enumerate() {
@@ -89,8 +118,15 @@ pub fn print_report(r: &EvalReport) {
         Some(x) => {
             println!();
             println!("Dense comparison over {} predicted boxes:", x.boxes);
-            println!("  mean |dx - GT 95th percentile|    {:.2} px ({:.1}% within 2 px)", x.p95_mean_abs_diff, 100.0 * x.p95_within_2px);
-            println!("  mean |dx - GT 97th percentile|    {:.2} px", x.p97_mean_abs_diff);
+            println!(
+                "  mean |dx - GT 95th percentile|    {:.2} px ({:.1}% within 2 px)",
+                x.p95_mean_abs_diff,
+                100.0 * x.p95_within_2px
+            );
+            println!(
+                "  mean |dx - GT 97th percentile|    {:.2} px",
+                x.p97_mean_abs_diff
+            );
         }
     }
 }
@@ -103,7 +139,11 @@ pub fn eval_file(a: &Args) -> Result<(EvalReport, Vec<String>)> {
     let mut by_id: BTreeMap<&str, &odisp_core::detection::ImageDetections> = BTreeMap::new();
     for im in &dets.images {
         if by_id.insert(im.id.as_str(), im).is_some() {
-            bail!("{}: image `{}` appears twice", a.detections.display(), im.id);
+            bail!(
+                "{}: image `{}` appears twice",
+                a.detections.display(),
+                im.id
+            );
         }
     }
     let mut notes = Vec::new();
@@ -123,7 +163,10 @@ pub fn eval_file(a: &Args) -> Result<(EvalReport, Vec<String>)> {
                 Vec::new()
             }
             Some(im) => {
-                let (sx, sy) = (ew as f32 / im.eye_width as f32, eh as f32 / im.eye_height as f32);
+                let (sx, sy) = (
+                    ew as f32 / im.eye_width as f32,
+                    eh as f32 / im.eye_height as f32,
+                );
                 im.detections
                     .iter()
                     .map(|d| Detection {
@@ -140,18 +183,35 @@ pub fn eval_file(a: &Args) -> Result<(EvalReport, Vec<String>)> {
         let m = it.load_dense()?;
         if let Some(m) = &m {
             if (m.width, m.height) != (ew, eh) {
-                bail!("{}: disparity map is {}x{}, expected the eye size {ew}x{eh}", it.disparity.as_ref().unwrap().display(), m.width, m.height);
+                bail!(
+                    "{}: disparity map is {}x{}, expected the eye size {ew}x{eh}",
+                    it.disparity.as_ref().unwrap().display(),
+                    m.width,
+                    m.height
+                );
             }
         }
         dense.push(m);
     }
     if missing > 0 {
-        notes.push(format!("{missing} of {} images have no entry in {} (counted as no detections)", items.len(), a.detections.display()));
+        notes.push(format!(
+            "{missing} of {} images have no entry in {} (counted as no detections)",
+            items.len(),
+            a.detections.display()
+        ));
     }
     let ids: std::collections::BTreeSet<&str> = items.iter().map(|i| i.id.as_str()).collect();
-    let extra = dets.images.iter().filter(|i| !ids.contains(i.id.as_str())).count();
+    let extra = dets
+        .images
+        .iter()
+        .filter(|i| !ids.contains(i.id.as_str()))
+        .count();
     if extra > 0 {
-        notes.push(format!("{extra} images of {} are not in split `{}` and were ignored", a.detections.display(), a.split));
+        notes.push(format!(
+            "{extra} images of {} are not in split `{}` and were ignored",
+            a.detections.display(),
+            a.split
+        ));
     }
     let images: Vec<EvalImage> = items
         .iter()

@@ -10,10 +10,12 @@ use std::sync::Mutex;
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// Import KITTI Stereo 2015: stacked images, dense disparity (disp_occ_0 or disp_noc_0), calibration
-    #[command(after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN_10.png, disp_occ_0/ (or disp_noc_0/) and\n\
+    #[command(
+        after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN_10.png, disp_occ_0/ (or disp_noc_0/) and\n\
 calib_cam_to_cam/NNNNNN.txt (f = P_rect_02[0,0], B = (P_rect_02[0,3] - P_rect_03[0,3]) / f).\n\
 The result has no object annotations: label it with the annotation tool.\n\n\
-Example:\n  odisp kitti stereo2015 --root ~/kitti/data_scene_flow --out data/kitti2015")]
+Example:\n  odisp kitti stereo2015 --root ~/kitti/data_scene_flow --out data/kitti2015"
+    )]
     Stereo2015 {
         /// KITTI folder holding training/ (or training/ itself)
         #[arg(long)]
@@ -29,9 +31,11 @@ Example:\n  odisp kitti stereo2015 --root ~/kitti/data_scene_flow --out data/kit
         force: bool,
     },
     /// Import the KITTI object benchmark: left boxes from label_2, right boxes by projecting the 3-D boxes with P3
-    #[command(after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN.png, label_2/NNNNNN.txt and calib/NNNNNN.txt.\n\
+    #[command(
+        after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN.png, label_2/NNNNNN.txt and calib/NNNNNN.txt.\n\
 DontCare is skipped; truncated > 0 -> <truncated>1, occluded >= 2 -> <difficult>1; class names lowercased.\n\n\
-Example:\n  odisp kitti object --root ~/kitti/object --out data/kitti-object")]
+Example:\n  odisp kitti object --root ~/kitti/object --out data/kitti-object"
+    )]
     Object {
         #[arg(long)]
         root: PathBuf,
@@ -53,8 +57,17 @@ pub fn run(c: Command) -> Result<ExitCode> {
         }
     };
     let (s, out) = match c {
-        Command::Stereo2015 { root, out, noc, force } => {
-            let kind = if noc { stereo2015::DispKind::Noc } else { stereo2015::DispKind::Occ };
+        Command::Stereo2015 {
+            root,
+            out,
+            noc,
+            force,
+        } => {
+            let kind = if noc {
+                stereo2015::DispKind::Noc
+            } else {
+                stereo2015::DispKind::Occ
+            };
             (stereo2015::import(&root, &out, kind, force, &tick)?, out)
         }
         Command::Object { root, out, force } => (object::import(&root, &out, force, &tick)?, out),

@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
-#[command(after_help = "Examples:\n  odisp stack left.png right.png -o pair.png\n  odisp stack --sbs frame.jpg -o pair.png --resize 640x320")]
+#[command(
+    after_help = "Examples:\n  odisp stack left.png right.png -o pair.png\n  odisp stack --sbs frame.jpg -o pair.png --resize 640x320"
+)]
 pub struct StackArgs {
     /// Left-eye image (or, with --sbs, the side-by-side frame)
     pub left: PathBuf,
@@ -28,7 +30,9 @@ pub struct StackArgs {
 }
 
 #[derive(clap::Args)]
-#[command(after_help = "Example:\n  odisp unstack pair.png -o eyes/   # writes eyes/pair_left.png and eyes/pair_right.png")]
+#[command(
+    after_help = "Example:\n  odisp unstack pair.png -o eyes/   # writes eyes/pair_left.png and eyes/pair_right.png"
+)]
 pub struct UnstackArgs {
     /// Stacked image (left on top, right below; even height)
     pub stacked: PathBuf,
@@ -42,7 +46,10 @@ pub struct UnstackArgs {
 
 pub fn refuse_overwrite(p: &Path, force: bool) -> Result<()> {
     if p.exists() && !force {
-        bail!("{} already exists; pass --force to overwrite it", p.display());
+        bail!(
+            "{} already exists; pass --force to overwrite it",
+            p.display()
+        );
     }
     Ok(())
 }
@@ -50,9 +57,13 @@ pub fn refuse_overwrite(p: &Path, force: bool) -> Result<()> {
 pub fn run_stack(a: StackArgs) -> Result<ExitCode> {
     let pair = match (a.sbs, &a.right) {
         (true, None) => StereoPair::load_sbs(&a.left)?,
-        (true, Some(_)) => bail!("--sbs takes one side-by-side frame; do not give a right image too"),
+        (true, Some(_)) => {
+            bail!("--sbs takes one side-by-side frame; do not give a right image too")
+        }
         (false, Some(r)) => StereoPair::load_pair(&a.left, r)?,
-        (false, None) => bail!("give a LEFT and a RIGHT image, or one side-by-side frame with --sbs"),
+        (false, None) => {
+            bail!("give a LEFT and a RIGHT image, or one side-by-side frame with --sbs")
+        }
     };
     refuse_overwrite(&a.output, a.force)?;
     let (orig_w, orig_h) = (pair.width(), pair.height());
@@ -83,7 +94,8 @@ pub fn run_stack(a: StackArgs) -> Result<ExitCode> {
 
 pub fn run_unstack(a: UnstackArgs) -> Result<ExitCode> {
     let pair = StereoPair::load_stacked(&a.stacked)?;
-    std::fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
+    std::fs::create_dir_all(&a.output)
+        .with_context(|| format!("creating {}", a.output.display()))?;
     let stem = a
         .stacked
         .file_stem()
@@ -95,6 +107,12 @@ pub fn run_unstack(a: UnstackArgs) -> Result<ExitCode> {
     refuse_overwrite(&r, a.force)?;
     save_rgb(&pair.left, &l)?;
     save_rgb(&pair.right, &r)?;
-    println!("wrote {} and {} ({}x{} each)", l.display(), r.display(), pair.width(), pair.height());
+    println!(
+        "wrote {} and {} ({}x{} each)",
+        l.display(),
+        r.display(),
+        pair.width(),
+        pair.height()
+    );
     Ok(ExitCode::SUCCESS)
 }

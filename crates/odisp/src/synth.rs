@@ -9,11 +9,13 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 #[derive(clap::Args)]
-#[command(after_help = "Writes DIR/JPEGImages (stacked images), DIR/Annotations (extended VOC), DIR/Disparity (exact dense\n\
+#[command(
+    after_help = "Writes DIR/JPEGImages (stacked images), DIR/Annotations (extended VOC), DIR/Disparity (exact dense\n\
 left disparity, KITTI 16-bit encoding) and DIR/ImageSets/Main/{train,val,test}.txt. The same seed gives the\n\
 same images. Objects: cars, pedestrians, cyclists, trucks on a road, at disparities of about 1 to 60 px at\n\
 640 px width, occluding each other and cut by all four image edges.\n\n\
-Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2")]
+Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2"
+)]
 pub struct Args {
     /// Output dataset folder (must be empty or absent, unless --force)
     #[arg(long)]
@@ -31,7 +33,11 @@ pub struct Args {
     #[arg(long, default_value_t = 0.0)]
     pub dy_max: f32,
     /// Classes to draw, comma-separated (from: car, pedestrian, cyclist, truck)
-    #[arg(long, value_delimiter = ',', default_value = "car,pedestrian,cyclist,truck")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "car,pedestrian,cyclist,truck"
+    )]
     pub classes: Vec<String>,
     /// Most objects per image
     #[arg(long, default_value_t = 10)]
@@ -60,7 +66,10 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
     }
     for c in &a.classes {
         if !CLASSES.contains(&c.as_str()) {
-            bail!("--classes: unknown class `{c}`; choose from {}", CLASSES.join(", "));
+            bail!(
+                "--classes: unknown class `{c}`; choose from {}",
+                CLASSES.join(", ")
+            );
         }
     }
     if a.classes.is_empty() {
@@ -72,7 +81,10 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
     if a.count == 0 {
         bail!("--count must be at least 1");
     }
-    if !(0.0..=1.0).contains(&(a.val_fraction + a.test_fraction)) || a.val_fraction < 0.0 || a.test_fraction < 0.0 {
+    if !(0.0..=1.0).contains(&(a.val_fraction + a.test_fraction))
+        || a.val_fraction < 0.0
+        || a.test_fraction < 0.0
+    {
         bail!("--val-fraction and --test-fraction must be non-negative and sum to at most 1");
     }
     if !(a.dy_max >= 0.0 && a.dy_max.is_finite()) {
@@ -100,7 +112,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let s = write_dataset(&cfg, &a.out, a.force, &|| pb.inc(1))?;
     pb.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
-    let classes: Vec<String> = s.per_class.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    let classes: Vec<String> = s
+        .per_class
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
     println!(
         "wrote {} stereo pairs ({}x{} per eye) with {} objects ({}) to {} in {:.1} s ({:.1} images/s); splits train {} / val {} / test {}",
         s.images,

@@ -4,11 +4,17 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn odisp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_odisp")).args(args).output().expect("odisp runs")
+    Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .args(args)
+        .output()
+        .expect("odisp runs")
 }
 
 fn text(o: &Output) -> (String, String) {
-    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 /// A failure: non-zero exit, exactly one `error:` line naming `file`, no panic.
@@ -18,11 +24,25 @@ fn assert_one_line_error(o: &Output, file: &str, cause: &str) {
     assert!(!err.contains("panicked"), "{err}");
     let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
     assert_eq!(lines.len(), 1, "expected one line, got: {err}");
-    assert!(lines[0].starts_with("error: ") && lines[0].contains(file) && lines[0].contains(cause), "{}", lines[0]);
+    assert!(
+        lines[0].starts_with("error: ") && lines[0].contains(file) && lines[0].contains(cause),
+        "{}",
+        lines[0]
+    );
 }
 
 fn synth(dir: &Path, count: &str) {
-    let o = odisp(&["synth", "--out", dir.to_str().unwrap(), "--count", count, "--seed", "4", "--eye-size", "160x80"]);
+    let o = odisp(&[
+        "synth",
+        "--out",
+        dir.to_str().unwrap(),
+        "--count",
+        count,
+        "--seed",
+        "4",
+        "--eye-size",
+        "160x80",
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
 }
 
@@ -34,7 +54,10 @@ fn synth_then_check_reports_no_problems() {
     let o = odisp(&["dataset", "check", d.to_str().unwrap()]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}{err}");
-    assert!(out.contains("images     8 (8 annotated)") && out.contains("problems   none"), "{out}");
+    assert!(
+        out.contains("images     8 (8 annotated)") && out.contains("problems   none"),
+        "{out}"
+    );
     let o = odisp(&["dataset", "check", d.to_str().unwrap(), "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["images"], 8);
@@ -48,10 +71,20 @@ fn stack_and_unstack_round_trip_and_refuse_overwrite() {
     let tmp = tempfile::tempdir().unwrap();
     let l = tmp.path().join("l.png");
     let r = tmp.path().join("r.png");
-    image::RgbImage::from_fn(40, 30, |x, y| image::Rgb([x as u8, y as u8, 1])).save(&l).unwrap();
-    image::RgbImage::from_fn(40, 30, |x, y| image::Rgb([x as u8, y as u8, 2])).save(&r).unwrap();
+    image::RgbImage::from_fn(40, 30, |x, y| image::Rgb([x as u8, y as u8, 1]))
+        .save(&l)
+        .unwrap();
+    image::RgbImage::from_fn(40, 30, |x, y| image::Rgb([x as u8, y as u8, 2]))
+        .save(&r)
+        .unwrap();
     let s = tmp.path().join("pair.png");
-    let o = odisp(&["stack", l.to_str().unwrap(), r.to_str().unwrap(), "-o", s.to_str().unwrap()]);
+    let o = odisp(&[
+        "stack",
+        l.to_str().unwrap(),
+        r.to_str().unwrap(),
+        "-o",
+        s.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
     assert_eq!(image::image_dimensions(&s).unwrap(), (40, 60));
     let eyes = tmp.path().join("eyes");
@@ -59,17 +92,37 @@ fn stack_and_unstack_round_trip_and_refuse_overwrite() {
     assert!(o.status.success());
     let back = image::open(eyes.join("pair_right.png")).unwrap().to_rgb8();
     assert_eq!(back, image::open(&r).unwrap().to_rgb8());
-    let o = odisp(&["stack", l.to_str().unwrap(), r.to_str().unwrap(), "-o", s.to_str().unwrap()]);
+    let o = odisp(&[
+        "stack",
+        l.to_str().unwrap(),
+        r.to_str().unwrap(),
+        "-o",
+        s.to_str().unwrap(),
+    ]);
     assert_one_line_error(&o, "pair.png", "already exists");
     // resize reports the scale for disparities
     let s2 = tmp.path().join("small.png");
-    let o = odisp(&["stack", l.to_str().unwrap(), r.to_str().unwrap(), "-o", s2.to_str().unwrap(), "--resize", "20x15"]);
+    let o = odisp(&[
+        "stack",
+        l.to_str().unwrap(),
+        r.to_str().unwrap(),
+        "-o",
+        s2.to_str().unwrap(),
+        "--resize",
+        "20x15",
+    ]);
     assert!(text(&o).0.contains("sx=0.500000"), "{:?}", text(&o));
     // side-by-side frame
     let sbs = tmp.path().join("sbs.png");
     image::RgbImage::new(80, 30).save(&sbs).unwrap();
     let s3 = tmp.path().join("from_sbs.png");
-    let o = odisp(&["stack", "--sbs", sbs.to_str().unwrap(), "-o", s3.to_str().unwrap()]);
+    let o = odisp(&[
+        "stack",
+        "--sbs",
+        sbs.to_str().unwrap(),
+        "-o",
+        s3.to_str().unwrap(),
+    ]);
     assert!(o.status.success());
     assert_eq!(image::image_dimensions(&s3).unwrap(), (40, 60));
 }
@@ -79,23 +132,53 @@ fn bad_inputs_give_one_line_errors() {
     let tmp = tempfile::tempdir().unwrap();
     // truncated PNG
     let good = tmp.path().join("good.png");
-    image::RgbImage::from_fn(64, 64, |x, y| image::Rgb([x as u8 * 3, y as u8 * 3, 7])).save(&good).unwrap();
+    image::RgbImage::from_fn(64, 64, |x, y| image::Rgb([x as u8 * 3, y as u8 * 3, 7]))
+        .save(&good)
+        .unwrap();
     let bytes = std::fs::read(&good).unwrap();
     let trunc = tmp.path().join("trunc.png");
     std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
     let out = tmp.path().join("o");
-    assert_one_line_error(&odisp(&["unstack", trunc.to_str().unwrap(), "-o", out.to_str().unwrap()]), "trunc.png", "decode");
+    assert_one_line_error(
+        &odisp(&[
+            "unstack",
+            trunc.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ]),
+        "trunc.png",
+        "decode",
+    );
     // odd-height stacked image
     let odd = tmp.path().join("odd.png");
     image::RgbImage::new(64, 63).save(&odd).unwrap();
-    assert_one_line_error(&odisp(&["unstack", odd.to_str().unwrap(), "-o", out.to_str().unwrap()]), "odd.png", "odd");
+    assert_one_line_error(
+        &odisp(&[
+            "unstack",
+            odd.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ]),
+        "odd.png",
+        "odd",
+    );
     // eyes of different sizes
     let small = tmp.path().join("small.png");
     image::RgbImage::new(32, 32).save(&small).unwrap();
-    let o = odisp(&["stack", good.to_str().unwrap(), small.to_str().unwrap(), "-o", tmp.path().join("x.png").to_str().unwrap()]);
+    let o = odisp(&[
+        "stack",
+        good.to_str().unwrap(),
+        small.to_str().unwrap(),
+        "-o",
+        tmp.path().join("x.png").to_str().unwrap(),
+    ]);
     assert_one_line_error(&o, "small.png", "same size");
     // missing file
-    assert_one_line_error(&odisp(&["unstack", "/nonexistent/a.png", "-o", out.to_str().unwrap()]), "/nonexistent/a.png", "No such file");
+    assert_one_line_error(
+        &odisp(&["unstack", "/nonexistent/a.png", "-o", out.to_str().unwrap()]),
+        "/nonexistent/a.png",
+        "No such file",
+    );
     // bad size
     let o = odisp(&["synth", "--out", out.to_str().unwrap(), "--eye-size", "640"]);
     assert_one_line_error(&o, "640", "WIDTHxHEIGHT");
@@ -114,9 +197,16 @@ fn bad_annotations_fail_dataset_check_naming_the_file() {
     let o = odisp(&["dataset", "check", d.to_str().unwrap()]);
     let (out, _) = text(&o);
     assert_eq!(o.status.code(), Some(1));
-    let errs: Vec<&str> = out.lines().filter(|l| l.trim_start().starts_with("error:")).collect();
+    let errs: Vec<&str> = out
+        .lines()
+        .filter(|l| l.trim_start().starts_with("error:"))
+        .collect();
     assert_eq!(errs.len(), 1, "{out}");
-    assert!(errs[0].contains("000001.xml") && errs[0].contains("<xmax>"), "{}", errs[0]);
+    assert!(
+        errs[0].contains("000001.xml") && errs[0].contains("<xmax>"),
+        "{}",
+        errs[0]
+    );
 }
 
 /// Detections equal to the ground truth score perfectly; shifted disparities show up as errors.
@@ -153,8 +243,19 @@ fn eval_of_ground_truth_detections() {
         });
     }
     let f = tmp.path().join("dets.json");
-    odisp_core::detection::DetectionsFile::new(images).save(&f).unwrap();
-    let o = odisp(&["eval", "--data", d.to_str().unwrap(), "--detections", f.to_str().unwrap(), "--json", "--split", "all"]);
+    odisp_core::detection::DetectionsFile::new(images)
+        .save(&f)
+        .unwrap();
+    let o = odisp(&[
+        "eval",
+        "--data",
+        d.to_str().unwrap(),
+        "--detections",
+        f.to_str().unwrap(),
+        "--json",
+        "--split",
+        "all",
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["images"], 10);
@@ -170,18 +271,32 @@ fn eval_of_ground_truth_detections() {
         assert!(!v[k].is_null(), "{k}");
     }
     // the table form names the paper's rows
-    let o = odisp(&["eval", "--data", d.to_str().unwrap(), "--detections", f.to_str().unwrap()]);
+    let o = odisp(&[
+        "eval",
+        "--data",
+        d.to_str().unwrap(),
+        "--detections",
+        f.to_str().unwrap(),
+    ]);
     assert!(text(&o).0.contains("Mean abs obj disparity error"));
     // a corrupt detections file is a one-line error
     std::fs::write(&f, "{\"format\": 3").unwrap();
-    let o = odisp(&["eval", "--data", d.to_str().unwrap(), "--detections", f.to_str().unwrap()]);
+    let o = odisp(&[
+        "eval",
+        "--data",
+        d.to_str().unwrap(),
+        "--detections",
+        f.to_str().unwrap(),
+    ]);
     assert_one_line_error(&o, "dets.json", "invalid detections file");
 }
 
 #[test]
 fn help_teaches() {
     let (out, _) = text(&odisp(&["--help"]));
-    for c in ["demo", "stack", "unstack", "synth", "dataset", "kitti", "eval"] {
+    for c in [
+        "demo", "stack", "unstack", "synth", "dataset", "kitti", "eval",
+    ] {
         assert!(out.contains(c), "{c} missing from --help");
     }
     let (out, _) = text(&odisp(&["synth", "--help"]));

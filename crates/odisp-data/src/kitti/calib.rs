@@ -29,10 +29,14 @@ impl CalibFile {
                 continue;
             }
             let Some((k, rest)) = line.split_once(':') else {
-                return Err(invalid(path, format!("line {}: expected `key: values`, found `{line}`", n + 1)));
+                return Err(invalid(
+                    path,
+                    format!("line {}: expected `key: values`, found `{line}`", n + 1),
+                ));
             };
             // non-numeric values (calib_time: 09-Jan-2012 ...) are kept out
-            let nums: std::result::Result<Vec<f64>, _> = rest.split_whitespace().map(str::parse).collect();
+            let nums: std::result::Result<Vec<f64>, _> =
+                rest.split_whitespace().map(str::parse).collect();
             if let Ok(v) = nums {
                 values.insert(k.trim().to_string(), v);
             }
@@ -45,7 +49,13 @@ impl CalibFile {
         for k in keys {
             if let Some(v) = self.values.get(*k) {
                 if v.len() != 12 {
-                    return Err(invalid(path, format!("`{k}` has {} numbers, expected 12 (a 3x4 projection matrix)", v.len())));
+                    return Err(invalid(
+                        path,
+                        format!(
+                            "`{k}` has {} numbers, expected 12 (a 3x4 projection matrix)",
+                            v.len()
+                        ),
+                    ));
                 }
                 let mut m = [[0.0; 4]; 3];
                 for (i, x) in v.iter().enumerate() {
@@ -54,12 +64,23 @@ impl CalibFile {
                 return Ok(m);
             }
         }
-        Err(invalid(path, format!("no `{}` line (expected the rectified projection matrix)", keys.join("` or `"))))
+        Err(invalid(
+            path,
+            format!(
+                "no `{}` line (expected the rectified projection matrix)",
+                keys.join("` or `")
+            ),
+        ))
     }
 }
 
 /// Focal length and baseline from the left (P2) and right (P3) rectified projections.
-pub fn stereo_calibration(p2: &P34, p3: &P34, image_width: u32, path: &Path) -> Result<Calibration> {
+pub fn stereo_calibration(
+    p2: &P34,
+    p3: &P34,
+    image_width: u32,
+    path: &Path,
+) -> Result<Calibration> {
     let f = p2[0][0];
     let b = (p2[0][3] - p3[0][3]) / f;
     let mut c = Calibration::new(f, b).map_err(|e| invalid(path, e.to_string()))?;

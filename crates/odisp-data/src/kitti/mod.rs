@@ -17,14 +17,18 @@ use std::path::{Path, PathBuf};
 /// The sorted files of `dir` whose names end with `suffix`, as (stem without suffix, path).
 pub(crate) fn files_with_suffix(dir: &Path, suffix: &str) -> Result<Vec<(String, PathBuf)>> {
     if !dir.is_dir() {
-        return Err(invalid(dir, "folder not found (check --root: it must hold the KITTI `training/` folder)"));
+        return Err(invalid(
+            dir,
+            "folder not found (check --root: it must hold the KITTI `training/` folder)",
+        ));
     }
     let mut v: Vec<(String, PathBuf)> = std::fs::read_dir(dir)
         .map_err(io(dir))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter_map(|p| {
             let name = p.file_name()?.to_str()?.to_string();
-            name.strip_suffix(suffix).map(|s| (s.to_string(), p.clone()))
+            name.strip_suffix(suffix)
+                .map(|s| (s.to_string(), p.clone()))
         })
         .collect();
     v.sort();

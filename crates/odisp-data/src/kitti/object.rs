@@ -8,8 +8,8 @@
 //! Class names are lowercased (`Car` -> `car`).
 
 use super::calib::{project, stereo_calibration, CalibFile, P34};
-use super::{files_with_suffix, training_dir};
 use super::stereo2015::ImportSummary;
+use super::{files_with_suffix, training_dir};
 use crate::dataset::{split_ids, DatasetWriter};
 use crate::error::{invalid, io, Result};
 use crate::voc::{Annotation, ObjectPair};
@@ -46,7 +46,17 @@ pub fn parse_labels(text: &str, path: &Path) -> Result<Vec<KittiLabel>> {
             return Err(invalid(path, format!("line {}: {} fields, expected 15 (type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y)", n + 1, f.len())));
         }
         let num = |i: usize| -> Result<f64> {
-            f[i].parse::<f64>().map_err(|_| invalid(path, format!("line {}: field {} is `{}`, expected a number", n + 1, i + 1, f[i])))
+            f[i].parse::<f64>().map_err(|_| {
+                invalid(
+                    path,
+                    format!(
+                        "line {}: field {} is `{}`, expected a number",
+                        n + 1,
+                        i + 1,
+                        f[i]
+                    ),
+                )
+            })
         };
         out.push(KittiLabel {
             class: f[0].to_string(),
@@ -66,9 +76,27 @@ pub fn parse_labels(text: &str, path: &Path) -> Result<Vec<KittiLabel>> {
 pub fn box3d_corners(l: &KittiLabel) -> [[f64; 3]; 8] {
     let [h, w, len] = l.dims;
     let (c, s) = (l.rotation_y.cos(), l.rotation_y.sin());
-    let xs = [len / 2.0, len / 2.0, -len / 2.0, -len / 2.0, len / 2.0, len / 2.0, -len / 2.0, -len / 2.0];
+    let xs = [
+        len / 2.0,
+        len / 2.0,
+        -len / 2.0,
+        -len / 2.0,
+        len / 2.0,
+        len / 2.0,
+        -len / 2.0,
+        -len / 2.0,
+    ];
     let ys = [0.0, 0.0, 0.0, 0.0, -h, -h, -h, -h];
-    let zs = [w / 2.0, -w / 2.0, -w / 2.0, w / 2.0, w / 2.0, -w / 2.0, -w / 2.0, w / 2.0];
+    let zs = [
+        w / 2.0,
+        -w / 2.0,
+        -w / 2.0,
+        w / 2.0,
+        w / 2.0,
+        -w / 2.0,
+        -w / 2.0,
+        w / 2.0,
+    ];
     let mut out = [[0.0; 3]; 8];
     for i in 0..8 {
         out[i] = [
@@ -92,7 +120,12 @@ pub fn projected_box(l: &KittiLabel, p: &P34, w: u32, h: u32) -> Option<BBox> {
     (bb.width() >= 1.0 && bb.height() >= 1.0).then_some(bb)
 }
 
-pub fn import(root: &Path, out: &Path, overwrite: bool, tick: &(dyn Fn(usize) + Sync)) -> Result<ImportSummary> {
+pub fn import(
+    root: &Path,
+    out: &Path,
+    overwrite: bool,
+    tick: &(dyn Fn(usize) + Sync),
+) -> Result<ImportSummary> {
     let t = training_dir(root);
     let lefts = files_with_suffix(&t.join("image_2"), ".png")?;
     if lefts.is_empty() {
@@ -120,16 +153,35 @@ pub fn import(root: &Path, out: &Path, overwrite: bool, tick: &(dyn Fn(usize) + 
                 if l.class == "DontCare" {
                     continue;
                 }
-                let left_box = BBox::new(l.bbox[0] as f32, l.bbox[1] as f32, l.bbox[2] as f32, l.bbox[3] as f32).clip(w as f32, h as f32);
+                let left_box = BBox::new(
+                    l.bbox[0] as f32,
+                    l.bbox[1] as f32,
+                    l.bbox[2] as f32,
+                    l.bbox[3] as f32,
+                )
+                .clip(w as f32, h as f32);
                 if !left_box.is_valid() {
-                    return Err(invalid(&lp, format!("line {}: degenerate 2-D box {:?}", k + 1, l.bbox)));
+                    return Err(invalid(
+                        &lp,
+                        format!("line {}: degenerate 2-D box {:?}", k + 1, l.bbox),
+                    ));
                 }
                 let name = l.class.to_lowercase();
                 let mut o = match projected_box(l, &p3, w, h) {
-                    Some(rb) => ObjectPair::stereo(&name, left_box, rb, w, h, EdgeTolerance::default()),
+                    Some(rb) => {
+                        ObjectPair::stereo(&name, left_box, rb, w, h, EdgeTolerance::default())
+                    }
                     None => {
                         skipped += 1;
-                        ObjectPair { name, pose: "Unspecified".into(), truncated: false, difficult: false, left: left_box, right: None, delta: None }
+                        ObjectPair {
+                            name,
+                            pose: "Unspecified".into(),
+                            truncated: false,
+                            difficult: false,
+                            left: left_box,
+                            right: None,
+                            delta: None,
+                        }
                     }
                 };
                 o.truncated = l.truncated > 0.0;

@@ -31,7 +31,13 @@ pub struct ImportSummary {
     pub splits: [usize; 3],
 }
 
-pub fn import(root: &Path, out: &Path, disp: DispKind, overwrite: bool, tick: &(dyn Fn(usize) + Sync)) -> Result<ImportSummary> {
+pub fn import(
+    root: &Path,
+    out: &Path,
+    disp: DispKind,
+    overwrite: bool,
+    tick: &(dyn Fn(usize) + Sync),
+) -> Result<ImportSummary> {
     let t = training_dir(root);
     let lefts = files_with_suffix(&t.join("image_2"), "_10.png")?;
     if lefts.is_empty() {
@@ -54,7 +60,16 @@ pub fn import(root: &Path, out: &Path, disp: DispKind, overwrite: bool, tick: &(
             if has_disp {
                 let d = DispMap::load(&dp)?;
                 if (d.width, d.height) != (pair.width(), pair.height()) {
-                    return Err(invalid(&dp, format!("is {}x{}, expected the image size {}x{}", d.width, d.height, pair.width(), pair.height())));
+                    return Err(invalid(
+                        &dp,
+                        format!(
+                            "is {}x{}, expected the image size {}x{}",
+                            d.width,
+                            d.height,
+                            pair.width(),
+                            pair.height()
+                        ),
+                    ));
                 }
                 writer.write_dense(id, &d)?;
             }

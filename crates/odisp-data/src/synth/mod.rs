@@ -103,7 +103,11 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
     let r = render::render(&sc, cfg.supersample, &mut rng);
     let objects = render::annotate(&sc, &r);
     let id = image_id(index);
-    let mut annotation = Annotation::new(&format!("{id}.{}", cfg.format), cfg.eye_width, cfg.eye_height);
+    let mut annotation = Annotation::new(
+        &format!("{id}.{}", cfg.format),
+        cfg.eye_width,
+        cfg.eye_height,
+    );
     annotation.database = format!("odisp-synth seed {}", cfg.seed);
     for o in &objects {
         let mut p = match o.right {
@@ -152,7 +156,12 @@ pub struct SynthSummary {
 }
 
 /// Write a whole synthetic dataset in the VOC layout. `tick` is called once per image.
-pub fn write_dataset(cfg: &SynthConfig, out: &Path, overwrite: bool, tick: &(dyn Fn() + Sync)) -> Result<SynthSummary> {
+pub fn write_dataset(
+    cfg: &SynthConfig,
+    out: &Path,
+    overwrite: bool,
+    tick: &(dyn Fn() + Sync),
+) -> Result<SynthSummary> {
     let writer = DatasetWriter::create(out, overwrite)?;
     let results: Vec<Result<(usize, Vec<String>)>> = (0..cfg.count)
         .into_par_iter()
@@ -162,7 +171,14 @@ pub fn write_dataset(cfg: &SynthConfig, out: &Path, overwrite: bool, tick: &(dyn
             writer.write_annotation(&s.id, &s.annotation)?;
             writer.write_dense(&s.id, &s.dense)?;
             tick();
-            Ok((i, s.annotation.objects.iter().map(|o| o.name.clone()).collect()))
+            Ok((
+                i,
+                s.annotation
+                    .objects
+                    .iter()
+                    .map(|o| o.name.clone())
+                    .collect(),
+            ))
         })
         .collect();
     let mut summary = SynthSummary {

@@ -8,9 +8,9 @@
 
 use super::scene::{Scene, SceneObject, Shape};
 use super::texture::{fbm, grain, photo_sample, photos, value_noise};
+use image::RgbImage;
 use odisp_core::dispmap::DispMap;
 use odisp_core::BBox;
-use image::RgbImage;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -73,7 +73,9 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
                 return None;
             }
             if v >= 0.4 {
-                if (0.5..0.6).contains(&v) && ((0.05..0.22).contains(&u) || (0.78..0.95).contains(&u)) {
+                if (0.5..0.6).contains(&v)
+                    && ((0.05..0.22).contains(&u) || (0.78..0.95).contains(&u))
+                {
                     return Some(Part::Light);
                 }
                 if (0.66..0.76).contains(&v) && (0.38..0.62).contains(&u) {
@@ -144,7 +146,9 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
             let r = 0.22;
             let (c1, c2) = (r / aspect, 1.0 - r / aspect);
             for cu in [c1, c2] {
-                if in_circle(u, v, cu, 1.0 - r, r, aspect) && !in_circle(u, v, cu, 1.0 - r, r - 0.035, aspect) {
+                if in_circle(u, v, cu, 1.0 - r, r, aspect)
+                    && !in_circle(u, v, cu, 1.0 - r, r - 0.035, aspect)
+                {
                     return Some(Part::Wheel);
                 }
             }
@@ -201,7 +205,9 @@ fn object_colour(o: &SceneObject, part: Part, u: f32, v: f32) -> [f32; 3] {
         Part::Frame => [150.0, 150.0, 150.0],
         Part::Light => [250.0, 60.0 + 150.0 * (o.tex_seed % 2) as f32, 40.0],
         Part::Plate => [235.0, 235.0, 220.0],
-        Part::Skin => [205.0, 160.0, 130.0].map(|c| c * (0.6 + 0.4 * (o.tex_seed % 3) as f32 / 2.0)),
+        Part::Skin => {
+            [205.0, 160.0, 130.0].map(|c| c * (0.6 + 0.4 * (o.tex_seed % 3) as f32 / 2.0))
+        }
         Part::Shirt => o.colour2,
         Part::Legs => [40.0, 45.0, 70.0].map(|c| c * (0.7 + 0.6 * n)),
     };
@@ -236,13 +242,24 @@ fn building_colour(x: f32, y: f32, sc: &Scene) -> Option<[f32; 3]> {
     let hue = value_noise(k * 1.37, 2.5, sc.seed ^ 0xb1);
     let s = sc.width as f32 / 640.0;
     let (wx, wy) = (9.0 * s, 12.0 * s);
-    let window = (kx % wx) < wx * 0.55 && ((y - top) % wy) < wy * 0.55 && kx > wx * 0.5 && kx < bw - wx * 0.5;
+    let window = (kx % wx) < wx * 0.55
+        && ((y - top) % wy) < wy * 0.55
+        && kx > wx * 0.5
+        && kx < bw - wx * 0.5;
     if hue > 0.55 {
-        let p = photo_sample(&photos()[(k as i64).rem_euclid(2) as usize], x * 1.3 + k * 77.0, y * 1.3);
+        let p = photo_sample(
+            &photos()[(k as i64).rem_euclid(2) as usize],
+            x * 1.3 + k * 77.0,
+            y * 1.3,
+        );
         let m = if window { 0.45 } else { 1.0 };
         return Some(p.map(|c| c * m));
     }
-    let base = [120.0 + 100.0 * hue, 100.0 + 60.0 * hue, 80.0 + 40.0 * (1.0 - hue)];
+    let base = [
+        120.0 + 100.0 * hue,
+        100.0 + 60.0 * hue,
+        80.0 + 40.0 * (1.0 - hue),
+    ];
     let n = fbm(x / 8.0, y / 8.0, sc.seed ^ 0xb2);
     Some(if window {
         [50.0, 60.0, 75.0].map(|c| c + 50.0 * n)
@@ -258,8 +275,8 @@ fn ground_colour(x: f32, d: f32, sc: &Scene) -> [f32; 3] {
     let g = grain(wx * 20.0, wz * 8.0, sc.seed ^ 0x9a);
     let n = fbm(wx * 0.8, wz * 0.3, sc.seed ^ 0x9b);
     if ax < sc.road_half_width {
-        let marking = (ax < 0.08 && (wz % 6.0) < 3.0)
-            || ((ax - (sc.road_half_width - 0.3)).abs() < 0.1);
+        let marking =
+            (ax < 0.08 && (wz % 6.0) < 3.0) || ((ax - (sc.road_half_width - 0.3)).abs() < 0.1);
         if marking {
             return [225.0, 225.0, 215.0].map(|c| c * (0.9 + 0.1 * g));
         }
@@ -378,7 +395,9 @@ pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
             for k in 0..3 {
                 // Box-Muller-free cheap gaussian: sum of uniforms
                 let g: f32 = (0..3).map(|_| rng.gen::<f32>()).sum::<f32>() - 1.5;
-                let v = c[k] * ph.gain[e] * ph.white_balance[e][k] + ph.bias[e] + g * 2.0 * ph.noise_sigma[e];
+                let v = c[k] * ph.gain[e] * ph.white_balance[e][k]
+                    + ph.bias[e]
+                    + g * 2.0 * ph.noise_sigma[e];
                 p[k] = v.round().clamp(0.0, 255.0) as u8;
             }
         }
@@ -472,7 +491,10 @@ pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
         }
         let right = right.clip(wf, hf);
         let right = (right.width() >= 1.0 && right.height() >= 1.0).then_some(right);
-        let truncated = o.amodal.x0 < -0.5 || o.amodal.y0 < -0.5 || o.amodal.x1 > wf + 0.5 || o.amodal.y1 > hf + 0.5;
+        let truncated = o.amodal.x0 < -0.5
+            || o.amodal.y0 < -0.5
+            || o.amodal.x1 > wf + 0.5
+            || o.amodal.y1 > hf + 0.5;
         let visible_fraction = count as f32 / r.amodal_pixels[i].max(1) as f32;
         out.push(SynthObject {
             class: o.class.clone(),

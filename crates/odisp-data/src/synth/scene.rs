@@ -187,8 +187,13 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
         };
         let (hm, wm) = shape_size(shape);
         let size_jitter = rng.gen_range(0.88..1.12);
-        let (hm, wm) = (hm * size_jitter, wm * size_jitter * rng.gen_range(0.92..1.08));
-        let d_lo = (cfg.min_height * baseline / hm).max(cfg.d_min * s).max(d_wall + 0.2 * s);
+        let (hm, wm) = (
+            hm * size_jitter,
+            wm * size_jitter * rng.gen_range(0.92..1.08),
+        );
+        let d_lo = (cfg.min_height * baseline / hm)
+            .max(cfg.d_min * s)
+            .max(d_wall + 0.2 * s);
         let d_hi = cfg.d_max * s;
         if d_lo >= d_hi {
             continue;

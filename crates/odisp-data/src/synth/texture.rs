@@ -87,7 +87,12 @@ pub fn photo_sample(img: &RgbImage, x: f32, y: f32) -> [f32; 3] {
         let p = img.get_pixel(wrap(xx, w) as u32, wrap(yy, h) as u32);
         [p[0] as f32, p[1] as f32, p[2] as f32]
     };
-    let (a, b, c, d) = (px(x0, y0), px(x0 + 1, y0), px(x0, y0 + 1), px(x0 + 1, y0 + 1));
+    let (a, b, c, d) = (
+        px(x0, y0),
+        px(x0 + 1, y0),
+        px(x0, y0 + 1),
+        px(x0 + 1, y0 + 1),
+    );
     let mut out = [0.0; 3];
     for i in 0..3 {
         let top = a[i] + (b[i] - a[i]) * fx;
