@@ -515,6 +515,15 @@ impl DatasetWriter {
         Ok(c.save_json(&dir.join(format!("{id}.json")))?)
     }
 
+    /// Write train/val/test splits of `ids` (in order) with the given fractions; returns the sizes.
+    pub fn write_splits(&self, ids: &[String], val: f64, test: f64) -> Result<[usize; 3]> {
+        let parts = split_ids(ids, val, test);
+        for (name, part) in SPLITS.iter().zip(&parts) {
+            self.write_split(name, part)?;
+        }
+        Ok(parts.map(|p| p.len()))
+    }
+
     pub fn write_split(&self, name: &str, ids: &[String]) -> Result<()> {
         let p = self.root.join("ImageSets/Main").join(format!("{name}.txt"));
         let mut text = ids.join("\n");

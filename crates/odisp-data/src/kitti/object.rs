@@ -10,7 +10,7 @@
 use super::calib::{project, stereo_calibration, CalibFile, P34};
 use super::stereo2015::ImportSummary;
 use super::{files_with_suffix, training_dir};
-use crate::dataset::{split_ids, DatasetWriter};
+use crate::dataset::DatasetWriter;
 use crate::error::{invalid, io, Result};
 use crate::voc::{Annotation, ObjectPair};
 use odisp_core::disparity::EdgeTolerance;
@@ -205,10 +205,6 @@ pub fn import(
         s.skipped_objects += k;
     }
     let ids: Vec<String> = lefts.into_iter().map(|(id, _)| id).collect();
-    let [a, b, c] = split_ids(&ids, 0.1, 0.1);
-    writer.write_split("train", &a)?;
-    writer.write_split("val", &b)?;
-    writer.write_split("test", &c)?;
-    s.splits = [a.len(), b.len(), c.len()];
+    s.splits = writer.write_splits(&ids, 0.1, 0.1)?;
     Ok(s)
 }

@@ -5,7 +5,7 @@
 
 use super::calib::{stereo_calibration, CalibFile};
 use super::{files_with_suffix, training_dir};
-use crate::dataset::{split_ids, DatasetWriter};
+use crate::dataset::DatasetWriter;
 use crate::error::{invalid, Result};
 use odisp_core::dispmap::DispMap;
 use odisp_core::stereo::{save_rgb, StereoPair};
@@ -95,10 +95,6 @@ pub fn import(
         s.with_calibration += c as usize;
     }
     let ids: Vec<String> = lefts.into_iter().map(|(id, _)| id).collect();
-    let [a, b, c] = split_ids(&ids, 0.1, 0.1);
-    writer.write_split("train", &a)?;
-    writer.write_split("val", &b)?;
-    writer.write_split("test", &c)?;
-    s.splits = [a.len(), b.len(), c.len()];
+    s.splits = writer.write_splits(&ids, 0.1, 0.1)?;
     Ok(s)
 }

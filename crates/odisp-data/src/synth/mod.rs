@@ -8,7 +8,7 @@ pub mod render;
 pub mod scene;
 pub mod texture;
 
-use crate::dataset::{split_ids, DatasetWriter};
+use crate::dataset::DatasetWriter;
 use crate::error::Result;
 use crate::voc::{Annotation, ObjectPair};
 use odisp_core::disparity::EdgeTolerance;
@@ -193,10 +193,6 @@ pub fn write_dataset(
         }
     }
     let ids: Vec<String> = (0..cfg.count).map(image_id).collect();
-    let [train, val, test] = split_ids(&ids, cfg.val_fraction, cfg.test_fraction);
-    writer.write_split("train", &train)?;
-    writer.write_split("val", &val)?;
-    writer.write_split("test", &test)?;
-    summary.splits = [train.len(), val.len(), test.len()];
+    summary.splits = writer.write_splits(&ids, cfg.val_fraction, cfg.test_fraction)?;
     Ok(summary)
 }
