@@ -31,6 +31,15 @@ fn assert_one_line_error(o: &Output, file: &str, cause: &str) {
     );
 }
 
+fn unstack(input: &Path, out: &Path) -> Output {
+    odisp(&[
+        "unstack",
+        input.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ])
+}
+
 fn synth(dir: &Path, count: &str) {
     let o = odisp(&[
         "synth",
@@ -139,29 +148,11 @@ fn bad_inputs_give_one_line_errors() {
     let trunc = tmp.path().join("trunc.png");
     std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
     let out = tmp.path().join("o");
-    assert_one_line_error(
-        &odisp(&[
-            "unstack",
-            trunc.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ]),
-        "trunc.png",
-        "decode",
-    );
+    assert_one_line_error(&unstack(&trunc, &out), "trunc.png", "decode");
     // odd-height stacked image
     let odd = tmp.path().join("odd.png");
     image::RgbImage::new(64, 63).save(&odd).unwrap();
-    assert_one_line_error(
-        &odisp(&[
-            "unstack",
-            odd.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ]),
-        "odd.png",
-        "odd",
-    );
+    assert_one_line_error(&unstack(&odd, &out), "odd.png", "odd");
     // eyes of different sizes
     let small = tmp.path().join("small.png");
     image::RgbImage::new(32, 32).save(&small).unwrap();
@@ -175,7 +166,7 @@ fn bad_inputs_give_one_line_errors() {
     assert_one_line_error(&o, "small.png", "same size");
     // missing file
     assert_one_line_error(
-        &odisp(&["unstack", "/nonexistent/a.png", "-o", out.to_str().unwrap()]),
+        &unstack(Path::new("/nonexistent/a.png"), &out),
         "/nonexistent/a.png",
         "No such file",
     );
