@@ -253,34 +253,31 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
                 .iter()
                 .filter(|g| &g.class == class && !g.difficult)
                 .count();
-            // all detections, for AP
+            // One greedy pass over all detections serves both AP and the operating point: an
+            // outcome depends only on higher-scored detections, so the detections at or above the
+            // score threshold (a prefix in score order) match exactly as they would alone.
             let mut all: Vec<usize> = (0..im.detections.len())
                 .filter(|&d| &im.detections[d].class == class)
                 .collect();
             for (d, o) in match_image(im.gt, im.detections, class, &mut all, cfg.iou_threshold) {
+                let det = &im.detections[d];
                 match o {
-                    Outcome::Tp(_) => scored.push((im.detections[d].score, true)),
-                    Outcome::Fp => scored.push((im.detections[d].score, false)),
+                    Outcome::Tp(_) => scored.push((det.score, true)),
+                    Outcome::Fp => scored.push((det.score, false)),
                     Outcome::Ignored => {}
                 }
-            }
-            // detections at the operating point, for precision/recall/disparity
-            let mut kept: Vec<usize> = (0..im.detections.len())
-                .filter(|&d| {
-                    &im.detections[d].class == class
-                        && im.detections[d].score >= cfg.score_threshold
-                })
-                .collect();
-            for (d, o) in match_image(im.gt, im.detections, class, &mut kept, cfg.iou_threshold) {
+                if det.score < cfg.score_threshold {
+                    continue;
+                }
                 match o {
                     Outcome::Tp(g) => {
                         tp += 1;
                         let gt = &im.gt[g];
                         band_tp[band_of(gt.left.height())] += 1;
                         if let Some(gdx) = gt.dx {
-                            abs_err.push((im.detections[d].dx as f64 - gdx as f64).abs());
+                            abs_err.push((det.dx as f64 - gdx as f64).abs());
                             if let Some(gdy) = gt.dy {
-                                abs_dy.push((im.detections[d].dy as f64 - gdy as f64).abs());
+                                abs_dy.push((det.dy as f64 - gdy as f64).abs());
                             }
                         }
                     }
