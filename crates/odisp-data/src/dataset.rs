@@ -191,10 +191,6 @@ impl Dataset {
             })
             .collect()
     }
-
-    pub fn item(&self, id: &str) -> Option<&Item> {
-        self.items.iter().find(|i| i.id == id)
-    }
 }
 
 impl Item {
@@ -207,31 +203,47 @@ impl Item {
     }
 
     /// Load image, annotation, dense map and calibration, checking that their sizes agree.
+    /// Error unless the annotation's `<size>` is the stacked size of an eye of `eye_w x eye_h`.
+    pub fn check_annotation_size(&self, a: &Annotation, eye_w: u32, eye_h: u32) -> Result<()> {
+        match &self.annotation {
+            Some(p) if (a.width, a.height) != (eye_w, 2 * eye_h) => Err(invalid(
+                p,
+                format!(
+                    "<size> is {}x{} but the image {} is {eye_w}x{}",
+                    a.width,
+                    a.height,
+                    self.image.display(),
+                    2 * eye_h
+                ),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// Error unless the dense map has the left eye's size `eye_w x eye_h`.
+    pub fn check_dense_size(&self, d: &DispMap, eye_w: u32, eye_h: u32) -> Result<()> {
+        match &self.disparity {
+            Some(p) if (d.width, d.height) != (eye_w, eye_h) => Err(invalid(
+                p,
+                format!(
+                    "disparity map is {}x{}, expected the left eye's size {eye_w}x{eye_h}",
+                    d.width, d.height
+                ),
+            )),
+            _ => Ok(()),
+        }
+    }
+
     pub fn load(&self) -> Result<Sample> {
         let pair = StereoPair::load_stacked(&self.image)?;
+        let (w, h) = (pair.width(), pair.height());
         let annotation = self.load_annotation()?;
-        if let (Some(a), Some(p)) = (&annotation, &self.annotation) {
-            let (w, h) = (pair.width(), pair.height() * 2);
-            if (a.annotation.width, a.annotation.height) != (w, h) {
-                return Err(invalid(
-                    p,
-                    format!(
-                        "<size> is {}x{} but its image {} is {w}x{h}",
-                        a.annotation.width,
-                        a.annotation.height,
-                        self.image.display()
-                    ),
-                ));
-            }
+        if let Some(a) = &annotation {
+            self.check_annotation_size(&a.annotation, w, h)?;
         }
         let dense = self.load_dense()?;
-        if let (Some(d), Some(p)) = (&dense, &self.disparity) {
-            if (d.width, d.height) != (pair.width(), pair.height()) {
-                return Err(invalid(p, format!(
-                    "disparity map is {}x{} but the image's eyes are {}x{} (expected the left eye's size)",
-                    d.width, d.height, pair.width(), pair.height()
-                )));
-            }
+        if let Some(d) = &dense {
+            self.check_dense_size(d, w, h)?;
         }
         let calibration = self
             .calibration
@@ -324,16 +336,9 @@ fn check_item(item: &Item) -> ItemFindings {
         Ok(None) => {}
         Ok(Some(l)) => {
             f.warnings.extend(l.warnings);
-            if let (Some((w, h)), Some(p)) = (f.eye, &item.annotation) {
-                if (l.annotation.width, l.annotation.height) != (w, 2 * h) {
-                    f.problems.push(format!(
-                        "{}: <size> is {}x{} but the image {} is {w}x{}",
-                        p.display(),
-                        l.annotation.width,
-                        l.annotation.height,
-                        item.image.display(),
-                        2 * h
-                    ));
+            if let Some((w, h)) = f.eye {
+                if let Err(e) = item.check_annotation_size(&l.annotation, w, h) {
+                    f.problems.push(e.to_string());
                 }
             }
             f.annotation = Some(l.annotation);
@@ -344,13 +349,8 @@ fn check_item(item: &Item) -> ItemFindings {
             Err(e) => f.problems.push(e.to_string()),
             Ok(d) => {
                 if let Some((w, h)) = f.eye {
-                    if (d.width, d.height) != (w, h) {
-                        f.problems.push(format!(
-                            "{}: disparity map is {}x{}, expected the left eye's size {w}x{h}",
-                            p.display(),
-                            d.width,
-                            d.height
-                        ));
+                    if let Err(e) = item.check_dense_size(&d, w, h) {
+                        f.problems.push(e.to_string());
                     }
                 }
                 f.dense_range = Some(d.range());
@@ -408,16 +408,13 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
             }
         }
     }
+    let ids: BTreeSet<&str> = ds.items.iter().map(|i| i.id.as_str()).collect();
     if ds.layout == Layout::Flat {
         let xmls = std::fs::read_dir(&ds.root)
             .map(|rd| {
                 rd.filter_map(|e| e.ok().map(|e| e.path()))
                     .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("xml"))
-                    .filter(|p| {
-                        !ds.items
-                            .iter()
-                            .any(|i| i.annotation.as_deref() == Some(p.as_path()))
-                    })
+                    .filter(|p| !ids.contains(stem(p).as_str()))
                     .count()
             })
             .unwrap_or(0);
@@ -434,7 +431,7 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
                 .iter()
                 .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("xml"))
             {
-                if ds.item(&stem(p)).is_none() {
+                if !ids.contains(stem(p).as_str()) {
                     r.problems.push(format!(
                         "{}: annotation without an image in JPEGImages/",
                         p.display()
@@ -442,7 +439,6 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
                 }
             }
         }
-        let ids: BTreeSet<&str> = ds.items.iter().map(|i| i.id.as_str()).collect();
         let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
         for (name, list) in &ds.splits {
             r.splits.insert(name.clone(), list.len());

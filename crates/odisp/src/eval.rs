@@ -182,14 +182,7 @@ pub fn eval_file(a: &Args) -> Result<(EvalReport, Vec<String>)> {
         ds_dets.push(d);
         let m = it.load_dense()?;
         if let Some(m) = &m {
-            if (m.width, m.height) != (ew, eh) {
-                bail!(
-                    "{}: disparity map is {}x{}, expected the eye size {ew}x{eh}",
-                    it.disparity.as_ref().unwrap().display(),
-                    m.width,
-                    m.height
-                );
-            }
+            it.check_dense_size(m, ew, eh)?;
         }
         dense.push(m);
     }
