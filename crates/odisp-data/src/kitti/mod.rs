@@ -35,6 +35,29 @@ pub(crate) fn files_with_suffix(dir: &Path, suffix: &str) -> Result<Vec<(String,
     Ok(v)
 }
 
+/// What an import wrote.
+#[derive(Debug, Clone, Default)]
+pub struct ImportSummary {
+    pub images: usize,
+    pub with_disparity: usize,
+    pub with_calibration: usize,
+    pub objects: usize,
+    pub skipped_objects: usize,
+    pub splits: [usize; 3],
+}
+
+/// The `training` folder under `root` and its left images `image_2/NNNNNN{suffix}`, as
+/// (id, path); an error when there are none.
+pub(crate) fn left_images(root: &Path, suffix: &str) -> Result<(PathBuf, Vec<(String, PathBuf)>)> {
+    let t = training_dir(root);
+    let dir = t.join("image_2");
+    let lefts = files_with_suffix(&dir, suffix)?;
+    if lefts.is_empty() {
+        return Err(invalid(&dir, format!("holds no NNNNNN{suffix} images")));
+    }
+    Ok((t, lefts))
+}
+
 /// Find the `training` folder: `root/training` or `root` itself.
 pub(crate) fn training_dir(root: &Path) -> PathBuf {
     let t = root.join("training");

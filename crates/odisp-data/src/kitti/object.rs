@@ -8,8 +8,7 @@
 //! Class names are lowercased (`Car` -> `car`).
 
 use super::calib::{project, stereo_calibration, CalibFile, P34};
-use super::stereo2015::ImportSummary;
-use super::{files_with_suffix, training_dir};
+use super::{left_images, ImportSummary};
 use crate::dataset::DatasetWriter;
 use crate::error::{invalid, io, Result};
 use crate::voc::{Annotation, ObjectPair};
@@ -126,11 +125,7 @@ pub fn import(
     overwrite: bool,
     tick: &(dyn Fn(usize) + Sync),
 ) -> Result<ImportSummary> {
-    let t = training_dir(root);
-    let lefts = files_with_suffix(&t.join("image_2"), ".png")?;
-    if lefts.is_empty() {
-        return Err(invalid(&t.join("image_2"), "holds no NNNNNN.png images"));
-    }
+    let (t, lefts) = left_images(root, ".png")?;
     tick(lefts.len());
     let writer = DatasetWriter::create(out, overwrite)?;
     let results: Vec<Result<(usize, usize)>> = lefts

@@ -4,7 +4,7 @@
 //! Only the `_10` frames have ground truth; `_11` frames are not imported.
 
 use super::calib::{stereo_calibration, CalibFile};
-use super::{files_with_suffix, training_dir};
+use super::{left_images, ImportSummary};
 use crate::dataset::DatasetWriter;
 use crate::error::{invalid, Result};
 use odisp_core::dispmap::DispMap;
@@ -21,16 +21,6 @@ pub enum DispKind {
     Noc,
 }
 
-#[derive(Debug, Clone, Default)]
-pub struct ImportSummary {
-    pub images: usize,
-    pub with_disparity: usize,
-    pub with_calibration: usize,
-    pub objects: usize,
-    pub skipped_objects: usize,
-    pub splits: [usize; 3],
-}
-
 pub fn import(
     root: &Path,
     out: &Path,
@@ -38,11 +28,7 @@ pub fn import(
     overwrite: bool,
     tick: &(dyn Fn(usize) + Sync),
 ) -> Result<ImportSummary> {
-    let t = training_dir(root);
-    let lefts = files_with_suffix(&t.join("image_2"), "_10.png")?;
-    if lefts.is_empty() {
-        return Err(invalid(&t.join("image_2"), "holds no NNNNNN_10.png images"));
-    }
+    let (t, lefts) = left_images(root, "_10.png")?;
     tick(lefts.len());
     let writer = DatasetWriter::create(out, overwrite)?;
     let disp_dir = t.join(match disp {
