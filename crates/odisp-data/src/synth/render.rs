@@ -357,9 +357,14 @@ pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
         for y in 0..h {
             for x in 0..w {
                 let mut acc = [0f32; 3];
+                // with an odd supersampling factor one sample is the pixel centre: keep what it saw
+                let mut centre = None;
                 for &oy in &offs {
                     for &ox in &offs {
-                        let (c, _, _) = shade(sc, right, x as f32 + ox, y as f32 + oy);
+                        let (c, surf, d) = shade(sc, right, x as f32 + ox, y as f32 + oy);
+                        if ox == 0.5 && oy == 0.5 {
+                            centre = Some((surf, d));
+                        }
                         acc[0] += c[0];
                         acc[1] += c[1];
                         acc[2] += c[2];
@@ -369,7 +374,10 @@ pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
                 buf[y * w + x] = acc.map(|a| a / n);
                 if !right {
                     let (cx, cy) = (x as f32 + 0.5, y as f32 + 0.5);
-                    let (_, surf, d) = shade(sc, false, cx, cy);
+                    let (surf, d) = centre.unwrap_or_else(|| {
+                        let (_, surf, d) = shade(sc, false, cx, cy);
+                        (surf, d)
+                    });
                     dense.set(x as u32, y as u32, d);
                     if let Surface::Object(i) = surf {
                         left_ids[y * w + x] = i as i32;
