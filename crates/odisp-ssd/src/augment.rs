@@ -223,12 +223,9 @@ impl AugmentConfig {
     }
 }
 
-/// The whole random pipeline: photometric, crop or expand (same window in both eyes, resized to
-/// the output size), stereo flip, vertical offset.
+/// The whole random pipeline: crop or expand (same window in both eyes, resized to the output
+/// size), photometric (pointwise, so done at the smaller output size), stereo flip, vertical offset.
 pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
-    if let Some(p) = &cfg.photometric {
-        photometric(s, p, rng);
-    }
     let (w, h) = (s.pair.width() as f32, s.pair.height() as f32);
     let r: f64 = rng.gen();
     let win = if r < cfg.crop_probability {
@@ -247,6 +244,9 @@ pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
         BBox::new(0.0, 0.0, w, h)
     };
     crop_window(s, win, cfg.out_width, cfg.out_height);
+    if let Some(p) = &cfg.photometric {
+        photometric(s, p, rng);
+    }
     if rng.gen_bool(cfg.flip_probability) {
         flip_stereo(s);
     }

@@ -8,6 +8,8 @@ mod kitti;
 mod progress;
 mod stack;
 mod synth;
+mod threads;
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -46,6 +48,8 @@ enum Command {
     Kitti(kitti::Command),
     /// Score detections against a dataset: precision, recall, AP, disparity error, dense comparison
     Eval(eval::Args),
+    /// Train an OD-SSD detector on a dataset (CPU, resumable)
+    Train(train::Args),
 }
 
 fn main() -> ExitCode {
@@ -58,6 +62,7 @@ fn main() -> ExitCode {
         Command::Dataset(c) => dataset::run(c),
         Command::Kitti(c) => kitti::run(c),
         Command::Eval(a) => eval::run(a),
+        Command::Train(a) => train::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,168 @@
+//! The training configuration: every hyperparameter in one TOML file (see `configs/od320.toml`);
+//! command-line flags override single fields.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Input preset: od320 (320x160 per eye) or od640 (640x320).
+    pub preset: String,
+    /// Class names in label order; empty = every class found in the training split, sorted.
+    pub classes: Vec<String>,
+    pub train_split: String,
+    pub val_split: String,
+    /// Validation images used after each epoch (0 = all of the split).
+    pub val_images: usize,
+    pub batch: usize,
+    pub epochs: usize,
+    /// Optimiser: AdamW with this peak learning rate and decoupled weight decay.
+    pub lr: f64,
+    pub weight_decay: f32,
+    /// Linear warm-up steps, then cosine decay to `min_lr` at the last step.
+    pub warmup_steps: usize,
+    pub min_lr: f64,
+    /// Clip the gradient norm of each parameter at this value (0 = off).
+    pub grad_clip: f32,
+    pub seed: u64,
+    /// Write `last.odisp` (resumable) every this many steps, and an epoch checkpoint every
+    /// `checkpoint_every` epochs.
+    pub checkpoint_steps: usize,
+    pub checkpoint_every: usize,
+    /// Matching and loss.
+    pub iou_threshold: f32,
+    pub neg_pos_ratio: f32,
+    pub dx_weight: f32,
+    /// Train on objects marked difficult too.
+    pub use_difficult: bool,
+    pub augment: AugmentSettings,
+    /// Score threshold of the validation detections.
+    pub val_score_threshold: f32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugmentSettings {
+    pub flip: f64,
+    pub crop: f64,
+    pub expand: f64,
+    pub max_expand: f32,
+    pub min_crop: f32,
+    pub vertical_offset: i32,
+    pub photometric: bool,
+}
+
+impl Default for AugmentSettings {
+    fn default() -> Self {
+        AugmentSettings {
+            flip: 0.5,
+            crop: 0.4,
+            expand: 0.2,
+            max_expand: 1.6,
+            min_crop: 0.5,
+            vertical_offset: 2,
+            photometric: true,
+        }
+    }
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            preset: "od320".into(),
+            classes: Vec::new(),
+            train_split: "train".into(),
+            val_split: "val".into(),
+            val_images: 100,
+            batch: 16,
+            epochs: 8,
+            lr: 1e-3,
+            weight_decay: 1e-4,
+            warmup_steps: 100,
+            min_lr: 1e-5,
+            grad_clip: 0.0,
+            seed: 1,
+            checkpoint_steps: 100,
+            checkpoint_every: 1,
+            iou_threshold: 0.5,
+            neg_pos_ratio: 3.0,
+            dx_weight: 1.0,
+            use_difficult: false,
+            augment: AugmentSettings::default(),
+            val_score_threshold: 0.5,
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if odisp_ssd::Preset::by_name(&self.preset).is_none() {
+            return Err(format!("preset `{}`: expected od320 or od640", self.preset));
+        }
+        if self.batch == 0 || self.epochs == 0 {
+            return Err("batch and epochs must be at least 1".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) || self.min_lr < 0.0 || self.min_lr > self.lr {
+            return Err(format!(
+                "lr {} / min_lr {}: need 0 <= min_lr <= lr, lr > 0",
+                self.lr, self.min_lr
+            ));
+        }
+        if self.checkpoint_steps == 0 || self.checkpoint_every == 0 {
+            return Err("checkpoint_steps and checkpoint_every must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// Learning rate at `step` of `total`.
+    pub fn lr_at(&self, step: usize, total: usize) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = total.saturating_sub(self.warmup_steps).max(1) as f64;
+        let t = ((step - self.warmup_steps) as f64 / span).min(1.0);
+        self.min_lr + 0.5 * (self.lr - self.min_lr) * (1.0 + (std::f64::consts::PI * t).cos())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_round_trip_and_partial_files() {
+        let c = TrainConfig::default();
+        assert_eq!(toml::from_str::<TrainConfig>(&c.to_toml()).unwrap(), c);
+        let p: TrainConfig = toml::from_str("batch = 4\n[augment]\nflip = 0.0\n").unwrap();
+        assert_eq!(p.batch, 4);
+        assert_eq!(p.augment.flip, 0.0);
+        assert_eq!(p.epochs, c.epochs);
+        let e = toml::from_str::<TrainConfig>("bacth = 4\n").unwrap_err();
+        assert!(e.to_string().contains("bacth"), "{e}");
+    }
+
+    #[test]
+    fn schedule_warms_up_then_decays() {
+        let c = TrainConfig {
+            warmup_steps: 10,
+            lr: 1e-3,
+            min_lr: 1e-5,
+            ..TrainConfig::default()
+        };
+        assert!((c.lr_at(0, 100) - 1e-4).abs() < 1e-12);
+        assert!((c.lr_at(9, 100) - 1e-3).abs() < 1e-12);
+        assert!((c.lr_at(10, 100) - 1e-3).abs() < 1e-9);
+        assert!((c.lr_at(100, 100) - 1e-5).abs() < 1e-9);
+        assert!(c.lr_at(50, 100) < c.lr_at(30, 100));
+    }
+}

@@ -1,0 +1,165 @@
+//! Inference with burn: preprocess, forward, raw outputs to per-prior scores, decode + NMS, and
+//! boxes and disparities mapped back to the input's own resolution.
+
+use std::time::{Duration, Instant};
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use odisp_core::detection::Detection;
+use odisp_core::stereo::StereoPair;
+use odisp_ssd::input::prepare;
+use odisp_ssd::raw::{heads_to_priors, RawMap};
+use odisp_ssd::{decode_detections, DecodeConfig, Prior};
+
+use crate::model::OdSsd;
+use crate::modelfile::{Model, ModelMeta};
+
+/// Time spent in each stage of one frame.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Timing {
+    pub preprocess: Duration,
+    pub inference: Duration,
+    pub decode: Duration,
+}
+
+impl Timing {
+    pub fn total(&self) -> Duration {
+        self.preprocess + self.inference + self.decode
+    }
+}
+
+/// Raw head outputs of one image: per map `(conf, loc)` NCHW without the batch axis.
+pub type RawOutputs = Vec<(Vec<f32>, Vec<f32>)>;
+
+pub struct Detector {
+    pub meta: ModelMeta,
+    net: OdSsd,
+    device: Device,
+    priors: Vec<Prior>,
+    pub decode: DecodeConfig,
+}
+
+impl Detector {
+    /// Ready a model for inference: validation mode, BatchNorm folded into the convolutions.
+    pub fn new(model: Model, device: Device) -> Self {
+        let mut meta = model.meta;
+        let mut net = model.net.valid();
+        if meta.batchnorm {
+            net = net.fuse_batchnorm();
+            meta.batchnorm = false;
+        }
+        let net = net.to_device(&device);
+        Detector {
+            priors: meta.priors.priors(),
+            meta,
+            net,
+            device,
+            decode: DecodeConfig::default(),
+        }
+    }
+
+    /// A detector that shares a training network's weights (validation during training).
+    pub fn from_training(meta: &ModelMeta, net: &OdSsd, device: Device) -> Self {
+        Detector {
+            priors: meta.priors.priors(),
+            meta: meta.clone(),
+            net: net.valid(),
+            device,
+            decode: DecodeConfig::default(),
+        }
+    }
+
+    pub fn net(&self) -> &OdSsd {
+        &self.net
+    }
+
+    /// Forward a batch of prepared inputs (each `[3, 2H, W]`, see `odisp_ssd::input`).
+    pub fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {
+        let p = &self.meta.preset;
+        let (w, h2) = (p.eye_width as usize, 2 * p.eye_height as usize);
+        let n = inputs.len();
+        let mut flat = Vec::with_capacity(n * 3 * h2 * w);
+        for x in inputs {
+            assert_eq!(x.len(), 3 * h2 * w, "prepared input size");
+            flat.extend_from_slice(x);
+        }
+        let x = Tensor::<4>::from_data(TensorData::new(flat, [n, 3, h2, w]), &self.device);
+        let outs = self.net.forward(x);
+        let mut per_image: Vec<RawOutputs> = (0..n).map(|_| Vec::new()).collect();
+        for o in outs {
+            let conf: Vec<f32> = o.conf.into_data().try_to_vec::<f32>().expect("f32 scores");
+            let loc: Vec<f32> = o
+                .loc
+                .into_data()
+                .try_to_vec::<f32>()
+                .expect("f32 regression");
+            let (cs, ls) = (conf.len() / n, loc.len() / n);
+            for (b, im) in per_image.iter_mut().enumerate() {
+                im.push((
+                    conf[b * cs..(b + 1) * cs].to_vec(),
+                    loc[b * ls..(b + 1) * ls].to_vec(),
+                ));
+            }
+        }
+        per_image
+    }
+
+    /// Decode one image's raw outputs into detections in network (preset) pixels.
+    pub fn decode_raw(&self, raw: &RawOutputs) -> Vec<Detection> {
+        let maps: Vec<RawMap> = self
+            .meta
+            .priors
+            .maps
+            .iter()
+            .zip(raw)
+            .map(|(&(r, c), (conf, loc))| RawMap {
+                rows: r as usize,
+                cols: c as usize,
+                conf,
+                loc,
+            })
+            .collect();
+        let nc = self.meta.classes.len() + 1;
+        let (probs, reg) = heads_to_priors(&maps, self.meta.anchors, nc);
+        let p = &self.meta.preset;
+        decode_detections(
+            &self.priors,
+            &probs,
+            &reg,
+            &self.meta.classes,
+            p.eye_width as f32,
+            p.eye_height as f32,
+            &self.meta.variances,
+            &self.decode,
+        )
+    }
+
+    /// Detect objects in one pair of any size; boxes and disparities in the pair's own pixels.
+    pub fn detect(&self, pair: &StereoPair) -> (Vec<Detection>, Timing) {
+        let t0 = Instant::now();
+        let norm = self.meta.normalisation;
+        let (input, scale) = prepare(pair, &self.meta.preset, norm.mean, norm.scale);
+        let t1 = Instant::now();
+        let raw = self
+            .raw(std::slice::from_ref(&input))
+            .pop()
+            .expect("one image");
+        let t2 = Instant::now();
+        let mut dets = self.decode_raw(&raw);
+        for d in &mut dets {
+            d.left = scale.box_back(&d.left);
+            d.right = scale.box_back(&d.right);
+            d.dx = scale.dx_back(d.dx);
+            d.dy = scale.dy_back(d.dy);
+        }
+        let t3 = Instant::now();
+        (
+            dets,
+            Timing {
+                preprocess: t1 - t0,
+                inference: t2 - t1,
+                decode: t3 - t2,
+            },
+        )
+    }
+}

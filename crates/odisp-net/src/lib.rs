@@ -1,0 +1,23 @@
+//! `odisp-net`: the OD-SSD network on burn (CPU backend `flex` by default) and everything that
+//! needs it. The framework-free parts (priors, encoding, matching, decoding, augmentation) live in
+//! `odisp-ssd`.
+//!
+//! * [`fold`]: the stacked map folded into channels.
+//! * [`model`]: SqueezeNet 1.1 base, extras, separable heads; BatchNorm folding.
+//! * [`loss`]: MultiBox loss with hard-negative mining and the dx, dy terms.
+//! * [`config`]: the TOML training configuration.
+//! * [`train`]: the training loop, validation, checkpoints and resume.
+//! * [`modelfile`]: the `.odisp` model file.
+//! * [`detector`]: inference on stereo pairs.
+
+pub mod config;
+pub mod curve;
+pub mod detector;
+pub mod fold;
+pub mod loss;
+pub mod model;
+pub mod modelfile;
+pub mod train;
+
+pub use detector::{Detector, Timing};
+pub use modelfile::{Model, ModelMeta};

@@ -1,0 +1,204 @@
+//! The MultiBox loss of SSD with the object-disparity terms: softmax cross-entropy with
+//! hard-negative mining (3 negatives per positive) plus smooth-L1 on the six regression values
+//! (`dx`, `dy` only where the object has a right box), both normalised by the number of positives.
+//! A batch with no positives is normalised by 1 and still learns background from a few mined
+//! negatives per image, so it never divides by zero.
+
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Device, Tensor, TensorData};
+use odisp_ssd::Targets;
+
+use crate::model::HeadOutput;
+
+#[derive(Debug, Clone)]
+pub struct LossConfig {
+    /// Mined negatives per positive.
+    pub neg_pos_ratio: f32,
+    /// Negatives mined in an image without positives.
+    pub min_negatives: usize,
+    /// Weight of the dx term relative to the box terms.
+    pub dx_weight: f32,
+    /// Weight of the dy term.
+    pub dy_weight: f32,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        LossConfig {
+            neg_pos_ratio: 3.0,
+            min_negatives: 8,
+            dx_weight: 1.0,
+            dy_weight: 1.0,
+        }
+    }
+}
+
+pub struct Loss {
+    /// The scalar to back-propagate.
+    pub total: Tensor<1>,
+    pub positives: usize,
+}
+
+/// Per-prior scores `[N, P, classes]` and regressions `[N, P, 6]` from the raw NCHW head outputs,
+/// in the prior order of `PriorConfig::priors` (map, row, column, anchor).
+pub fn flatten_heads(outs: &[HeadOutput], anchors: usize) -> (Tensor<3>, Tensor<3>) {
+    let mut confs = Vec::with_capacity(outs.len());
+    let mut locs = Vec::with_capacity(outs.len());
+    for o in outs {
+        let [n, cc, h, w] = o.conf.dims();
+        let classes = cc / anchors;
+        confs.push(
+            o.conf
+                .clone()
+                .permute([0, 2, 3, 1])
+                .reshape([n, h * w * anchors, classes]),
+        );
+        locs.push(
+            o.loc
+                .clone()
+                .permute([0, 2, 3, 1])
+                .reshape([n, h * w * anchors, 6]),
+        );
+    }
+    (Tensor::cat(confs, 1), Tensor::cat(locs, 1))
+}
+
+/// Smooth-L1 with beta 1: `0.5 d^2` below 1, `|d| - 0.5` above.
+fn smooth_l1(d: Tensor<3>) -> Tensor<3> {
+    let a = d.abs();
+    let m = a.clone().clamp_max(1.0);
+    m.clone() * m.clone() * 0.5 + (a - m)
+}
+
+/// Which priors enter the classification loss: every positive and the hardest negatives (by
+/// background loss), `ratio * positives` of them per image (or `min_negatives` without positives).
+pub fn mine_negatives(bg_loss: &[f32], targets: &[Targets], cfg: &LossConfig) -> Vec<f32> {
+    let p = targets.first().map_or(0, |t| t.labels.len());
+    let mut mask = vec![0f32; bg_loss.len()];
+    for (b, t) in targets.iter().enumerate() {
+        let off = b * p;
+        let pos = t.positives();
+        let mut neg: Vec<usize> = (0..p).filter(|&i| t.labels[i] == 0).collect();
+        let k = if pos == 0 {
+            cfg.min_negatives
+        } else {
+            (cfg.neg_pos_ratio * pos as f32).ceil() as usize
+        }
+        .min(neg.len());
+        if k < neg.len() {
+            neg.select_nth_unstable_by(k, |&x, &y| bg_loss[off + y].total_cmp(&bg_loss[off + x]));
+        }
+        for &i in &neg[..k] {
+            mask[off + i] = 1.0;
+        }
+        for i in 0..p {
+            if t.labels[i] > 0 {
+                mask[off + i] = 1.0;
+            }
+        }
+    }
+    mask
+}
+
+/// The MultiBox loss for one batch. `targets[b]` holds the matched priors of image `b`.
+pub fn multibox_loss(
+    outs: &[HeadOutput],
+    targets: &[Targets],
+    anchors: usize,
+    cfg: &LossConfig,
+    device: &Device,
+) -> Loss {
+    let (conf, loc) = flatten_heads(outs, anchors);
+    let [n, p, classes] = conf.dims();
+    assert_eq!(targets.len(), n, "one target set per image");
+    let logp = log_softmax(conf, 2);
+
+    // Background loss for mining, off the graph.
+    let bg: Vec<f32> = logp
+        .clone()
+        .detach()
+        .narrow(2, 0, 1)
+        .neg()
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 background loss");
+    let mask = mine_negatives(&bg, targets, cfg);
+
+    let mut onehot = vec![0f32; n * p * classes];
+    let mut weights = vec![0f32; n * p * 6];
+    let mut target_reg = vec![0f32; n * p * 6];
+    let mut positives = 0;
+    for (b, t) in targets.iter().enumerate() {
+        assert_eq!(t.labels.len(), p, "targets cover every prior");
+        for i in 0..p {
+            let k = b * p + i;
+            onehot[k * classes + t.labels[i] as usize] = 1.0;
+            if t.labels[i] > 0 {
+                positives += 1;
+                weights[k * 6..k * 6 + 4].fill(1.0);
+                if t.has_disparity[i] {
+                    weights[k * 6 + 4] = cfg.dx_weight;
+                    weights[k * 6 + 5] = cfg.dy_weight;
+                }
+                target_reg[k * 6..k * 6 + 6].copy_from_slice(&t.regression[i]);
+            }
+        }
+    }
+    let norm = positives.max(1) as f32;
+    let onehot = Tensor::<3>::from_data(TensorData::new(onehot, [n, p, classes]), device);
+    let mask = Tensor::<2>::from_data(TensorData::new(mask, [n, p]), device);
+    let ce = (logp * onehot).sum_dim(2).reshape([n, p]).neg();
+    let conf_loss = (ce * mask).sum() / norm;
+
+    let weights = Tensor::<3>::from_data(TensorData::new(weights, [n, p, 6]), device);
+    let target_reg = Tensor::<3>::from_data(TensorData::new(target_reg, [n, p, 6]), device);
+    let loc_loss = (smooth_l1(loc - target_reg) * weights).sum() / norm;
+    Loss {
+        total: conf_loss + loc_loss,
+        positives,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(labels: Vec<u32>) -> Targets {
+        let n = labels.len();
+        Targets {
+            labels,
+            regression: vec![[0.0; 6]; n],
+            has_disparity: vec![true; n],
+        }
+    }
+
+    #[test]
+    fn mining_keeps_positives_and_the_hardest_negatives() {
+        let bg = vec![
+            0.1, 0.9, 0.5, 0.2, 0.8, 0.3, /* image 2 */ 0.1, 0.2, 0.3, 0.4, 0.5, 0.6,
+        ];
+        let cfg = LossConfig {
+            neg_pos_ratio: 2.0,
+            min_negatives: 1,
+            ..LossConfig::default()
+        };
+        let m = mine_negatives(&bg, &[t(vec![0, 0, 1, 0, 0, 0]), t(vec![0; 6])], &cfg);
+        // image 1: positive at 2, hardest two negatives 1 (0.9) and 4 (0.8)
+        assert_eq!(&m[..6], &[0.0, 1.0, 1.0, 0.0, 1.0, 0.0]);
+        // image 2: no positives -> min_negatives = 1 -> the hardest (index 5)
+        assert_eq!(&m[6..], &[0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn smooth_l1_matches_its_definition() {
+        let d = Tensor::<3>::from_data(
+            TensorData::new(vec![-3.0f32, -0.5, 0.0, 0.25, 1.0, 2.5], [1, 1, 6]),
+            &Device::flex(),
+        );
+        let v: Vec<f32> = smooth_l1(d).into_data().try_to_vec::<f32>().unwrap();
+        let want = [2.5, 0.125, 0.0, 0.03125, 0.5, 2.0];
+        for (a, b) in v.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{v:?}");
+        }
+    }
+}

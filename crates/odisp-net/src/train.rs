@@ -1,0 +1,602 @@
+//! Training: data in memory, augmentation and matching on a loader thread, AdamW with warm-up and
+//! cosine decay, per-epoch validation (precision, recall, dx error), resumable checkpoints.
+//!
+//! A run folder holds `config.toml` (the effective configuration), `log.jsonl` (one line per
+//! epoch), `steps.jsonl` (loss every few steps), `last.odisp` + `last.optim` + `state.json`
+//! (written every `checkpoint_steps`, what `--resume` continues from), `epoch-NNN.odisp`,
+//! `best.odisp` (best validation score) and `curve.png`.
+
+use std::collections::BTreeSet;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context, Result};
+use burn::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, GtObject};
+use odisp_core::stereo::StereoPair;
+use odisp_data::dataset::{ground_truth, Dataset};
+use odisp_ssd::augment::{augment, AugObject, AugSample, AugmentConfig, PhotometricConfig};
+use odisp_ssd::input::push_normalised;
+use odisp_ssd::{match_priors, Prior, Targets, TrainObject};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::detector::Detector;
+use crate::loss::{multibox_loss, LossConfig};
+use crate::model::OdSsd;
+use crate::modelfile::{self, ModelMeta};
+
+/// A training image in memory.
+#[derive(Clone)]
+pub struct TrainSample {
+    pub pair: StereoPair,
+    pub objects: Vec<AugObject>,
+}
+
+/// A validation image in memory (dataset pixels).
+pub struct ValSample {
+    pub id: String,
+    pub pair: StereoPair,
+    pub gt: Vec<GtObject>,
+}
+
+/// Where a run stands; written beside `last.odisp`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunState {
+    /// Optimiser steps done.
+    pub step: usize,
+    pub steps_per_epoch: usize,
+    pub best_score: Option<f64>,
+    pub best_epoch: Option<usize>,
+    pub seconds: f64,
+}
+
+/// One line of `log.jsonl`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub step: usize,
+    pub samples: usize,
+    pub train_loss: f64,
+    pub lr: f64,
+    pub val_precision: f64,
+    pub val_recall: f64,
+    pub val_mean_abs_dx: Option<f64>,
+    pub val_within_3px: Option<f64>,
+    pub seconds: f64,
+}
+
+/// Classes found in a set of annotations, sorted.
+pub fn dataset_classes(ds: &Dataset, split: &str) -> Result<Vec<String>> {
+    let mut set = BTreeSet::new();
+    for it in ds.split(split)? {
+        if let Some(l) = it.load_annotation()? {
+            for o in &l.annotation.objects {
+                set.insert(o.name.clone());
+            }
+        }
+    }
+    Ok(set.into_iter().collect())
+}
+
+/// Load a split's images and annotations into memory, in parallel.
+pub fn load_train(
+    ds: &Dataset,
+    split: &str,
+    classes: &[String],
+    use_difficult: bool,
+    tick: &(dyn Fn() + Sync),
+) -> Result<(Vec<TrainSample>, usize)> {
+    let items = ds.split(split)?;
+    let loaded: Vec<Result<(TrainSample, usize)>> = items
+        .par_iter()
+        .map(|it| {
+            let s = it.load()?;
+            tick();
+            let mut skipped = 0;
+            let mut objects = Vec::new();
+            if let Some(l) = &s.annotation {
+                for o in &l.annotation.objects {
+                    let Some(class) = classes.iter().position(|c| *c == o.name) else {
+                        skipped += 1;
+                        continue;
+                    };
+                    if o.difficult && !use_difficult {
+                        continue;
+                    }
+                    objects.push(AugObject {
+                        class,
+                        left: o.left,
+                        right: o.right,
+                        disparity: o.delta,
+                    });
+                }
+            }
+            Ok((
+                TrainSample {
+                    pair: s.pair,
+                    objects,
+                },
+                skipped,
+            ))
+        })
+        .collect();
+    let mut out = Vec::with_capacity(loaded.len());
+    let mut skipped = 0;
+    for r in loaded {
+        let (s, k) = r?;
+        skipped += k;
+        out.push(s);
+    }
+    Ok((out, skipped))
+}
+
+pub fn load_val(ds: &Dataset, split: &str, limit: usize) -> Result<Vec<ValSample>> {
+    let mut items = ds.split(split)?;
+    if limit > 0 {
+        items.truncate(limit);
+    }
+    items
+        .par_iter()
+        .map(|it| {
+            let s = it.load()?;
+            let gt = s
+                .annotation
+                .as_ref()
+                .map(|l| ground_truth(&l.annotation))
+                .unwrap_or_default();
+            Ok(ValSample {
+                id: s.id,
+                pair: s.pair,
+                gt,
+            })
+        })
+        .collect()
+}
+
+/// The validation figures of one model.
+pub struct ValResult {
+    pub precision: f64,
+    pub recall: f64,
+    pub mean_abs_dx: Option<f64>,
+    pub within_3px: Option<f64>,
+}
+
+impl ValResult {
+    /// One number to pick the best checkpoint: F1 minus a penalty for the dx error.
+    pub fn score(&self) -> f64 {
+        let f1 = if self.precision + self.recall > 0.0 {
+            2.0 * self.precision * self.recall / (self.precision + self.recall)
+        } else {
+            0.0
+        };
+        f1 - 0.05 * self.mean_abs_dx.unwrap_or(10.0)
+    }
+}
+
+pub fn validate(det: &Detector, val: &[ValSample], score_threshold: f32) -> ValResult {
+    let dets: Vec<_> = val.iter().map(|v| det.detect(&v.pair).0).collect();
+    let images: Vec<EvalImage> = val
+        .iter()
+        .zip(&dets)
+        .map(|(v, d)| EvalImage {
+            id: v.id.clone(),
+            gt: &v.gt,
+            detections: d,
+            dense: None,
+        })
+        .collect();
+    let r = evaluate(
+        &images,
+        &EvalConfig {
+            iou_threshold: 0.5,
+            score_threshold,
+        },
+    );
+    ValResult {
+        precision: r.precision,
+        recall: r.recall,
+        mean_abs_dx: r.disparity.mean_abs_error,
+        within_3px: r.disparity.within_3px,
+    }
+}
+
+/// A prepared batch: the network input and the matched targets.
+pub struct Batch {
+    pub input: Vec<f32>,
+    pub n: usize,
+    pub targets: Vec<Targets>,
+}
+
+pub fn augment_config(cfg: &TrainConfig, eye_w: u32, eye_h: u32) -> AugmentConfig {
+    let a = &cfg.augment;
+    AugmentConfig {
+        out_width: eye_w,
+        out_height: eye_h,
+        flip_probability: a.flip,
+        crop_probability: a.crop,
+        expand_probability: a.expand,
+        max_expand: a.max_expand,
+        min_crop: a.min_crop,
+        max_vertical_offset: a.vertical_offset,
+        photometric: a.photometric.then(PhotometricConfig::default),
+    }
+}
+
+/// The images of epoch `epoch` in order: a permutation fixed by the seed and the epoch, so that a
+/// resumed run sees the same batches.
+pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    use rand::seq::SliceRandom;
+    let mut v: Vec<usize> = (0..n).collect();
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(epoch as u64 + 1)));
+    v.shuffle(&mut rng);
+    v
+}
+
+/// Augment, normalise and match one batch. Deterministic in (seed, step).
+pub fn make_batch(
+    data: &[TrainSample],
+    idx: &[usize],
+    aug: &AugmentConfig,
+    priors: &[Prior],
+    cfg: &TrainConfig,
+    step: usize,
+) -> Batch {
+    let v = odisp_ssd::Variances::default();
+    let mut input = Vec::new();
+    let mut targets = Vec::with_capacity(idx.len());
+    for (k, &i) in idx.iter().enumerate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            cfg.seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add((step * 4096 + k) as u64),
+        );
+        let mut s = AugSample {
+            pair: data[i].pair.clone(),
+            objects: data[i].objects.clone(),
+        };
+        augment(&mut s, aug, &mut rng);
+        push_normalised(&s.pair, 127.0, 128.0, &mut input);
+        let objs: Vec<TrainObject> = s
+            .objects
+            .iter()
+            .map(|o| TrainObject {
+                class: o.class,
+                left: o.left,
+                disparity: o.disparity,
+            })
+            .collect();
+        targets.push(match_priors(priors, &objs, cfg.iou_threshold, &v));
+    }
+    Batch {
+        input,
+        n: idx.len(),
+        targets,
+    }
+}
+
+fn spawn_loader(
+    data: std::sync::Arc<Vec<TrainSample>>,
+    cfg: TrainConfig,
+    aug: AugmentConfig,
+    priors: Vec<Prior>,
+    start_step: usize,
+    total_steps: usize,
+    steps_per_epoch: usize,
+) -> Receiver<(usize, Batch)> {
+    let (tx, rx) = sync_channel(3);
+    std::thread::spawn(move || {
+        let mut order_epoch = usize::MAX;
+        let mut order = Vec::new();
+        for step in start_step..total_steps {
+            let epoch = step / steps_per_epoch;
+            if epoch != order_epoch {
+                order = epoch_order(data.len(), cfg.seed, epoch);
+                order_epoch = epoch;
+            }
+            let k = step % steps_per_epoch;
+            let idx = &order[k * cfg.batch..((k + 1) * cfg.batch).min(order.len())];
+            let b = make_batch(&data, idx, &aug, &priors, &cfg, step);
+            if tx.send((step, b)).is_err() {
+                return;
+            }
+        }
+    });
+    rx
+}
+
+/// Everything `train` needs besides the data.
+pub struct TrainRun {
+    pub data_dir: PathBuf,
+    pub out: PathBuf,
+    pub cfg: TrainConfig,
+    pub resume: bool,
+    /// Record of the command line, for the model header.
+    pub command: String,
+    /// Stop after this many steps in this invocation (for short test runs).
+    pub max_steps: Option<usize>,
+}
+
+/// Progress callbacks so the binary can draw bars.
+pub trait Progress: Sync {
+    fn stage(&self, msg: &str, len: u64);
+    fn tick(&self);
+    fn set_position(&self, pos: u64);
+    fn message(&self, msg: String);
+    fn println(&self, msg: String);
+    fn finish(&self);
+}
+
+fn write_json_line<T: Serialize>(path: &Path, v: &T) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| path.display().to_string())?;
+    writeln!(f, "{}", serde_json::to_string(v)?).with_context(|| path.display().to_string())
+}
+
+fn save_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, serde_json::to_string_pretty(v)?)
+        .with_context(|| tmp.display().to_string())?;
+    std::fs::rename(&tmp, path).with_context(|| path.display().to_string())
+}
+
+fn training_record(run: &TrainRun, state: &RunState, epoch: usize) -> serde_json::Value {
+    serde_json::json!({
+        "command": run.command,
+        "data": run.data_dir.display().to_string(),
+        "steps": state.step,
+        "epochs_completed": epoch,
+        "samples_seen": state.step * run.cfg.batch,
+        "training_seconds": state.seconds.round(),
+        "threads": rayon::current_num_threads(),
+        "device": "cpu (burn flex)",
+    })
+}
+
+pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
+    let mut cfg = run.cfg.clone();
+    cfg.validate().map_err(|e| anyhow!(e))?;
+    std::fs::create_dir_all(&run.out).with_context(|| run.out.display().to_string())?;
+    let state_path = run.out.join("state.json");
+    let last_model = run.out.join("last.odisp");
+    let last_optim = run.out.join("last.optim");
+    if run.resume {
+        let saved = run.out.join("config.toml");
+        let prev = TrainConfig::load(&saved).map_err(|e| anyhow!("--resume: {e}"))?;
+        if prev != cfg {
+            bail!(
+                "--resume: the configuration differs from the run's {} (resume with the same config and flags, or start a new --out)",
+                saved.display()
+            );
+        }
+    } else if state_path.exists() || last_model.exists() {
+        bail!(
+            "{} already holds a training run; pass --resume to continue it or choose another --out",
+            run.out.display()
+        );
+    }
+
+    let ds = Dataset::open(&run.data_dir)?;
+    if cfg.classes.is_empty() {
+        cfg.classes = dataset_classes(&ds, &cfg.train_split)?;
+        if cfg.classes.is_empty() {
+            bail!(
+                "{}: split `{}` has no annotated objects to learn classes from",
+                run.data_dir.display(),
+                cfg.train_split
+            );
+        }
+    }
+    if !run.resume {
+        std::fs::write(run.out.join("config.toml"), run.cfg.to_toml())?;
+    }
+    let preset = odisp_ssd::Preset::by_name(&cfg.preset).expect("validated");
+    let mut meta = ModelMeta::new(preset.clone(), cfg.classes.clone());
+
+    let n_items = ds.split(&cfg.train_split)?.len();
+    progress.stage("loading training images", n_items as u64);
+    let (data, skipped) = load_train(
+        &ds,
+        &cfg.train_split,
+        &cfg.classes,
+        cfg.use_difficult,
+        &|| progress.tick(),
+    )?;
+    progress.finish();
+    if data.is_empty() {
+        bail!(
+            "{}: split `{}` is empty",
+            run.data_dir.display(),
+            cfg.train_split
+        );
+    }
+    if skipped > 0 {
+        progress.println(format!(
+            "note: {skipped} objects of classes outside {:?} were left out",
+            cfg.classes
+        ));
+    }
+    let val = load_val(&ds, &cfg.val_split, cfg.val_images)?;
+    let steps_per_epoch = data.len().div_ceil(cfg.batch);
+    let total_steps = steps_per_epoch * cfg.epochs;
+
+    let device = Device::flex().autodiff();
+    let mut net = OdSsd::new(&meta.net_config(), &device);
+    let mut adamw = AdamWConfig::new().with_weight_decay(cfg.weight_decay);
+    if cfg.grad_clip > 0.0 {
+        adamw = adamw.with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.grad_clip)));
+    }
+    let mut optim: ModuleOptimizer = adamw.init();
+    let mut state = RunState {
+        step: 0,
+        steps_per_epoch,
+        best_score: None,
+        best_epoch: None,
+        seconds: 0.0,
+    };
+    if run.resume {
+        let text = std::fs::read_to_string(&state_path)
+            .with_context(|| format!("--resume: {}", state_path.display()))?;
+        state = serde_json::from_str(&text)
+            .with_context(|| format!("--resume: {}", state_path.display()))?;
+        if state.steps_per_epoch != steps_per_epoch {
+            bail!(
+                "--resume: the training split changed ({} steps per epoch, the run had {})",
+                steps_per_epoch,
+                state.steps_per_epoch
+            );
+        }
+        let m = modelfile::load(&last_model, &device)?;
+        if m.meta.classes != cfg.classes || m.meta.preset != preset {
+            bail!(
+                "--resume: {} is a {} model of {:?}, the config asks for {} of {:?}",
+                last_model.display(),
+                m.meta.preset.name,
+                m.meta.classes,
+                preset.name,
+                cfg.classes
+            );
+        }
+        net = m.net;
+        optim = optim
+            .load(&last_optim)
+            .map_err(|e| anyhow!("--resume: {}: {e}", last_optim.display()))?;
+        progress.println(format!(
+            "resuming at step {} of {total_steps} (epoch {})",
+            state.step,
+            state.step / steps_per_epoch + 1
+        ));
+    }
+    let priors = meta.priors.priors();
+    let aug = augment_config(&cfg, preset.eye_width, preset.eye_height);
+    let data = std::sync::Arc::new(data);
+    let end_step = run
+        .max_steps
+        .map_or(total_steps, |m| (state.step + m).min(total_steps));
+    let rx = spawn_loader(
+        data.clone(),
+        cfg.clone(),
+        aug,
+        priors,
+        state.step,
+        end_step,
+        steps_per_epoch,
+    );
+    let loss_cfg = LossConfig {
+        neg_pos_ratio: cfg.neg_pos_ratio,
+        dx_weight: cfg.dx_weight,
+        ..LossConfig::default()
+    };
+    progress.stage("training", total_steps as u64);
+    progress.set_position(state.step as u64);
+    let (h2, w) = (2 * preset.eye_height as usize, preset.eye_width as usize);
+    let mut epoch_loss = (0.0f64, 0usize);
+    let mut recent = std::collections::VecDeque::new();
+    let t_run = Instant::now();
+    let seconds_before = state.seconds;
+    let save_last =
+        |net: &OdSsd, optim: &ModuleOptimizer, state: &RunState, meta: &ModelMeta| -> Result<()> {
+            modelfile::save(&last_model, meta, net.clone())?;
+            optim
+                .save(last_optim.with_extension("optim.tmp"))
+                .map_err(|e| anyhow!("{}: {e}", last_optim.display()))?;
+            std::fs::rename(last_optim.with_extension("optim.tmp"), &last_optim)?;
+            save_json(&state_path, state)
+        };
+    for (step, batch) in rx {
+        let lr = cfg.lr_at(step, total_steps);
+        let x = Tensor::<4>::from_data(TensorData::new(batch.input, [batch.n, 3, h2, w]), &device);
+        let outs = net.forward(x);
+        let loss = multibox_loss(&outs, &batch.targets, meta.anchors, &loss_cfg, &device);
+        let value: f32 = loss.total.clone().into_scalar();
+        if !value.is_finite() {
+            bail!(
+                "loss became {value} at step {step} (lr {lr:.2e}); stopped. The last good checkpoint is {} (step {}); lower lr or set grad_clip and --resume",
+                last_model.display(),
+                state.step
+            );
+        }
+        let grads = GradientsParams::from_grads(loss.total.backward(), &net);
+        net = optim.step(lr, net, grads);
+        state.step = step + 1;
+        state.seconds = seconds_before + t_run.elapsed().as_secs_f64();
+        epoch_loss.0 += value as f64;
+        epoch_loss.1 += 1;
+        recent.push_back(value);
+        if recent.len() > 20 {
+            recent.pop_front();
+        }
+        let avg: f32 = recent.iter().sum::<f32>() / recent.len() as f32;
+        progress.set_position(state.step as u64);
+        progress.message(format!("loss {avg:.3} lr {lr:.1e} pos {}", loss.positives));
+        if state.step % 10 == 0 {
+            write_json_line(
+                &run.out.join("steps.jsonl"),
+                &serde_json::json!({"step": state.step, "loss": avg, "lr": lr}),
+            )?;
+        }
+        let epoch_done = state.step % steps_per_epoch == 0;
+        if state.step % cfg.checkpoint_steps == 0 || epoch_done || state.step == end_step {
+            meta.training = training_record(run, &state, state.step / steps_per_epoch);
+            save_last(&net, &optim, &state, &meta)?;
+        }
+        if epoch_done {
+            let epoch = state.step / steps_per_epoch;
+            let det = Detector::from_training(&meta, &net, Device::flex());
+            let mut det = det;
+            det.decode.score_threshold = cfg.val_score_threshold;
+            let v = validate(&det, &val, cfg.val_score_threshold);
+            let log = EpochLog {
+                epoch,
+                step: state.step,
+                samples: state.step * cfg.batch,
+                train_loss: epoch_loss.0 / epoch_loss.1.max(1) as f64,
+                lr,
+                val_precision: v.precision,
+                val_recall: v.recall,
+                val_mean_abs_dx: v.mean_abs_dx,
+                val_within_3px: v.within_3px,
+                seconds: state.seconds,
+            };
+            epoch_loss = (0.0, 0);
+            write_json_line(&run.out.join("log.jsonl"), &log)?;
+            progress.println(format!(
+                "epoch {epoch}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}",
+                log.train_loss,
+                v.precision,
+                v.recall,
+                v.mean_abs_dx.map_or("-".into(), |x| format!("{x:.2} px"))
+            ));
+            if epoch % cfg.checkpoint_every == 0 || epoch == cfg.epochs {
+                modelfile::save(
+                    &run.out.join(format!("epoch-{epoch:03}.odisp")),
+                    &meta,
+                    net.clone(),
+                )?;
+            }
+            let score = v.score();
+            if state.best_score.map_or(true, |b| score > b) {
+                state.best_score = Some(score);
+                state.best_epoch = Some(epoch);
+                modelfile::save(&run.out.join("best.odisp"), &meta, net.clone())?;
+            }
+            save_json(&state_path, &state)?;
+        }
+    }
+    progress.finish();
+    if state.step < end_step {
+        bail!("the data loader stopped early at step {}", state.step);
+    }
+    Ok(state)
+}

@@ -1,0 +1,166 @@
+//! `odisp train --data DIR --out RUN [--config FILE] [--resume]`.
+
+use anyhow::{anyhow, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use odisp_net::config::TrainConfig;
+use odisp_net::train::{train, Progress, TrainRun};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Mutex;
+
+#[derive(clap::Args)]
+#[command(
+    after_help = "Trains OD-SSD on a dataset in odisp's layout (docs/FORMAT.md) with burn's CPU backend. Every\n\
+hyperparameter is in the TOML config (all fields, with defaults: configs/od320.toml); the flags below override\n\
+single fields. The run folder gets config.toml, log.jsonl (per epoch: train loss, validation precision,\n\
+recall and mean |dx error|), steps.jsonl, last.odisp / last.optim / state.json (every checkpoint_steps\n\
+steps; `--resume` continues from them, the same batches in the same order), epoch-NNN.odisp,\n\
+best.odisp (best validation score) and curve.png. A loss that becomes NaN or infinite stops the run\n\
+with the step named; the last good checkpoint stays.\n\n\
+Examples:\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp train --data data/train --config configs/od320.toml --out runs/od320 --resume"
+)]
+pub struct Args {
+    /// Dataset folder (VOC layout with ImageSets/Main/{train,val}.txt, or a flat folder with --train-split all)
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Run folder for checkpoints, logs and the curve
+    #[arg(long)]
+    pub out: PathBuf,
+    /// TOML configuration; fields not given keep their defaults
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Continue the run in --out from its last checkpoint
+    #[arg(long)]
+    pub resume: bool,
+    /// Override: input preset (od320 or od640)
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Override: epochs
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Override: batch size
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Override: peak learning rate
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Override: random seed
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override: classes, comma-separated, in label order
+    #[arg(long, value_delimiter = ',')]
+    pub classes: Option<Vec<String>>,
+    /// Override: training split
+    #[arg(long)]
+    pub train_split: Option<String>,
+    /// Override: validation split
+    #[arg(long)]
+    pub val_split: Option<String>,
+    /// Stop after this many steps in this invocation (the run stays resumable)
+    #[arg(long)]
+    pub max_steps: Option<usize>,
+    /// Worker threads (default: all cores)
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+struct Bars {
+    pb: Mutex<ProgressBar>,
+}
+
+impl Progress for Bars {
+    fn stage(&self, msg: &str, len: u64) {
+        let pb = ProgressBar::new(len);
+        pb.set_style(
+            ProgressStyle::with_template(
+                "{prefix} [{bar:30}] {pos}/{len} {msg} ({per_sec}, eta {eta})",
+            )
+            .expect("template")
+            .progress_chars("=> "),
+        );
+        pb.set_prefix(msg.to_string());
+        *self.pb.lock().expect("bar") = pb;
+    }
+    fn tick(&self) {
+        self.pb.lock().expect("bar").inc(1);
+    }
+    fn set_position(&self, pos: u64) {
+        self.pb.lock().expect("bar").set_position(pos);
+    }
+    fn message(&self, msg: String) {
+        self.pb.lock().expect("bar").set_message(msg);
+    }
+    fn println(&self, msg: String) {
+        let pb = self.pb.lock().expect("bar");
+        if pb.is_hidden() {
+            eprintln!("{msg}");
+        } else {
+            pb.println(msg);
+        }
+    }
+    fn finish(&self) {
+        self.pb.lock().expect("bar").finish_and_clear();
+    }
+}
+
+pub fn config(a: &Args) -> Result<TrainConfig> {
+    let mut cfg = match &a.config {
+        Some(p) => TrainConfig::load(p).map_err(|e| anyhow!(e))?,
+        None => TrainConfig::default(),
+    };
+    if let Some(v) = &a.preset {
+        cfg.preset = v.clone();
+    }
+    if let Some(v) = a.epochs {
+        cfg.epochs = v;
+    }
+    if let Some(v) = a.batch {
+        cfg.batch = v;
+    }
+    if let Some(v) = a.lr {
+        cfg.lr = v;
+    }
+    if let Some(v) = a.seed {
+        cfg.seed = v;
+    }
+    if let Some(v) = &a.classes {
+        cfg.classes = v.clone();
+    }
+    if let Some(v) = &a.train_split {
+        cfg.train_split = v.clone();
+    }
+    if let Some(v) = &a.val_split {
+        cfg.val_split = v.clone();
+    }
+    cfg.validate().map_err(|e| anyhow!(e))?;
+    Ok(cfg)
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    crate::threads::init(a.threads)?;
+    let cfg = config(&a)?;
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let run = TrainRun {
+        data_dir: a.data.clone(),
+        out: a.out.clone(),
+        cfg,
+        resume: a.resume,
+        command,
+        max_steps: a.max_steps,
+    };
+    let bars = Bars {
+        pb: Mutex::new(ProgressBar::hidden()),
+    };
+    let state = train(&run, &bars)?;
+    let curve = a.out.join("curve.png");
+    odisp_net::curve::draw(&a.out, &curve)?;
+    println!(
+        "trained {} steps ({:.0} s); best epoch {}; models in {} (best.odisp, last.odisp); curve {}",
+        state.step,
+        state.seconds,
+        state.best_epoch.map_or("-".into(), |e| e.to_string()),
+        a.out.display(),
+        curve.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
