@@ -8,11 +8,13 @@
 //! * [`nms`]: per-class hard non-maximum suppression.
 //! * [`metrics`]: precision, recall, AP, disparity-error statistics, dense percentile comparison.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
+//! * [`draw`]: pictures of detections (Figure 6 style) with bundled-font labels.
 
 pub mod calib;
 pub mod detection;
 pub mod disparity;
 pub mod dispmap;
+pub mod draw;
 pub mod error;
 pub mod geometry;
 pub mod metrics;

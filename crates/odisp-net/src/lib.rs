@@ -9,6 +9,7 @@
 //! * [`train`]: the training loop, validation, checkpoints and resume.
 //! * [`modelfile`]: the `.odisp` model file.
 //! * [`detector`]: inference on stereo pairs.
+//! * [`shift_probe`]: the paper's Figure 13 test that dx follows a moved right-eye patch.
 
 pub mod config;
 pub mod curve;
@@ -17,6 +18,7 @@ pub mod fold;
 pub mod loss;
 pub mod model;
 pub mod modelfile;
+pub mod shift_probe;
 pub mod train;
 
 pub use detector::{Detector, Timing};

@@ -2,8 +2,9 @@
 //! cosine decay, per-epoch validation (precision, recall, dx error), resumable checkpoints.
 //!
 //! A run folder holds `config.toml` (the effective configuration), `log.jsonl` (one line per
-//! epoch), `steps.jsonl` (loss every few steps), `last.odisp` + `last.optim` + `state.json`
-//! (written every `checkpoint_steps`, what `--resume` continues from), `epoch-NNN.odisp`,
+//! epoch), `steps.jsonl` (loss every few steps), `state.json` naming the current checkpoint
+//! `ckpt-STEP.odisp` + `ckpt-STEP.optim` (written every `checkpoint_steps`, what `--resume`
+//! continues from), `last.odisp` (a copy of the latest weights), `epoch-NNN.odisp`,
 //! `best.odisp` (best validation score) and `curve.png`.
 
 use std::collections::BTreeSet;
@@ -56,6 +57,9 @@ pub struct RunState {
     pub best_score: Option<f64>,
     pub best_epoch: Option<usize>,
     pub seconds: f64,
+    /// The current checkpoint: `NAME.odisp` and `NAME.optim` in the run folder.
+    #[serde(default)]
+    pub checkpoint: Option<String>,
 }
 
 /// One line of `log.jsonl`.
@@ -370,7 +374,6 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     std::fs::create_dir_all(&run.out).with_context(|| run.out.display().to_string())?;
     let state_path = run.out.join("state.json");
     let last_model = run.out.join("last.odisp");
-    let last_optim = run.out.join("last.optim");
     if run.resume {
         let saved = run.out.join("config.toml");
         let prev = TrainConfig::load(&saved).map_err(|e| anyhow!("--resume: {e}"))?;
@@ -444,6 +447,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         best_score: None,
         best_epoch: None,
         seconds: 0.0,
+        checkpoint: None,
     };
     if run.resume {
         let text = std::fs::read_to_string(&state_path)
@@ -457,11 +461,15 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
                 state.steps_per_epoch
             );
         }
-        let m = modelfile::load(&last_model, &device)?;
+        // Runs from before named checkpoints kept one last.odisp + last.optim pair.
+        let ck = state.checkpoint.clone().unwrap_or_else(|| "last".into());
+        let ck_model = run.out.join(format!("{ck}.odisp"));
+        let ck_optim = run.out.join(format!("{ck}.optim"));
+        let m = modelfile::load(&ck_model, &device)?;
         if m.meta.classes != cfg.classes || m.meta.preset != preset {
             bail!(
                 "--resume: {} is a {} model of {:?}, the config asks for {} of {:?}",
-                last_model.display(),
+                ck_model.display(),
                 m.meta.preset.name,
                 m.meta.classes,
                 preset.name,
@@ -470,8 +478,8 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         }
         net = m.net;
         optim = optim
-            .load(&last_optim)
-            .map_err(|e| anyhow!("--resume: {}: {e}", last_optim.display()))?;
+            .load(&ck_optim)
+            .map_err(|e| anyhow!("--resume: {}: {e}", ck_optim.display()))?;
         progress.println(format!(
             "resuming at step {} of {total_steps} (epoch {})",
             state.step,
@@ -505,15 +513,36 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let mut recent = std::collections::VecDeque::new();
     let t_run = Instant::now();
     let seconds_before = state.seconds;
-    let save_last =
-        |net: &OdSsd, optim: &ModuleOptimizer, state: &RunState, meta: &ModelMeta| -> Result<()> {
-            modelfile::save(&last_model, meta, net.clone())?;
-            optim
-                .save(last_optim.with_extension("optim.tmp"))
-                .map_err(|e| anyhow!("{}: {e}", last_optim.display()))?;
-            std::fs::rename(last_optim.with_extension("optim.tmp"), &last_optim)?;
-            save_json(&state_path, state)
-        };
+    // A checkpoint is the pair ckpt-STEP.odisp + ckpt-STEP.optim, made current by the atomic rewrite
+    // of state.json that names it; only then is the previous pair removed. A kill at any point
+    // leaves state.json naming a complete pair.
+    let out_dir = run.out.clone();
+    let save_last = |net: &OdSsd,
+                     optim: &ModuleOptimizer,
+                     state: &mut RunState,
+                     meta: &ModelMeta|
+     -> Result<()> {
+        let name = format!("ckpt-{:06}", state.step);
+        let model = out_dir.join(format!("{name}.odisp"));
+        let opt = out_dir.join(format!("{name}.optim"));
+        modelfile::save(&model, meta, net.clone())?;
+        let tmp = out_dir.join(format!("{name}.optim.tmp"));
+        optim
+            .save(&tmp)
+            .map_err(|e| anyhow!("{}: {e}", tmp.display()))?;
+        std::fs::rename(&tmp, &opt)?;
+        let previous = state.checkpoint.replace(name.clone());
+        save_json(&state_path, state)?;
+        if let Some(p) = previous.filter(|p| *p != name) {
+            let _ = std::fs::remove_file(out_dir.join(format!("{p}.odisp")));
+            let _ = std::fs::remove_file(out_dir.join(format!("{p}.optim")));
+        }
+        // a convenience copy for `odisp detect --model RUN/last.odisp`
+        let tmp = out_dir.join("last.odisp.tmp");
+        std::fs::copy(&model, &tmp)?;
+        std::fs::rename(&tmp, &last_model)?;
+        Ok(())
+    };
     for (step, batch) in rx {
         let lr = cfg.lr_at(step, total_steps);
         let x = Tensor::<4>::from_data(TensorData::new(batch.input, [batch.n, 3, h2, w]), &device);
@@ -522,9 +551,9 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         let value: f32 = loss.total.clone().into_scalar();
         if !value.is_finite() {
             bail!(
-                "loss became {value} at step {step} (lr {lr:.2e}); stopped. The last good checkpoint is {} (step {}); lower lr or set grad_clip and --resume",
-                last_model.display(),
-                state.step
+                "loss became {value} at step {step} (lr {lr:.2e}); stopped. The last good checkpoint (step {}) is named in {}; lower lr or set grad_clip and --resume",
+                state.step,
+                state_path.display()
             );
         }
         let grads = GradientsParams::from_grads(loss.total.backward(), &net);
@@ -549,7 +578,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         let epoch_done = state.step % steps_per_epoch == 0;
         if state.step % cfg.checkpoint_steps == 0 || epoch_done || state.step == end_step {
             meta.training = training_record(run, &state, state.step / steps_per_epoch);
-            save_last(&net, &optim, &state, &meta)?;
+            save_last(&net, &optim, &mut state, &meta)?;
         }
         if epoch_done {
             let epoch = state.step / steps_per_epoch;

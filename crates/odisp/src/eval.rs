@@ -1,10 +1,14 @@
-//! `odisp eval --data DIR --detections FILE`.
+//! `odisp eval --data DIR [--model FILE | --detections FILE] [--shift-probe K,...]`.
 
+use crate::progress::bar;
 use anyhow::{bail, Result};
-use odisp_core::detection::{Detection, DetectionsFile};
+use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
 use odisp_core::dispmap::DispMap;
 use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, EvalReport, GtObject};
+use odisp_core::stereo::StereoPair;
 use odisp_data::dataset::{ground_truth, Dataset};
+use odisp_net::shift_probe::{run_probe, ProbeShift};
+use odisp_net::Detector;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -17,15 +21,30 @@ precision, recall and AP per class, the absolute dx error of matched objects (me
 1/2/3/5 px, 1-px histogram as the paper's Table 2), recall by object height, and, where Disparity/\n\
 maps exist, the 95th / 97th percentile of ground-truth disparity inside each predicted left box.\n\
 Disparity errors are in the dataset's per-eye pixels: detections made at another size are rescaled.\n\n\
-Example:\n  odisp eval --data data/synth-test --detections dets.json --split test --json"
+With --model (or neither --model nor --detections: the bundled model) the detector runs over the split\n\
+first. --shift-probe 20,40,60 repeats the paper's Figure 13 test: for each annotated object in turn, its\n\
+right-eye patch is moved k further pixels to the left (the hole it leaves is filled by interpolating\n\
+each row between the pixels beside it), and the report says how far the predicted dx moved: mean\n\
+|change - k| per k. A network that reads disparity from the pair follows the shift; one that guesses\n\
+disparity from the object's size does not.\n\n\
+Examples:\n  odisp eval --data data/synth-test --split test\n  odisp eval --data data/synth-test --model runs/od320/best.odisp --json\n  odisp eval --data data/synth-test --detections dets.json --split test\n  odisp eval --data data/synth-test --shift-probe 20,40,60"
 )]
 pub struct Args {
     /// Dataset folder with annotations
     #[arg(long)]
     pub data: PathBuf,
-    /// Detections file (JSON, odisp-detections format)
+    /// Detections file (JSON, odisp-detections format) to score instead of running a model
+    #[arg(long, conflicts_with = "model")]
+    pub detections: Option<PathBuf>,
+    /// Model to run over the split (default: the bundled models/od320.odisp)
     #[arg(long)]
-    pub detections: PathBuf,
+    pub model: Option<PathBuf>,
+    /// Also run the shift probe with these right-eye shifts in dataset pixels, e.g. 20,40,60
+    #[arg(long, value_delimiter = ',', conflicts_with = "detections")]
+    pub shift_probe: Option<Vec<f32>>,
+    /// Worker threads (default: all cores)
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Split to evaluate: train, val, test or all
     #[arg(long, default_value = "test")]
     pub split: String,
@@ -39,6 +58,9 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
 }
+
+/// Detections by image id, in any per-eye size (rescaled to the dataset's).
+type DetsById = BTreeMap<String, ImageDetections>;
 
 fn pct(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x))
@@ -131,21 +153,45 @@ pub fn print_report(r: &EvalReport) {
     }
 }
 
-/// Evaluate a detections file against a dataset split.
-pub fn eval_file(a: &Args) -> Result<(EvalReport, Vec<String>)> {
-    let ds = Dataset::open(&a.data)?;
-    let items = ds.split(&a.split)?;
-    let dets = DetectionsFile::load(&a.detections)?;
-    let mut by_id: BTreeMap<&str, &odisp_core::detection::ImageDetections> = BTreeMap::new();
-    for im in &dets.images {
-        if by_id.insert(im.id.as_str(), im).is_some() {
-            bail!(
-                "{}: image `{}` appears twice",
-                a.detections.display(),
-                im.id
-            );
+fn load_detections(path: &std::path::Path) -> Result<DetsById> {
+    let dets = DetectionsFile::load(path)?;
+    let mut by_id = DetsById::new();
+    for im in dets.images {
+        let id = im.id.clone();
+        if by_id.insert(id.clone(), im).is_some() {
+            bail!("{}: image `{id}` appears twice", path.display());
         }
     }
+    Ok(by_id)
+}
+
+/// Run the detector over the split.
+fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) -> Result<DetsById> {
+    let pb = bar(items.len() as u64, "detect");
+    let mut out = DetsById::new();
+    for it in items {
+        let pair = StereoPair::load_stacked(&it.image)?;
+        let (dets, _) = det.detect(&pair);
+        out.insert(
+            it.id.clone(),
+            ImageDetections {
+                id: it.id.clone(),
+                image: Some(it.image.display().to_string()),
+                eye_width: pair.width(),
+                eye_height: pair.height(),
+                detections: dets,
+            },
+        );
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(out)
+}
+
+/// Evaluate detections against a dataset split.
+pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<(EvalReport, Vec<String>)> {
+    let ds = Dataset::open(&a.data)?;
+    let items = ds.split(&a.split)?;
     let mut notes = Vec::new();
     let mut gts: Vec<Vec<GtObject>> = Vec::new();
     let mut ds_dets: Vec<Vec<Detection>> = Vec::new();
@@ -188,21 +234,15 @@ pub fn eval_file(a: &Args) -> Result<(EvalReport, Vec<String>)> {
     }
     if missing > 0 {
         notes.push(format!(
-            "{missing} of {} images have no entry in {} (counted as no detections)",
+            "{missing} of {} images have no entry in {source} (counted as no detections)",
             items.len(),
-            a.detections.display()
         ));
     }
     let ids: std::collections::BTreeSet<&str> = items.iter().map(|i| i.id.as_str()).collect();
-    let extra = dets
-        .images
-        .iter()
-        .filter(|i| !ids.contains(i.id.as_str()))
-        .count();
+    let extra = by_id.keys().filter(|i| !ids.contains(i.as_str())).count();
     if extra > 0 {
         notes.push(format!(
-            "{extra} images of {} are not in split `{}` and were ignored",
-            a.detections.display(),
+            "{extra} images of {source} are not in split `{}` and were ignored",
             a.split
         ));
     }
@@ -227,14 +267,81 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if !(0.0..=1.0).contains(&a.iou) || !(0.0..=1.0).contains(&a.score_threshold) {
         bail!("--iou and --score-threshold must lie in [0, 1]");
     }
-    let (r, notes) = eval_file(&a)?;
+    crate::threads::init(a.threads)?;
+    let (by_id, source, det) = match &a.detections {
+        Some(p) => (load_detections(p)?, p.display().to_string(), None),
+        None => {
+            let mut det = crate::models::detector(a.model.as_deref(), None)?;
+            // AP needs the low-scoring detections too; the operating point applies --score-threshold.
+            det.decode.score_threshold = 0.01f32.min(a.score_threshold);
+            let ds = Dataset::open(&a.data)?;
+            let items = ds.split(&a.split)?;
+            let by_id = run_model(&det, &items)?;
+            (by_id, "the model's detections".to_string(), Some(det))
+        }
+    };
+    let (r, notes) = eval_dets(&a, &by_id, &source)?;
     for n in &notes {
         eprintln!("note: {n}");
     }
+    let probe = match (&a.shift_probe, det) {
+        (Some(ks), Some(mut det)) => {
+            det.decode.score_threshold = a.score_threshold;
+            Some(shift_probe(&det, &a, ks)?)
+        }
+        _ => None,
+    };
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        let mut v = serde_json::to_value(&r)?;
+        if let Some(p) = &probe {
+            v["shift_probe"] = serde_json::to_value(p)?;
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print_report(&r);
+        if let Some(p) = &probe {
+            print_probe(p);
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn shift_probe(det: &Detector, a: &Args, ks: &[f32]) -> Result<Vec<ProbeShift>> {
+    if ks.iter().any(|&k| !(k >= 1.0 && k <= 1000.0)) {
+        bail!("--shift-probe: shifts must be whole pixels between 1 and 1000");
+    }
+    let ds = Dataset::open(&a.data)?;
+    let items = ds.split(&a.split)?;
+    let mut images = Vec::new();
+    for it in &items {
+        let pair = StereoPair::load_stacked(&it.image)?;
+        let gt = it
+            .load_annotation()?
+            .map(|l| ground_truth(&l.annotation))
+            .unwrap_or_default();
+        images.push((pair, gt));
+    }
+    let pb = bar(images.len() as u64, "shift probe");
+    let r = run_probe(det, &images, ks, &|| pb.inc(1));
+    pb.finish_and_clear();
+    Ok(r)
+}
+
+fn print_probe(p: &[ProbeShift]) {
+    println!();
+    println!("Shift probe (right-eye patch moved k px further; how far predicted dx followed):");
+    println!(
+        "  {:>5} {:>8} {:>8} {:>14} {:>18}",
+        "k", "objects", "skipped", "mean change", "mean |change - k|"
+    );
+    for s in p {
+        println!(
+            "  {:>5} {:>8} {:>8} {:>14} {:>18}",
+            s.k,
+            s.objects,
+            s.skipped,
+            px(s.mean_change),
+            px(s.mean_abs_deviation)
+        );
+    }
 }

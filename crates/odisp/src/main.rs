@@ -1,10 +1,14 @@
 //! `odisp`: object disparity from stacked stereo images. The binary only parses arguments and
 //! wires the library crates together; each subcommand lives in its own file.
 
+mod bench;
 mod dataset;
 mod demo;
+mod detect;
 mod eval;
+mod info;
 mod kitti;
+mod models;
 mod progress;
 mod stack;
 mod synth;
@@ -50,6 +54,12 @@ enum Command {
     Eval(eval::Args),
     /// Train an OD-SSD detector on a dataset (CPU, resumable)
     Train(train::Args),
+    /// Detect objects and measure their disparity and distance in stereo pairs
+    Detect(detect::Args),
+    /// Show a model file's preset, classes, parameter count and size
+    Info(info::Args),
+    /// Time detection per frame: preprocessing, inference, decode + NMS
+    Bench(bench::Args),
 }
 
 fn main() -> ExitCode {
@@ -63,6 +73,9 @@ fn main() -> ExitCode {
         Command::Kitti(c) => kitti::run(c),
         Command::Eval(a) => eval::run(a),
         Command::Train(a) => train::run(a),
+        Command::Detect(a) => detect::run(a),
+        Command::Info(a) => info::run(a),
+        Command::Bench(a) => bench::run(a),
     };
     match result {
         Ok(code) => code,

@@ -13,7 +13,7 @@ use std::sync::Mutex;
     after_help = "Trains OD-SSD on a dataset in odisp's layout (docs/FORMAT.md) with burn's CPU backend. Every\n\
 hyperparameter is in the TOML config (all fields, with defaults: configs/od320.toml); the flags below override\n\
 single fields. The run folder gets config.toml, log.jsonl (per epoch: train loss, validation precision,\n\
-recall and mean |dx error|), steps.jsonl, last.odisp / last.optim / state.json (every checkpoint_steps\n\
+recall and mean |dx error|), steps.jsonl, state.json + ckpt-STEP.odisp/.optim + last.odisp (every checkpoint_steps\n\
 steps; `--resume` continues from them, the same batches in the same order), epoch-NNN.odisp,\n\
 best.odisp (best validation score) and curve.png. A loss that becomes NaN or infinite stops the run\n\
 with the step named; the last good checkpoint stays.\n\n\

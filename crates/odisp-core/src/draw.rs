@@ -1,0 +1,169 @@
+//! Pictures of detections like the paper's Figure 6: the stacked pair with each detection's left
+//! box labelled with class and confidence on the left eye, its right box labelled with dx, dy (and
+//! distance) on the right eye, pairs in a shared colour; ground-truth boxes, when given, as thin
+//! white outlines. Text is drawn with the bundled DejaVu Sans Mono Bold (assets/fonts, Bitstream
+//! Vera licence).
+
+use ab_glyph::{point, Font, FontRef, PxScale, ScaleFont};
+use image::RgbImage;
+
+use crate::detection::Detection;
+use crate::geometry::BBox;
+use crate::metrics::GtObject;
+use crate::stereo::StereoPair;
+
+static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSansMono-Bold.ttf");
+
+const PALETTE: [[u8; 3]; 8] = [
+    [255, 64, 64],
+    [64, 200, 64],
+    [64, 128, 255],
+    [255, 200, 0],
+    [255, 64, 255],
+    [0, 220, 220],
+    [255, 140, 0],
+    [160, 100, 255],
+];
+
+/// Blend `c` into the pixel at (x, y) with coverage `a` (0..1); outside the image is ignored.
+fn blend(img: &mut RgbImage, x: i64, y: i64, c: [u8; 3], a: f32) {
+    if x < 0 || y < 0 || x >= img.width() as i64 || y >= img.height() as i64 {
+        return;
+    }
+    let p = img.get_pixel_mut(x as u32, y as u32);
+    for k in 0..3 {
+        p[k] = (p[k] as f32 * (1.0 - a) + c[k] as f32 * a).round() as u8;
+    }
+}
+
+/// Draw `text` with its top-left corner at (x, y), `size` px high, on a dark backing box.
+pub fn text(img: &mut RgbImage, x: f32, y: f32, size: f32, text: &str, c: [u8; 3]) {
+    let font = FontRef::try_from_slice(FONT).expect("bundled font parses");
+    let scale = PxScale::from(size);
+    let sf = font.as_scaled(scale);
+    let width: f32 = text.chars().map(|ch| sf.h_advance(font.glyph_id(ch))).sum();
+    let (bx0, by0) = (x.floor() as i64 - 1, y.floor() as i64);
+    for yy in by0..by0 + size.ceil() as i64 + 1 {
+        for xx in bx0..bx0 + width.ceil() as i64 + 2 {
+            blend(img, xx, yy, [0, 0, 0], 0.6);
+        }
+    }
+    let mut pen = x;
+    for ch in text.chars() {
+        let id = font.glyph_id(ch);
+        let g = id.with_scale_and_position(scale, point(pen, y + sf.ascent()));
+        pen += sf.h_advance(id);
+        if let Some(og) = font.outline_glyph(g) {
+            let b = og.px_bounds();
+            og.draw(|gx, gy, cov| {
+                blend(
+                    img,
+                    b.min.x as i64 + gx as i64,
+                    b.min.y as i64 + gy as i64,
+                    c,
+                    cov,
+                );
+            });
+        }
+    }
+}
+
+/// A rectangle outline of `t` pixels; `y_off` shifts it (the right eye sits below the left).
+pub fn rect(img: &mut RgbImage, b: &BBox, y_off: f32, t: i64, c: [u8; 3]) {
+    let (x0, y0) = (b.x0.round() as i64, (b.y0 + y_off).round() as i64);
+    let (x1, y1) = (b.x1.round() as i64 - 1, (b.y1 + y_off).round() as i64 - 1);
+    for k in 0..t {
+        for x in x0..=x1 {
+            blend(img, x, y0 + k, c, 1.0);
+            blend(img, x, y1 - k, c, 1.0);
+        }
+        for y in y0..=y1 {
+            blend(img, x0 + k, y, c, 1.0);
+            blend(img, x1 - k, y, c, 1.0);
+        }
+    }
+}
+
+/// The stacked pair with detections (and ground truth) drawn on it.
+pub fn draw_detections(pair: &StereoPair, dets: &[Detection], gt: Option<&[GtObject]>) -> RgbImage {
+    let mut img = pair.stacked();
+    let h = pair.height() as f32;
+    let size = (pair.width() as f32 / 50.0).clamp(10.0, 18.0);
+    let t = if pair.width() >= 600 { 2 } else { 1 };
+    if let Some(gt) = gt {
+        for g in gt {
+            rect(&mut img, &g.left, 0.0, 1, [255, 255, 255]);
+            if let Some(r) = &g.right {
+                rect(&mut img, r, h, 1, [255, 255, 255]);
+            }
+        }
+    }
+    for (i, d) in dets.iter().enumerate() {
+        let c = PALETTE[i % PALETTE.len()];
+        rect(&mut img, &d.left, 0.0, t, c);
+        rect(&mut img, &d.right, h, t, c);
+        let above = |b: &BBox, off: f32| {
+            let y = b.y0 + off - size - 1.0;
+            if y < off {
+                b.y1 + off + 1.0
+            } else {
+                y
+            }
+        };
+        text(
+            &mut img,
+            d.left.x0,
+            above(&d.left, 0.0),
+            size,
+            &format!("{} {:.2}", d.class, d.score),
+            c,
+        );
+        let mut label = format!("dx {:.1} dy {:.1}", d.dx, d.dy);
+        if let Some(z) = d.distance_m {
+            label.push_str(&format!(" {z:.1}m"));
+        }
+        text(&mut img, d.right.x0, above(&d.right, h), size, &label, c);
+    }
+    // the seam between the eyes
+    for x in 0..img.width() {
+        blend(&mut img, x as i64, h as i64, [255, 255, 255], 0.8);
+    }
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Rgb;
+
+    #[test]
+    fn boxes_and_labels_land_on_the_right_eye() {
+        let pair = StereoPair::new(
+            RgbImage::from_pixel(200, 100, Rgb([0, 0, 0])),
+            RgbImage::from_pixel(200, 100, Rgb([0, 0, 0])),
+        )
+        .unwrap();
+        let d = Detection {
+            class: "car".into(),
+            score: 0.9,
+            left: BBox::new(60.0, 40.0, 100.0, 70.0),
+            right: BBox::new(50.0, 40.0, 90.0, 70.0),
+            dx: 10.0,
+            dy: 0.0,
+            distance_m: Some(12.0),
+        };
+        let img = draw_detections(&pair, &[d], None);
+        assert_eq!(img.dimensions(), (200, 200));
+        // left box outline in colour 0 at the left eye, right box at y + 100
+        assert_eq!(img.get_pixel(60, 55).0, PALETTE[0]);
+        assert_eq!(img.get_pixel(50, 155).0, PALETTE[0]);
+        // inside the boxes stays black
+        assert_eq!(img.get_pixel(80, 55).0, [0, 0, 0]);
+        // some label text pixels in the palette colour above the right box
+        let lit = (50..150)
+            .flat_map(|x| (120..140).map(move |y| (x, y)))
+            .filter(|&(x, y)| img.get_pixel(x, y).0[0] > 128)
+            .count();
+        assert!(lit > 20, "{lit} text pixels");
+    }
+}

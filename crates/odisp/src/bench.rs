@@ -1,0 +1,140 @@
+//! `odisp bench`: per-frame cost of detection, stage by stage.
+
+use anyhow::{bail, Result};
+use burn::tensor::Device;
+use odisp_data::synth::{generate, SynthConfig};
+use odisp_net::model::OdSsd;
+use odisp_net::{modelfile, Detector, Model, ModelMeta};
+use odisp_ssd::Preset;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(clap::Args)]
+#[command(
+    after_help = "Runs the detector on a synthetic 640x320-per-eye pair (seed 7) --iters times after --warmup\n\
+untimed runs and prints median and 90th percentile per frame of: preprocessing (resize to the preset,\n\
+normalise), inference (the network), decode + NMS, and the total; with the backend, thread count,\n\
+parameter count and model size. With no --model it uses the bundled model when its preset matches,\n\
+else freshly initialised weights of the preset (same cost for preprocessing and inference; decode +\n\
+NMS then sees few candidates, so say so when quoting it).\n\n\
+Examples:\n  odisp bench\n  odisp bench --preset od640 --iters 20 --threads 2"
+)]
+pub struct Args {
+    /// Preset to measure: od320 or od640 (default: the model's)
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Model file
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Timed iterations
+    #[arg(long, default_value_t = 30)]
+    pub iters: usize,
+    /// Untimed warm-up iterations
+    #[arg(long, default_value_t = 3)]
+    pub warmup: usize,
+    /// Worker threads (default: all cores)
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print JSON
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn stats(mut v: Vec<Duration>) -> (f64, f64) {
+    v.sort();
+    let q = |p: f64| {
+        let i = ((v.len() - 1) as f64 * p).round() as usize;
+        v[i].as_secs_f64() * 1e3
+    };
+    (q(0.5), q(0.9))
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    crate::threads::init(a.threads)?;
+    if a.iters == 0 {
+        bail!("--iters must be at least 1");
+    }
+    let device = Device::flex();
+    let (det, source) = match (&a.model, &a.preset) {
+        (Some(m), p) => (
+            crate::models::detector(Some(m), p.as_deref())?,
+            m.display().to_string(),
+        ),
+        (None, p) => {
+            let bundled = crate::models::model_path(None)
+                .ok()
+                .and_then(|path| modelfile::load(&path, &device).ok().map(|m| (path, m)));
+            match bundled {
+                Some((path, m)) if p.as_deref().map_or(true, |p| p == m.meta.preset.name) => {
+                    (Detector::new(m, device.clone()), path.display().to_string())
+                }
+                _ => {
+                    let name = p.clone().unwrap_or_else(|| "od320".into());
+                    let Some(preset) = Preset::by_name(&name) else {
+                        bail!("--preset `{name}`: expected od320 or od640");
+                    };
+                    let classes: Vec<String> = ["car", "cyclist", "pedestrian", "truck"]
+                        .map(String::from)
+                        .to_vec();
+                    let meta = ModelMeta::new(preset, classes);
+                    let net = OdSsd::new(&meta.net_config(), &device);
+                    (
+                        Detector::new(Model { meta, net }, device.clone()),
+                        "freshly initialised weights".to_string(),
+                    )
+                }
+            }
+        }
+    };
+    let sample = generate(&SynthConfig::default(), 7);
+    let pair = sample.pair;
+    for _ in 0..a.warmup {
+        det.detect(&pair);
+    }
+    let mut t = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut n_dets = 0;
+    for _ in 0..a.iters {
+        let (d, tm) = det.detect(&pair);
+        n_dets = d.len();
+        t.0.push(tm.preprocess);
+        t.1.push(tm.inference);
+        t.2.push(tm.decode);
+        t.3.push(tm.total());
+    }
+    let (params, bytes) = modelfile::size(det.net());
+    let rows = [
+        ("preprocess", stats(t.0)),
+        ("inference", stats(t.1)),
+        ("decode + NMS", stats(t.2)),
+        ("total", stats(t.3)),
+    ];
+    let threads = rayon::current_num_threads();
+    if a.json {
+        let mut v = serde_json::json!({
+            "preset": det.meta.preset.name, "model": source, "backend": "burn flex (CPU)",
+            "threads": threads, "iters": a.iters, "parameters": params, "fp32_bytes": bytes,
+            "detections": n_dets,
+        });
+        for (k, (m, p)) in rows {
+            v[k.replace(" + ", "_").replace(' ', "_")] =
+                serde_json::json!({"median_ms": m, "p90_ms": p});
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "preset {} ({}x{} per eye), model {source}",
+        det.meta.preset.name, det.meta.preset.eye_width, det.meta.preset.eye_height
+    );
+    println!(
+        "backend burn flex (CPU), {threads} threads, {params} parameters ({:.2} MB FP32), input 640x320 per eye, {} iterations, {n_dets} detections",
+        bytes as f64 / 1e6,
+        a.iters
+    );
+    println!("{:<14} {:>10} {:>10}", "stage", "median ms", "p90 ms");
+    for (k, (m, p)) in rows {
+        println!("{k:<14} {m:>10.2} {p:>10.2}");
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,322 @@
+//! `odisp detect [INPUT...]`: objects, their disparity and distance in stereo pairs.
+
+use anyhow::{bail, Context, Result};
+use odisp_core::calib::Calibration;
+use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
+use odisp_core::draw::draw_detections;
+use odisp_core::stereo::{save_rgb, StereoPair};
+use odisp_data::dataset::ground_truth;
+use odisp_data::kitti::calib::{stereo_calibration, CalibFile};
+use odisp_data::voc;
+use odisp_net::Detector;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use crate::models;
+
+const MARKER: &str = ".odisp-detect";
+
+#[derive(clap::Args)]
+#[command(
+    after_help = "Inputs are stacked stereo images (left eye on top), side-by-side frames with --sbs, or one pair\n\
+with --left/--right; a folder means every image in it, sorted by name (the frames of a video exported\n\
+as an image sequence). Without inputs the bundled model runs on the bundled sample pairs (samples/)\n\
+and draws them into ./odisp-detect/.\n\n\
+Boxes, dx and dy are in the input's own per-eye pixels. Distance Z = f * B / dx needs --focal and\n\
+--baseline (f in pixels at the input's width) or --calib: odisp's calibration JSON (written by\n\
+`odisp kitti`), KITTI's calib_cam_to_cam.txt (P_rect_02/P_rect_03) or an object calib file (P2/P3).\n\n\
+Examples:\n  odisp detect\n  odisp detect pair.png --focal 721.5 --baseline 0.54\n  odisp detect --sbs frames/ --json dets.json --draw out/\n  odisp detect --left L.png --right R.png --model runs/od320/best.odisp"
+)]
+pub struct Args {
+    /// Stacked images or folders of them (side-by-side frames with --sbs)
+    pub inputs: Vec<PathBuf>,
+    /// Left-eye image (with --right)
+    #[arg(long, requires = "right", conflicts_with = "inputs")]
+    pub left: Option<PathBuf>,
+    /// Right-eye image (with --left)
+    #[arg(long, requires = "left")]
+    pub right: Option<PathBuf>,
+    /// Inputs are side-by-side frames (left half = left eye)
+    #[arg(long)]
+    pub sbs: bool,
+    /// Model file (default: the bundled models/od320.odisp)
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Refuse a model of another preset (od320, od640)
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Smallest class score to report
+    #[arg(long, default_value_t = 0.5)]
+    pub score_threshold: f32,
+    /// Write the detections as JSON (docs/FORMAT.md) to this file, or `-` for standard output
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Draw each pair with its detections (and ground truth when an annotation is beside it) into DIR
+    #[arg(long, value_name = "DIR")]
+    pub draw: Option<PathBuf>,
+    /// Replace existing files written by --json or --draw
+    #[arg(long)]
+    pub force: bool,
+    /// Focal length in pixels at the input's per-eye width (with --baseline)
+    #[arg(long, requires = "baseline")]
+    pub focal: Option<f64>,
+    /// Stereo baseline in metres (with --focal)
+    #[arg(long, requires = "focal")]
+    pub baseline: Option<f64>,
+    /// Calibration file: odisp JSON, KITTI calib_cam_to_cam.txt, or KITTI object calib
+    #[arg(long, conflicts_with = "focal")]
+    pub calib: Option<PathBuf>,
+    /// Worker threads (default: all cores)
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+pub fn is_image(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| ["png", "jpg", "jpeg", "bmp"].contains(&e.to_ascii_lowercase().as_str()))
+}
+
+/// Files of the inputs: folders expand to their images, sorted.
+pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| p.display().to_string())?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.is_file() && is_image(f))
+                .collect();
+            if v.is_empty() {
+                bail!("{}: folder has no images (png, jpg, bmp)", p.display());
+            }
+            v.sort();
+            out.extend(v);
+        } else if p.is_file() {
+            out.push(p.clone());
+        } else {
+            bail!("{}: no such file or folder", p.display());
+        }
+    }
+    Ok(out)
+}
+
+pub fn load_calibration(path: &Path, eye_width: u32) -> Result<Calibration> {
+    if path.extension().is_some_and(|e| e == "json") {
+        return Ok(Calibration::load_json(path)?);
+    }
+    let f = CalibFile::load(path)?;
+    let (l, r) = match f.p34(&["P_rect_02"], path) {
+        Ok(l) => (l, f.p34(&["P_rect_03"], path)?),
+        Err(_) => (f.p34(&["P2"], path)?, f.p34(&["P3"], path)?),
+    };
+    Ok(stereo_calibration(&l, &r, eye_width, path)?)
+}
+
+/// The ground truth beside an image: `stem.xml` next to it, or `../Annotations/stem.xml`.
+fn annotation_beside(img: &Path) -> Option<PathBuf> {
+    let stem = img.file_stem()?;
+    let dir = img.parent()?;
+    let a = dir.join(stem).with_extension("xml");
+    if a.is_file() {
+        return Some(a);
+    }
+    let b = dir
+        .parent()?
+        .join("Annotations")
+        .join(stem)
+        .with_extension("xml");
+    b.is_file().then_some(b)
+}
+
+fn apply_distance(dets: &mut [Detection], calib: Option<&Calibration>, eye_width: u32) {
+    let Some(c) = calib else { return };
+    let c = match c.image_width {
+        Some(w) if w != eye_width => c.scaled(eye_width as f64 / w as f64),
+        _ => *c,
+    };
+    for d in dets {
+        d.distance_m = c.distance(d.dx as f64).map(|z| z as f32);
+    }
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+pub fn print_table(name: &str, pair: &StereoPair, dets: &[Detection], time: Duration) {
+    println!(
+        "{name}  ({}x{} per eye, {} objects, {:.1} ms)",
+        pair.width(),
+        pair.height(),
+        dets.len(),
+        ms(time)
+    );
+    if dets.is_empty() {
+        return;
+    }
+    println!(
+        "  {:>2}  {:<11} {:>5} {:>7} {:>6} {:>9}  left box [x0, y0, x1, y1]",
+        "#", "class", "score", "dx", "dy", "distance"
+    );
+    for (i, d) in dets.iter().enumerate() {
+        println!(
+            "  {:>2}  {:<11} {:>5.2} {:>7.2} {:>6.2} {:>9}  [{:.0}, {:.0}, {:.0}, {:.0}]",
+            i + 1,
+            d.class,
+            d.score,
+            d.dx,
+            d.dy,
+            d.distance_m.map_or("-".into(), |z| format!("{z:.1} m")),
+            d.left.x0,
+            d.left.y0,
+            d.left.x1,
+            d.left.y1
+        );
+    }
+}
+
+fn check_writable(path: &Path, force: bool) -> Result<()> {
+    if path.exists() && !force {
+        bail!(
+            "{} exists; pass --force to replace it or choose another path",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    crate::threads::init(a.threads)?;
+    if !(0.0..=1.0).contains(&a.score_threshold) {
+        bail!("--score-threshold must lie in [0, 1]");
+    }
+    let mut det: Detector = models::detector(a.model.as_deref(), a.preset.as_deref())?;
+    det.decode.score_threshold = a.score_threshold.max(1e-4);
+    let default_run = a.inputs.is_empty() && a.left.is_none();
+    let mut draw = a.draw.clone();
+    let mut force = a.force;
+    let jobs: Vec<(String, PathBuf, Box<dyn Fn() -> Result<StereoPair>>)> = if let (
+        Some(l),
+        Some(r),
+    ) =
+        (&a.left, &a.right)
+    {
+        let (l2, r2) = (l.clone(), r.clone());
+        vec![(
+            l.display().to_string(),
+            l.clone(),
+            Box::new(move || Ok(StereoPair::load_pair(&l2, &r2)?)),
+        )]
+    } else {
+        let inputs = if default_run {
+            let Some(s) = models::bundled(models::BUNDLED_SAMPLES) else {
+                bail!("no inputs given and the bundled samples/ folder was not found; run from the repository root or give images");
+            };
+            if draw.is_none() {
+                let d = PathBuf::from("odisp-detect");
+                if d.exists() && !d.join(MARKER).exists() && std::fs::read_dir(&d)?.next().is_some()
+                {
+                    bail!(
+                        "./odisp-detect exists and was not made by `odisp detect`; pass --draw DIR"
+                    );
+                }
+                std::fs::create_dir_all(&d)?;
+                std::fs::write(d.join(MARKER), "made by odisp detect\n")?;
+                draw = Some(d);
+                force = true;
+            }
+            vec![s]
+        } else {
+            a.inputs.clone()
+        };
+        expand_inputs(&inputs)?
+            .into_iter()
+            .map(|p| {
+                let q = p.clone();
+                let sbs = a.sbs;
+                let f: Box<dyn Fn() -> Result<StereoPair>> = Box::new(move || {
+                    Ok(if sbs {
+                        StereoPair::load_sbs(&q)?
+                    } else {
+                        StereoPair::load_stacked(&q)?
+                    })
+                });
+                (p.display().to_string(), p, f)
+            })
+            .collect()
+    };
+    if let Some(d) = &draw {
+        std::fs::create_dir_all(d).with_context(|| d.display().to_string())?;
+    }
+    if let Some(j) = &a.json {
+        if j != Path::new("-") {
+            check_writable(j, a.force)?;
+        }
+    }
+    let fixed_calib = match (a.focal, a.baseline) {
+        (Some(f), Some(b)) => Some(Calibration::new(f, b)?),
+        _ => None,
+    };
+    let quiet = a.json.as_deref() == Some(Path::new("-"));
+    let mut images = Vec::new();
+    let mut total = Duration::ZERO;
+    for (name, path, load) in &jobs {
+        let pair = load()?;
+        let calib = match &a.calib {
+            Some(c) => Some(load_calibration(c, pair.width())?),
+            None => fixed_calib,
+        };
+        let (mut dets, t) = det.detect(&pair);
+        total += t.total();
+        apply_distance(&mut dets, calib.as_ref(), pair.width());
+        if !quiet {
+            print_table(name, &pair, &dets, t.total());
+        }
+        if let Some(d) = &draw {
+            let gt = annotation_beside(path)
+                .and_then(|x| voc::read(&x).ok())
+                .map(|l| ground_truth(&l.annotation));
+            let img = draw_detections(&pair, &dets, gt.as_deref());
+            let stem = path
+                .file_stem()
+                .map_or("pair".into(), |s| s.to_string_lossy().into_owned());
+            let out = d.join(format!("{stem}.png"));
+            check_writable(&out, force)?;
+            save_rgb(&img, &out)?;
+        }
+        images.push(ImageDetections {
+            id: path
+                .file_stem()
+                .map_or_else(String::new, |s| s.to_string_lossy().into_owned()),
+            image: Some(path.display().to_string()),
+            eye_width: pair.width(),
+            eye_height: pair.height(),
+            detections: dets,
+        });
+    }
+    if let Some(j) = &a.json {
+        let f = DetectionsFile::new(images);
+        if j == Path::new("-") {
+            println!("{}", serde_json::to_string_pretty(&f)?);
+        } else {
+            f.save(j)?;
+            eprintln!("wrote {}", j.display());
+        }
+    }
+    if !quiet {
+        if let Some(d) = &draw {
+            println!("pictures in {}/", d.display());
+        }
+        if jobs.len() > 1 {
+            println!(
+                "{} pairs, mean {:.1} ms per pair (model {})",
+                jobs.len(),
+                ms(total) / jobs.len() as f64,
+                det.meta.preset.name
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
