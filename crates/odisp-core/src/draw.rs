@@ -38,14 +38,25 @@ fn blend(img: &mut RgbImage, x: i64, y: i64, c: [u8; 3], a: f32) {
 
 /// Draw `text` with its top-left corner at (x, y), `size` px high, on a dark backing box.
 pub fn text(img: &mut RgbImage, x: f32, y: f32, size: f32, text: &str, c: [u8; 3]) {
+    draw_text(img, x, y, size, text, c, true)
+}
+
+/// Draw `text` with its top-left corner at (x, y), `size` px high, straight onto the image.
+pub fn label(img: &mut RgbImage, x: f32, y: f32, size: f32, text: &str, c: [u8; 3]) {
+    draw_text(img, x, y, size, text, c, false)
+}
+
+fn draw_text(img: &mut RgbImage, x: f32, y: f32, size: f32, text: &str, c: [u8; 3], backing: bool) {
     let font = FontRef::try_from_slice(FONT).expect("bundled font parses");
     let scale = PxScale::from(size);
     let sf = font.as_scaled(scale);
     let width: f32 = text.chars().map(|ch| sf.h_advance(font.glyph_id(ch))).sum();
     let (bx0, by0) = (x.floor() as i64 - 1, y.floor() as i64);
-    for yy in by0..by0 + size.ceil() as i64 + 1 {
-        for xx in bx0..bx0 + width.ceil() as i64 + 2 {
-            blend(img, xx, yy, [0, 0, 0], 0.6);
+    if backing {
+        for yy in by0..by0 + size.ceil() as i64 + 1 {
+            for xx in bx0..bx0 + width.ceil() as i64 + 2 {
+                blend(img, xx, yy, [0, 0, 0], 0.6);
+            }
         }
     }
     let mut pen = x;
@@ -84,6 +95,15 @@ pub fn rect(img: &mut RgbImage, b: &BBox, y_off: f32, t: i64, c: [u8; 3]) {
     }
 }
 
+/// `v`, with values that would print as "-0.0" at this precision made plain zero.
+pub fn tidy(v: f32, half_unit: f32) -> f32 {
+    if v.abs() < half_unit {
+        0.0
+    } else {
+        v
+    }
+}
+
 /// The stacked pair with detections (and ground truth) drawn on it.
 pub fn draw_detections(pair: &StereoPair, dets: &[Detection], gt: Option<&[GtObject]>) -> RgbImage {
     let mut img = pair.stacked();
@@ -118,7 +138,7 @@ pub fn draw_detections(pair: &StereoPair, dets: &[Detection], gt: Option<&[GtObj
             &format!("{} {:.2}", d.class, d.score),
             c,
         );
-        let mut label = format!("dx {:.1} dy {:.1}", d.dx, d.dy);
+        let mut label = format!("dx {:.1} dy {:.1}", tidy(d.dx, 0.05), tidy(d.dy, 0.05));
         if let Some(z) = d.distance_m {
             label.push_str(&format!(" {z:.1}m"));
         }

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use image::{Rgb, RgbImage};
+use odisp_core::draw::label;
 
 use crate::train::EpochLog;
 
@@ -54,11 +55,11 @@ pub fn draw(dir: &Path, out: &Path) -> Result<()> {
         .into_iter()
         .map(serde_json::from_value)
         .collect::<std::result::Result<_, _>>()?;
-    let (w, h) = (800u32, 600u32);
+    let (w, h) = (800u32, 620u32);
     let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
     let (l, r) = (40.0f32, w as f32 - 20.0);
-    let top = (20.0f32, 280.0f32);
-    let bot = (320.0f32, 580.0f32);
+    let top = (24.0f32, 280.0f32);
+    let bot = (330.0f32, 590.0f32);
     let grey = Rgb([220, 220, 220]);
     let pts: Vec<(f64, f64)> = steps
         .iter()
@@ -94,6 +95,18 @@ pub fn draw(dir: &Path, out: &Path) -> Result<()> {
         }
         let p: Vec<(f32, f32)> = pts.iter().map(|&(s, v)| (xs(s), ys(v))).collect();
         polyline(&mut img, &p, Rgb([40, 40, 40]));
+        let mut d = lo;
+        while d <= hi {
+            label(
+                &mut img,
+                2.0,
+                ys(10f64.powf(d)) - 6.0,
+                11.0,
+                &format!("1e{d}"),
+                [90, 90, 90],
+            );
+            d += 1.0;
+        }
     }
     for q in 0..=4 {
         let y = bot.1 - (bot.1 - bot.0) * q as f32 / 4.0;
@@ -120,5 +133,56 @@ pub fn draw(dir: &Path, out: &Path) -> Result<()> {
     ] {
         line(&mut img, a, b, Rgb([0, 0, 0]));
     }
+    let ink = [0, 0, 0];
+    label(
+        &mut img,
+        l + 8.0,
+        top.0 - 16.0,
+        13.0,
+        "training loss (log scale) over steps",
+        ink,
+    );
+    label(
+        &mut img,
+        l + 8.0,
+        bot.0 - 18.0,
+        13.0,
+        "validation per epoch:",
+        ink,
+    );
+    label(
+        &mut img,
+        l + 190.0,
+        bot.0 - 18.0,
+        13.0,
+        "precision",
+        [0, 150, 0],
+    );
+    label(
+        &mut img,
+        l + 280.0,
+        bot.0 - 18.0,
+        13.0,
+        "recall",
+        [0, 60, 220],
+    );
+    label(
+        &mut img,
+        l + 345.0,
+        bot.0 - 18.0,
+        13.0,
+        "mean |dx err| (top = 4 px)",
+        [220, 0, 0],
+    );
+    label(&mut img, 2.0, bot.0 - 6.0, 11.0, "1.0", [90, 90, 90]);
+    label(&mut img, 2.0, bot.1 - 6.0, 11.0, "0", [90, 90, 90]);
+    label(
+        &mut img,
+        r - 120.0,
+        bot.1 + 4.0,
+        11.0,
+        &format!("step {max_step:.0}"),
+        [90, 90, 90],
+    );
     img.save(out).with_context(|| out.display().to_string())
 }

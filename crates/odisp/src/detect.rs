@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use odisp_core::calib::Calibration;
 use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
-use odisp_core::draw::draw_detections;
+use odisp_core::draw::{draw_detections, tidy};
 use odisp_core::stereo::{save_rgb, StereoPair};
 use odisp_data::dataset::ground_truth;
 use odisp_data::kitti::calib::{stereo_calibration, CalibFile};
@@ -25,7 +25,9 @@ as an image sequence). Without inputs the bundled model runs on the bundled samp
 and draws them into ./odisp-detect/.\n\n\
 Boxes, dx and dy are in the input's own per-eye pixels. Distance Z = f * B / dx needs --focal and\n\
 --baseline (f in pixels at the input's width) or --calib: odisp's calibration JSON (written by\n\
-`odisp kitti`), KITTI's calib_cam_to_cam.txt (P_rect_02/P_rect_03) or an object calib file (P2/P3).\n\n\
+`odisp kitti`), KITTI's calib_cam_to_cam.txt (P_rect_02/P_rect_03) or an object calib file (P2/P3).\n\
+Without them, a calibration beside the image is used: NAME.calib.json next to it or\n\
+../Calibration/NAME.json (as `odisp synth` and `odisp kitti` write them).\n\n\
 Examples:\n  odisp detect\n  odisp detect pair.png --focal 721.5 --baseline 0.54\n  odisp detect --sbs frames/ --json dets.json --draw out/\n  odisp detect --left L.png --right R.png --model runs/od320/best.odisp"
 )]
 pub struct Args {
@@ -130,6 +132,18 @@ fn annotation_beside(img: &Path) -> Option<PathBuf> {
     b.is_file().then_some(b)
 }
 
+/// A calibration beside an image: `stem.calib.json` next to it, or `../Calibration/stem.json`.
+fn calibration_beside(img: &Path) -> Option<PathBuf> {
+    let stem = img.file_stem()?.to_string_lossy().into_owned();
+    let dir = img.parent()?;
+    let a = dir.join(format!("{stem}.calib.json"));
+    if a.is_file() {
+        return Some(a);
+    }
+    let b = dir.parent()?.join("Calibration").join(format!("{stem}.json"));
+    b.is_file().then_some(b)
+}
+
 fn apply_distance(dets: &mut [Detection], calib: Option<&Calibration>, eye_width: u32) {
     let Some(c) = calib else { return };
     let c = match c.image_width {
@@ -166,8 +180,8 @@ pub fn print_table(name: &str, pair: &StereoPair, dets: &[Detection], time: Dura
             i + 1,
             d.class,
             d.score,
-            d.dx,
-            d.dy,
+            tidy(d.dx, 0.005),
+            tidy(d.dy, 0.005),
             d.distance_m.map_or("-".into(), |z| format!("{z:.1} m")),
             d.left.x0,
             d.left.y0,
@@ -264,9 +278,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut total = Duration::ZERO;
     for (name, path, load) in &jobs {
         let pair = load()?;
-        let calib = match &a.calib {
-            Some(c) => Some(load_calibration(c, pair.width())?),
-            None => fixed_calib,
+        let calib = match (&a.calib, fixed_calib) {
+            (Some(c), _) => Some(load_calibration(c, pair.width())?),
+            (None, Some(c)) => Some(c),
+            (None, None) => match calibration_beside(path) {
+                Some(c) => Some(Calibration::load_json(&c)?),
+                None => None,
+            },
         };
         let (mut dets, t) = det.detect(&pair);
         total += t.total();

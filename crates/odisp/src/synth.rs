@@ -11,7 +11,8 @@ use std::time::Instant;
 #[derive(clap::Args)]
 #[command(
     after_help = "Writes DIR/JPEGImages (stacked images), DIR/Annotations (extended VOC), DIR/Disparity (exact dense\n\
-left disparity, KITTI 16-bit encoding) and DIR/ImageSets/Main/{train,val,test}.txt. The same seed gives the\n\
+left disparity, KITTI 16-bit encoding), DIR/Calibration (focal length and baseline of each scene's rig, for distances)\n\
+and DIR/ImageSets/Main/{train,val,test}.txt. The same seed gives the\n\
 same images. Objects: cars, pedestrians, cyclists, trucks on a road, at disparities of about 1 to 60 px at\n\
 640 px width, occluding each other and cut by all four image edges.\n\n\
 Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2"

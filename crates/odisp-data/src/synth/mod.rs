@@ -11,6 +11,7 @@ pub mod texture;
 use crate::dataset::DatasetWriter;
 use crate::error::Result;
 use crate::voc::{Annotation, ObjectPair};
+use odisp_core::calib::Calibration;
 use odisp_core::disparity::EdgeTolerance;
 use odisp_core::dispmap::DispMap;
 use odisp_core::stereo::{save_rgb, StereoPair};
@@ -68,6 +69,8 @@ pub struct SynthSample {
     pub objects: Vec<SynthObject>,
     /// Per left pixel, the scene index of the visible object (`SynthObject::index`) or -1.
     pub left_ids: Vec<i32>,
+    /// The scene's rig: focal length (pixels at this width) and baseline, for distances.
+    pub calibration: Calibration,
 }
 
 fn stream_seed(seed: u64, index: usize) -> u64 {
@@ -143,6 +146,11 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
         annotation,
         objects,
         left_ids: r.left_ids,
+        calibration: Calibration {
+            focal_px: sc.focal as f64,
+            baseline_m: sc.baseline as f64,
+            image_width: Some(cfg.eye_width),
+        },
     }
 }
 
@@ -170,6 +178,7 @@ pub fn write_dataset(
             save_rgb(&s.pair.stacked(), &writer.image_path(&s.id, &cfg.format))?;
             writer.write_annotation(&s.id, &s.annotation)?;
             writer.write_dense(&s.id, &s.dense)?;
+            writer.write_calibration(&s.id, &s.calibration)?;
             tick();
             Ok((
                 i,

@@ -1,0 +1,107 @@
+//! The pipeline can learn: trained on two synthetic pairs without augmentation, the network
+//! finds their objects again and measures their disparity to well under a pixel. If matching,
+//! encoding, the loss, the optimiser or decoding were wrong, this would not converge.
+
+use burn::tensor::Device;
+use odisp_core::metrics::{evaluate, EvalConfig, EvalImage};
+use odisp_data::dataset::{ground_truth, Dataset};
+use odisp_data::synth::{write_dataset, SynthConfig};
+use odisp_net::config::TrainConfig;
+use odisp_net::modelfile;
+use odisp_net::train::{train, Progress, TrainRun};
+use odisp_net::Detector;
+
+struct Quiet;
+impl Progress for Quiet {
+    fn stage(&self, _: &str, _: u64) {}
+    fn tick(&self) {}
+    fn set_position(&self, _: u64) {}
+    fn message(&self, _: String) {}
+    fn println(&self, _: String) {}
+    fn finish(&self) {}
+}
+
+#[test]
+fn two_pairs_are_learned_to_sub_pixel_disparity() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let synth = SynthConfig {
+        count: 2,
+        seed: 11,
+        ..SynthConfig::default()
+    };
+    write_dataset(&synth, &data, false, &|| {}).unwrap();
+    let mut cfg = TrainConfig {
+        batch: 2,
+        epochs: 160,
+        lr: 3e-3,
+        warmup_steps: 10,
+        min_lr: 1e-4,
+        train_split: "all".into(),
+        val_split: "all".into(),
+        val_images: 2,
+        checkpoint_steps: 1000,
+        checkpoint_every: 1000,
+        classes: vec!["car".into(), "cyclist".into(), "pedestrian".into(), "truck".into()],
+        ..TrainConfig::default()
+    };
+    cfg.augment.flip = 0.0;
+    cfg.augment.crop = 0.0;
+    cfg.augment.expand = 0.0;
+    cfg.augment.vertical_offset = 0;
+    cfg.augment.photometric = false;
+    let out = tmp.path().join("run");
+    let run = TrainRun {
+        data_dir: data.clone(),
+        out: out.clone(),
+        cfg,
+        resume: false,
+        command: "overfit test".into(),
+        max_steps: None,
+    };
+    train(&run, &Quiet).unwrap();
+    let losses: Vec<f64> = std::fs::read_to_string(out.join("steps.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["loss"].as_f64().unwrap())
+        .collect();
+    let (first, last) = (losses[0], *losses.last().unwrap());
+    assert!(last < 0.1 * first && last < 0.5, "loss {first} -> {last}");
+
+    let m = modelfile::load(&out.join("last.odisp"), &Device::flex()).unwrap();
+    let mut det = Detector::new(m, Device::flex());
+    det.decode.score_threshold = 0.3;
+    let ds = Dataset::open(&data).unwrap();
+    let items = ds.split("all").unwrap();
+    let mut gts = Vec::new();
+    let mut dets = Vec::new();
+    for it in &items {
+        let s = it.load().unwrap();
+        gts.push(ground_truth(&s.annotation.unwrap().annotation));
+        dets.push(det.detect(&s.pair).0);
+    }
+    let images: Vec<EvalImage> = items
+        .iter()
+        .enumerate()
+        .map(|(i, it)| EvalImage {
+            id: it.id.clone(),
+            gt: &gts[i],
+            detections: &dets[i],
+            dense: None,
+        })
+        .collect();
+    let r = evaluate(
+        &images,
+        &EvalConfig {
+            iou_threshold: 0.5,
+            score_threshold: 0.3,
+        },
+    );
+    eprintln!(
+        "overfit: loss {first:.2} -> {last:.3}, precision {:.3}, recall {:.3}, mean |dx err| {:?} px over {} objects",
+        r.precision, r.recall, r.disparity.mean_abs_error, r.disparity.matched
+    );
+    assert!(r.precision >= 0.8 && r.recall >= 0.7, "{} / {}", r.precision, r.recall);
+    let dx = r.disparity.mean_abs_error.unwrap();
+    assert!(dx < 0.5, "mean |dx err| {dx} px");
+}

@@ -1,0 +1,178 @@
+//! Training end to end on a tiny synthetic set: a run killed and resumed ends with the same weights
+//! as one that ran straight through; a diverging run stops with the step named; the checkpoints
+//! load as detectors.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use odisp_data::synth::{write_dataset, SynthConfig};
+use odisp_net::config::TrainConfig;
+use odisp_net::modelfile;
+use odisp_net::train::{train, Progress, RunState, TrainRun};
+use std::path::{Path, PathBuf};
+
+struct Quiet;
+impl Progress for Quiet {
+    fn stage(&self, _: &str, _: u64) {}
+    fn tick(&self) {}
+    fn set_position(&self, _: u64) {}
+    fn message(&self, _: String) {}
+    fn println(&self, _: String) {}
+    fn finish(&self) {}
+}
+
+fn dataset(dir: &Path) -> PathBuf {
+    let root = dir.join("data");
+    let cfg = SynthConfig {
+        count: 4,
+        seed: 21,
+        ..SynthConfig::default()
+    };
+    write_dataset(&cfg, &root, false, &|| {}).unwrap();
+    root
+}
+
+fn config() -> TrainConfig {
+    let mut c = TrainConfig {
+        batch: 2,
+        epochs: 2,
+        train_split: "all".into(),
+        val_split: "all".into(),
+        val_images: 2,
+        warmup_steps: 2,
+        checkpoint_steps: 1,
+        classes: vec![
+            "car".into(),
+            "cyclist".into(),
+            "pedestrian".into(),
+            "truck".into(),
+        ],
+        ..TrainConfig::default()
+    };
+    c.augment.photometric = true;
+    c
+}
+
+fn run(
+    data: &Path,
+    out: &Path,
+    cfg: &TrainConfig,
+    resume: bool,
+    max: Option<usize>,
+) -> anyhow::Result<RunState> {
+    train(
+        &TrainRun {
+            data_dir: data.to_path_buf(),
+            out: out.to_path_buf(),
+            cfg: cfg.clone(),
+            resume,
+            command: "test".into(),
+            max_steps: max,
+        },
+        &Quiet,
+    )
+}
+
+fn outputs(model: &Path) -> Vec<f32> {
+    let m = modelfile::load(model, &Device::flex()).unwrap();
+    let (w, h) = (320usize, 320usize);
+    let x: Vec<f32> = (0..3 * w * h)
+        .map(|i| ((i * 31) % 97) as f32 / 50.0 - 1.0)
+        .collect();
+    let x = Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), &Device::flex());
+    let net = burn::module::Module::valid(&m.net);
+    net.forward(x)
+        .into_iter()
+        .flat_map(|o| {
+            let mut v: Vec<f32> = o.conf.into_data().try_to_vec::<f32>().unwrap();
+            v.extend(o.loc.into_data().try_to_vec::<f32>().unwrap());
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn killed_and_resumed_equals_straight_through() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset(tmp.path());
+    let cfg = config();
+    let straight = tmp.path().join("straight");
+    let s = run(&data, &straight, &cfg, false, None).unwrap();
+    assert_eq!(s.step, 4);
+    assert_eq!(s.best_epoch.is_some(), true);
+    for f in [
+        "config.toml",
+        "log.jsonl",
+        "steps.jsonl",
+        "state.json",
+        "last.odisp",
+        "best.odisp",
+        "epoch-001.odisp",
+        "epoch-002.odisp",
+    ] {
+        assert!(straight.join(f).exists(), "{f} missing");
+    }
+    let log = std::fs::read_to_string(straight.join("log.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 2, "one line per epoch");
+
+    let split = tmp.path().join("split");
+    let a = run(&data, &split, &cfg, false, Some(3)).unwrap();
+    assert_eq!(a.step, 3);
+    // a second start without --resume refuses to touch the run
+    let e = run(&data, &split, &cfg, false, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("--resume"), "{e}");
+    // a different configuration cannot resume it
+    let mut other = cfg.clone();
+    other.lr *= 2.0;
+    let e = run(&data, &split, &other, true, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("configuration differs"), "{e}");
+    let b = run(&data, &split, &cfg, true, None).unwrap();
+    assert_eq!(b.step, 4);
+    // only the current checkpoint pair is kept
+    let ckpts: Vec<_> = std::fs::read_dir(&split)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))
+        .collect();
+    assert_eq!(ckpts.len(), 2, "{ckpts:?}");
+
+    let (p, q) = (
+        outputs(&straight.join("last.odisp")),
+        outputs(&split.join("last.odisp")),
+    );
+    let worst = p
+        .iter()
+        .zip(&q)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-4, "resumed run differs by {worst}");
+    // and training changed the weights at all
+    let init = tmp.path().join("init");
+    run(&data, &init, &cfg, false, Some(1)).unwrap();
+    let r = outputs(&init.join("last.odisp"));
+    let moved = p
+        .iter()
+        .zip(&r)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(moved > 1e-3, "weights did not move: {moved}");
+}
+
+#[test]
+fn diverging_loss_stops_with_the_step_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset(tmp.path());
+    let mut cfg = config();
+    cfg.lr = 1e8;
+    cfg.epochs = 4;
+    let out = tmp.path().join("run");
+    let e = run(&data, &out, &cfg, false, None).unwrap_err().to_string();
+    assert!(e.contains("loss became") && e.contains("at step"), "{e}");
+    // the checkpoint named in state.json is complete and loads
+    let state: RunState =
+        serde_json::from_str(&std::fs::read_to_string(out.join("state.json")).unwrap()).unwrap();
+    let ck = state.checkpoint.unwrap();
+    modelfile::load(&out.join(format!("{ck}.odisp")), &Device::flex()).unwrap();
+}

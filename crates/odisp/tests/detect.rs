@@ -1,0 +1,247 @@
+//! `detect`, `eval --model`, `info` and `bench` end to end with a model file written by the library
+//! (fresh weights: the commands' plumbing, not the model's accuracy, is under test here).
+
+use burn::tensor::Device;
+use image::{GrayImage, Luma, Rgb, RgbImage};
+use odisp_core::detection::DetectionsFile;
+use odisp_net::model::OdSsd;
+use odisp_net::{modelfile, ModelMeta};
+use odisp_ssd::Preset;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn odisp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .args(args)
+        .env("ODISP_HOME", "/nonexistent")
+        .output()
+        .expect("odisp runs")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn model(dir: &Path) -> PathBuf {
+    let p = dir.join("m.odisp");
+    let classes = ["car", "cyclist", "pedestrian", "truck"]
+        .map(String::from)
+        .to_vec();
+    let meta = ModelMeta::new(Preset::od320(), classes);
+    let net = OdSsd::new(&meta.net_config(), &Device::flex());
+    modelfile::save(&p, &meta, net).unwrap();
+    p
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn assert_error(o: &Output, needle: &str) {
+    let (_, err) = text(o);
+    assert!(!o.status.success(), "expected failure: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.starts_with("error: ") && err.contains(needle), "{err}");
+}
+
+#[test]
+fn detect_empty_grey_and_bad_inputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = model(tmp.path());
+    // a flat grey pair: no objects, an empty table, exit 0
+    let flat = tmp.path().join("flat.png");
+    RgbImage::from_pixel(320, 320, Rgb([128, 128, 128]))
+        .save(&flat)
+        .unwrap();
+    let o = odisp(&["detect", s(&flat), "--model", s(&m)]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(out.contains("0 objects"), "{out}");
+    // a grayscale stacked image is read as RGB
+    let grey = tmp.path().join("grey.png");
+    GrayImage::from_fn(200, 160, |x, y| Luma([((x * 3 + y) % 256) as u8]))
+        .save(&grey)
+        .unwrap();
+    let o = odisp(&["detect", s(&grey), "--model", s(&m), "--json", "-"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let f: DetectionsFile = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((f.images[0].eye_width, f.images[0].eye_height), (200, 80));
+    // a corrupt image names the file
+    let bad = tmp.path().join("bad.png");
+    std::fs::write(&bad, b"\x89PNG\r\n\x1a\nnot really").unwrap();
+    assert_error(&odisp(&["detect", s(&bad), "--model", s(&m)]), "bad.png");
+    // odd height cannot be a stacked pair
+    let odd = tmp.path().join("odd.png");
+    RgbImage::new(64, 63).save(&odd).unwrap();
+    assert_error(&odisp(&["detect", s(&odd), "--model", s(&m)]), "odd.png");
+    // a file that is not a model, and a model of the wrong preset
+    assert_error(
+        &odisp(&["detect", s(&flat), "--model", s(&flat)]),
+        "not an odisp model file",
+    );
+    assert_error(
+        &odisp(&["detect", s(&flat), "--model", s(&m), "--preset", "od640"]),
+        "od320 model",
+    );
+    // a truncated model: header intact, weights cut
+    let bytes = std::fs::read(&m).unwrap();
+    let cut = tmp.path().join("cut.odisp");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    assert_error(
+        &odisp(&["detect", s(&flat), "--model", s(&cut)]),
+        "cut.odisp",
+    );
+    // no bundled model found
+    assert_error(&odisp(&["detect", s(&flat)]), "bundled");
+}
+
+#[test]
+fn detect_json_draw_and_distance() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = model(tmp.path());
+    let data = tmp.path().join("data");
+    let o = odisp(&["synth", "--out", s(&data), "--count", "2", "--seed", "3"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let json = tmp.path().join("d.json");
+    let draw = tmp.path().join("draw");
+    let imgs = data.join("JPEGImages");
+    // a low threshold so that fresh weights report something
+    let args = [
+        "detect",
+        s(&imgs),
+        "--model",
+        s(&m),
+        "--score-threshold",
+        "0.01",
+        "--json",
+        s(&json),
+        "--draw",
+        s(&draw),
+        "--focal",
+        "700",
+        "--baseline",
+        "0.5",
+    ];
+    let o = odisp(&args);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        out.contains("000000.png") && out.contains("2 pairs"),
+        "{out}"
+    );
+    let f = DetectionsFile::load(&json).unwrap();
+    assert_eq!(f.images.len(), 2);
+    assert_eq!(f.images[0].id, "000000");
+    assert!(!f.images[0].detections.is_empty());
+    for d in f.images.iter().flat_map(|i| &i.detections) {
+        assert!(
+            d.left.x0 >= 0.0 && d.left.x1 <= 640.0 && d.left.y1 <= 320.0,
+            "{:?}",
+            d.left
+        );
+        match d.distance_m {
+            Some(z) => assert!((z as f64 - 350.0 / d.dx as f64).abs() < 1e-3 * z as f64),
+            None => assert!(d.dx <= 0.0),
+        }
+    }
+    assert!(draw.join("000000.png").exists() && draw.join("000001.png").exists());
+    let pic = image::open(draw.join("000000.png")).unwrap();
+    assert_eq!((pic.width(), pic.height()), (640, 640));
+    // nothing is overwritten without --force
+    assert_error(&odisp(&args), "--force");
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    assert!(odisp(&forced).status.success());
+    // --left/--right gives the same result as the stacked image
+    let o = odisp(&[
+        "unstack",
+        s(&imgs.join("000000.png")),
+        "-o",
+        s(&tmp.path().join("u")),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let (l, r) = (
+        tmp.path().join("u/000000_left.png"),
+        tmp.path().join("u/000000_right.png"),
+    );
+    let o = odisp(&[
+        "detect",
+        "--left",
+        s(&l),
+        "--right",
+        s(&r),
+        "--model",
+        s(&m),
+        "--score-threshold",
+        "0.01",
+        "--json",
+        "-",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let g: DetectionsFile = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(g.images[0].detections, f.images[0].detections);
+}
+
+#[test]
+fn eval_with_model_info_and_bench() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = model(tmp.path());
+    let data = tmp.path().join("data");
+    assert!(odisp(&[
+        "synth",
+        "--out",
+        s(&data),
+        "--count",
+        "3",
+        "--seed",
+        "4",
+        "--test-fraction",
+        "0.5"
+    ])
+    .status
+    .success());
+    let o = odisp(&[
+        "eval",
+        "--data",
+        s(&data),
+        "--model",
+        s(&m),
+        "--split",
+        "all",
+        "--json",
+        "--shift-probe",
+        "10,20",
+    ]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["images"], 3);
+    assert!(v["recall_by_height"]["64+"].is_object(), "{out}");
+    assert_eq!(v["shift_probe"].as_array().unwrap().len(), 2);
+    let o = odisp(&["info", s(&m)]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        out.contains("parameters") && out.contains("FP32 size") && out.contains("od320"),
+        "{out}"
+    );
+    let o = odisp(&[
+        "bench",
+        "--model",
+        s(&m),
+        "--iters",
+        "2",
+        "--warmup",
+        "0",
+        "--json",
+    ]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for k in ["preprocess", "inference", "decode_NMS", "total"] {
+        assert!(v[k]["median_ms"].as_f64().unwrap() >= 0.0, "{k}: {out}");
+    }
+}
