@@ -39,6 +39,12 @@ pub struct TrainConfig {
     pub augment: AugmentSettings,
     /// Score threshold of the validation detections.
     pub val_score_threshold: f32,
+    /// Also validate every this many steps (0 = only at the end of each epoch).
+    pub val_every_steps: usize,
+    /// Initial background probability of every prior (0 = plain initialisation): the class
+    /// scores' biases start so that softmax gives this to background, which keeps the first
+    /// steps from being spent on thousands of easy negatives.
+    pub background_prior: f32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,6 +97,8 @@ impl Default for TrainConfig {
             use_difficult: false,
             augment: AugmentSettings::default(),
             val_score_threshold: 0.5,
+            val_every_steps: 0,
+            background_prior: 0.0,
         }
     }
 }
@@ -116,6 +124,12 @@ impl TrainConfig {
             return Err(format!(
                 "lr {} / min_lr {}: need 0 <= min_lr <= lr, lr > 0",
                 self.lr, self.min_lr
+            ));
+        }
+        if !(0.0..1.0).contains(&self.background_prior) {
+            return Err(format!(
+                "background_prior {}: expected 0 (off) or a probability below 1",
+                self.background_prior
             ));
         }
         if self.checkpoint_steps == 0 || self.checkpoint_every == 0 {

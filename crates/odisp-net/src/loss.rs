@@ -71,14 +71,17 @@ fn smooth_l1(d: Tensor<3>) -> Tensor<3> {
 }
 
 /// Which priors enter the classification loss: every positive and the hardest negatives (by
-/// background loss), `ratio * positives` of them per image (or `min_negatives` without positives).
+/// background loss), `ratio * positives` of them per image (or `min_negatives` without positives);
+/// priors the matcher marked `ignore` are never negatives.
 pub fn mine_negatives(bg_loss: &[f32], targets: &[Targets], cfg: &LossConfig) -> Vec<f32> {
     let p = targets.first().map_or(0, |t| t.labels.len());
     let mut mask = vec![0f32; bg_loss.len()];
     for (b, t) in targets.iter().enumerate() {
         let off = b * p;
         let pos = t.positives();
-        let mut neg: Vec<usize> = (0..p).filter(|&i| t.labels[i] == 0).collect();
+        let mut neg: Vec<usize> = (0..p)
+            .filter(|&i| t.labels[i] == 0 && !t.ignore.get(i).copied().unwrap_or(false))
+            .collect();
         let k = if pos == 0 {
             cfg.min_negatives
         } else {
@@ -169,6 +172,7 @@ mod tests {
             labels,
             regression: vec![[0.0; 6]; n],
             has_disparity: vec![true; n],
+            ignore: vec![false; n],
         }
     }
 

@@ -345,6 +345,25 @@ impl OdSsd {
             .collect()
     }
 
+    /// Set every head's class-score biases so that each prior starts with background probability
+    /// `p` (the other classes share the rest equally).
+    pub fn with_background_prior(mut self, p: f32) -> Self {
+        let nc = self.num_classes + 1;
+        let b0 = (p * (nc - 1) as f32 / (1.0 - p)).ln();
+        for h in &mut self.heads {
+            let Some(bias) = &h.conf.bias else { continue };
+            let device = bias.val().device();
+            let v: Vec<f32> = (0..self.anchors * nc)
+                .map(|i| if i % nc == 0 { b0 } else { 0.0 })
+                .collect();
+            h.conf.bias = Some(Param::from_tensor(Tensor::from_data(
+                burn::tensor::TensorData::new(v, [self.anchors * nc]),
+                &device,
+            )));
+        }
+        self
+    }
+
     /// A copy for inference with every BatchNorm folded into its convolution.
     pub fn fuse_batchnorm(self) -> Self {
         let fuse_all = |v: Vec<Fire>| v.into_iter().map(Fire::fuse_batchnorm).collect();

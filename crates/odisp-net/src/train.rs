@@ -436,6 +436,9 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
 
     let device = Device::flex().autodiff();
     let mut net = OdSsd::new(&meta.net_config(), &device);
+    if cfg.background_prior > 0.0 {
+        net = net.with_background_prior(cfg.background_prior);
+    }
     let mut adamw = AdamWConfig::new().with_weight_decay(cfg.weight_decay);
     if cfg.grad_clip > 0.0 {
         adamw = adamw.with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.grad_clip)));
@@ -580,7 +583,9 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             meta.training = training_record(run, &state, state.step / steps_per_epoch);
             save_last(&net, &optim, &mut state, &meta)?;
         }
-        if epoch_done {
+        let val_now =
+            epoch_done || (cfg.val_every_steps > 0 && state.step % cfg.val_every_steps == 0);
+        if val_now {
             let epoch = state.step / steps_per_epoch;
             let det = Detector::from_training(&meta, &net, Device::flex());
             let mut det = det;
@@ -601,13 +606,14 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             epoch_loss = (0.0, 0);
             write_json_line(&run.out.join("log.jsonl"), &log)?;
             progress.println(format!(
-                "epoch {epoch}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}",
+                "epoch {epoch} step {}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}",
+                state.step,
                 log.train_loss,
                 v.precision,
                 v.recall,
                 v.mean_abs_dx.map_or("-".into(), |x| format!("{x:.2} px"))
             ));
-            if epoch % cfg.checkpoint_every == 0 || epoch == cfg.epochs {
+            if epoch_done && (epoch % cfg.checkpoint_every == 0 || epoch == cfg.epochs) {
                 modelfile::save(
                     &run.out.join(format!("epoch-{epoch:03}.odisp")),
                     &meta,

@@ -42,7 +42,12 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
         val_images: 2,
         checkpoint_steps: 1000,
         checkpoint_every: 1000,
-        classes: vec!["car".into(), "cyclist".into(), "pedestrian".into(), "truck".into()],
+        classes: vec![
+            "car".into(),
+            "cyclist".into(),
+            "pedestrian".into(),
+            "truck".into(),
+        ],
         ..TrainConfig::default()
     };
     cfg.augment.flip = 0.0;
@@ -63,7 +68,11 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
     let losses: Vec<f64> = std::fs::read_to_string(out.join("steps.jsonl"))
         .unwrap()
         .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["loss"].as_f64().unwrap())
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["loss"]
+                .as_f64()
+                .unwrap()
+        })
         .collect();
     let (first, last) = (losses[0], *losses.last().unwrap());
     assert!(last < 0.1 * first && last < 0.5, "loss {first} -> {last}");
@@ -101,7 +110,12 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
         "overfit: loss {first:.2} -> {last:.3}, precision {:.3}, recall {:.3}, mean |dx err| {:?} px over {} objects",
         r.precision, r.recall, r.disparity.mean_abs_error, r.disparity.matched
     );
-    assert!(r.precision >= 0.8 && r.recall >= 0.7, "{} / {}", r.precision, r.recall);
+    assert!(
+        r.precision >= 0.8 && r.recall >= 0.7,
+        "{} / {}",
+        r.precision,
+        r.recall
+    );
     let dx = r.disparity.mean_abs_error.unwrap();
     assert!(dx < 0.5, "mean |dx err| {dx} px");
 }

@@ -24,6 +24,11 @@ pub struct Targets {
     pub regression: Vec<[f32; 6]>,
     /// Whether the matched object has a disparity (dx, dy count in the loss).
     pub has_disparity: Vec<bool>,
+    /// Priors that are neither positive nor negative: unmatched, but overlapping an object by at
+    /// least half its best prior's IoU (capped at 0.4). Mining must not pick them as negatives:
+    /// for small objects they look just like the one matched prior beside them, and teaching them
+    /// as background contradicts the positive.
+    pub ignore: Vec<bool>,
 }
 
 impl Targets {
@@ -42,11 +47,13 @@ pub fn match_priors(
     let mut labels = vec![0u32; n];
     let mut regression = vec![[0f32; 6]; n];
     let mut has_disparity = vec![false; n];
+    let mut ignore = vec![false; n];
     if objects.is_empty() {
         return Targets {
             labels,
             regression,
             has_disparity,
+            ignore,
         };
     }
     let pboxes: Vec<BBox> = priors.iter().map(Prior::to_box).collect();
@@ -74,6 +81,15 @@ pub fn match_priors(
             assigned[i] = Some(j);
         }
     }
+    for (i, pb) in pboxes.iter().enumerate() {
+        if assigned[i].is_some() {
+            continue;
+        }
+        ignore[i] = objects.iter().enumerate().any(|(j, o)| {
+            let floor = (0.5 * best_prior[j].1).min(0.4);
+            floor > 0.0 && pb.iou(&o.left) >= floor
+        });
+    }
     for (i, a) in assigned.iter().enumerate() {
         if let Some(j) = *a {
             let o = &objects[j];
@@ -87,6 +103,7 @@ pub fn match_priors(
         labels,
         regression,
         has_disparity,
+        ignore,
     }
 }
 
@@ -141,5 +158,12 @@ mod tests {
         );
         let empty = match_priors(&priors, &[], 0.5, &v);
         assert_eq!(empty.positives(), 0);
+        assert!(!empty.ignore.iter().any(|&x| x));
+        // the small object's neighbours are ignored, never positive and ignored at once
+        let ignored: Vec<usize> = (0..priors.len()).filter(|&i| t.ignore[i]).collect();
+        assert!(!ignored.is_empty());
+        assert!(ignored.iter().all(|&i| t.labels[i] == 0));
+        let small = &objs[1].left;
+        assert!(ignored.iter().any(|&i| priors[i].to_box().iou(small) > 0.0));
     }
 }

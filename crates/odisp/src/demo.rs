@@ -1,5 +1,5 @@
-//! `odisp demo`: the main job on a bundled default. Until the detector lands it synthesises a small
-//! stereo dataset with the built-in generator and checks it.
+//! `odisp demo`: a tour of the data side: synthesise a small stereo dataset with the built-in
+//! generator and check it. (The main job, detection, is `odisp detect`.)
 
 use crate::progress::bar;
 use anyhow::{bail, Result};

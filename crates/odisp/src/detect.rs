@@ -140,7 +140,10 @@ fn calibration_beside(img: &Path) -> Option<PathBuf> {
     if a.is_file() {
         return Some(a);
     }
-    let b = dir.parent()?.join("Calibration").join(format!("{stem}.json"));
+    let b = dir
+        .parent()?
+        .join("Calibration")
+        .join(format!("{stem}.json"));
     b.is_file().then_some(b)
 }
 

@@ -26,8 +26,8 @@ use std::process::ExitCode;
     long_about = "odisp works on stacked stereo images: the left eye on top, the right eye below, one image of W x 2H.\n\
 Objects are annotated as pairs of boxes (left box, right box) in an extended Pascal VOC file, and their\n\
 object disparity (dx, dy) follows the definition of 'Object Disparity' (Wang, 2021), section 2.\n\n\
-Start with `odisp demo`, then see `odisp <command> --help`.",
-    after_help = "Examples:\n  odisp demo\n  odisp synth --out data/synth --count 500 --seed 1\n  odisp dataset check data/synth\n  odisp stack left.png right.png -o pair.png\n  odisp eval --data data/synth --detections dets.json"
+Start with `odisp detect` (the bundled model on the bundled samples), then see `odisp <command> --help`.",
+    after_help = "Examples:\n  odisp detect\n  odisp detect pair.png --focal 721.5 --baseline 0.54 --draw out/\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp eval --data data/test --model runs/od320/best.odisp\n  odisp demo\n  odisp synth --out data/synth --count 500 --seed 1\n  odisp dataset check data/synth\n  odisp stack left.png right.png -o pair.png\n  odisp eval --data data/synth --detections dets.json"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -36,7 +36,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the main job on a bundled default: synthesise a small stereo dataset and check it
+    /// Synthesise a small stereo dataset and check it (a tour of the data side)
     Demo(demo::Args),
     /// Stack a left and a right image (or a side-by-side frame) into one stacked image
     Stack(stack::StackArgs),

@@ -286,7 +286,8 @@ fn eval_of_ground_truth_detections() {
 fn help_teaches() {
     let (out, _) = text(&odisp(&["--help"]));
     for c in [
-        "demo", "stack", "unstack", "synth", "dataset", "kitti", "eval",
+        "demo", "stack", "unstack", "synth", "dataset", "kitti", "eval", "train", "detect", "info",
+        "bench",
     ] {
         assert!(out.contains(c), "{c} missing from --help");
     }
