@@ -194,6 +194,19 @@ mod tests {
     }
 
     #[test]
+    fn ignored_priors_are_never_mined() {
+        let bg = vec![0.1, 0.9, 0.5, 0.2, 0.8, 0.3];
+        let mut targets = t(vec![0, 0, 1, 0, 0, 0]);
+        targets.ignore[1] = true; // the hardest negative is a near-miss of the object
+        let cfg = LossConfig {
+            neg_pos_ratio: 2.0,
+            ..LossConfig::default()
+        };
+        let m = mine_negatives(&bg, &[targets], &cfg);
+        assert_eq!(m, vec![0.0, 0.0, 1.0, 0.0, 1.0, 1.0]);
+    }
+
+    #[test]
     fn smooth_l1_matches_its_definition() {
         let d = Tensor::<3>::from_data(
             TensorData::new(vec![-3.0f32, -0.5, 0.0, 0.25, 1.0, 2.5], [1, 1, 6]),

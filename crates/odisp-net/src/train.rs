@@ -348,6 +348,30 @@ fn write_json_line<T: Serialize>(path: &Path, v: &T) -> Result<()> {
     writeln!(f, "{}", serde_json::to_string(v)?).with_context(|| path.display().to_string())
 }
 
+/// Keep only the lines of a JSONL log whose `step` is at most `step`.
+fn truncate_log(path: &Path, step: usize) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["step"].as_u64())
+                .is_some_and(|s| s as usize <= step)
+        })
+        .collect();
+    let mut out = kept.join("\n");
+    if !out.is_empty() {
+        out.push('\n');
+    }
+    let tmp = path.with_extension("jsonl.tmp");
+    std::fs::write(&tmp, out).with_context(|| tmp.display().to_string())?;
+    std::fs::rename(&tmp, path).with_context(|| path.display().to_string())
+}
+
 fn save_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, serde_json::to_string_pretty(v)?)
@@ -483,6 +507,10 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         optim = optim
             .load(&ck_optim)
             .map_err(|e| anyhow!("--resume: {}: {e}", ck_optim.display()))?;
+        // Lines a killed run logged after its last checkpoint are logged again on the way back.
+        for f in ["steps.jsonl", "log.jsonl"] {
+            truncate_log(&run.out.join(f), state.step)?;
+        }
         progress.println(format!(
             "resuming at step {} of {total_steps} (epoch {})",
             state.step,
@@ -572,7 +600,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         let avg: f32 = recent.iter().sum::<f32>() / recent.len() as f32;
         progress.set_position(state.step as u64);
         progress.message(format!("loss {avg:.3} lr {lr:.1e} pos {}", loss.positives));
-        if state.step % 10 == 0 {
+        if state.step % 10 == 0 || state.step == end_step {
             write_json_line(
                 &run.out.join("steps.jsonl"),
                 &serde_json::json!({"step": state.step, "loss": avg, "lr": lr}),

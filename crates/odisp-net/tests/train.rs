@@ -130,6 +130,16 @@ fn killed_and_resumed_equals_straight_through() {
     assert!(e.contains("configuration differs"), "{e}");
     let b = run(&data, &split, &cfg, true, None).unwrap();
     assert_eq!(b.step, 4);
+    // the logs read as if the run had not stopped
+    let lines = |p: &Path| std::fs::read_to_string(p).unwrap().lines().count();
+    assert_eq!(
+        lines(&split.join("log.jsonl")),
+        lines(&straight.join("log.jsonl"))
+    );
+    assert_eq!(
+        lines(&split.join("steps.jsonl")),
+        lines(&straight.join("steps.jsonl"))
+    );
     // only the current checkpoint pair is kept
     let ckpts: Vec<_> = std::fs::read_dir(&split)
         .unwrap()

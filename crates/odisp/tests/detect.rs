@@ -182,7 +182,20 @@ fn detect_json_draw_and_distance() {
     ]);
     assert!(o.status.success(), "{}", text(&o).1);
     let g: DetectionsFile = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(g.images[0].detections, f.images[0].detections);
+    // the same detections (distance aside: that run was given no calibration)
+    let plain = |v: &[odisp_core::detection::Detection]| {
+        v.iter()
+            .map(|d| odisp_core::detection::Detection {
+                distance_m: None,
+                ..d.clone()
+            })
+            .collect::<Vec<_>>()
+    };
+    assert!(!g.images[0].detections.is_empty());
+    assert_eq!(
+        plain(&g.images[0].detections),
+        plain(&f.images[0].detections)
+    );
 }
 
 #[test]
