@@ -30,8 +30,10 @@ pub struct TrainConfig {
     /// `checkpoint_every` epochs.
     pub checkpoint_steps: usize,
     pub checkpoint_every: usize,
-    /// Matching and loss.
+    /// Matching and loss: priors at IoU >= `iou_threshold`, or at least `relative_positive` times
+    /// the object's best prior IoU (1 = only the best), are positives.
     pub iou_threshold: f32,
+    pub relative_positive: f32,
     pub neg_pos_ratio: f32,
     pub dx_weight: f32,
     /// Train on objects marked difficult too.
@@ -92,6 +94,7 @@ impl Default for TrainConfig {
             checkpoint_steps: 100,
             checkpoint_every: 1,
             iou_threshold: 0.5,
+            relative_positive: 0.7,
             neg_pos_ratio: 3.0,
             dx_weight: 1.0,
             use_difficult: false,
@@ -124,6 +127,12 @@ impl TrainConfig {
             return Err(format!(
                 "lr {} / min_lr {}: need 0 <= min_lr <= lr, lr > 0",
                 self.lr, self.min_lr
+            ));
+        }
+        if !(self.relative_positive > 0.0 && self.relative_positive <= 1.0) {
+            return Err(format!(
+                "relative_positive {}: expected a fraction in (0, 1]",
+                self.relative_positive
             ));
         }
         if !(0.0..1.0).contains(&self.background_prior) {

@@ -22,7 +22,7 @@ use odisp_core::stereo::StereoPair;
 use odisp_data::dataset::{ground_truth, Dataset};
 use odisp_ssd::augment::{augment, AugObject, AugSample, AugmentConfig, PhotometricConfig};
 use odisp_ssd::input::push_normalised;
-use odisp_ssd::{match_priors, Prior, Targets, TrainObject};
+use odisp_ssd::{match_priors_relative, Prior, Targets, TrainObject};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -278,7 +278,13 @@ pub fn make_batch(
                 disparity: o.disparity,
             })
             .collect();
-        targets.push(match_priors(priors, &objs, cfg.iou_threshold, &v));
+        targets.push(match_priors_relative(
+            priors,
+            &objs,
+            cfg.iou_threshold,
+            cfg.relative_positive,
+            &v,
+        ));
     }
     Batch {
         input,

@@ -43,6 +43,21 @@ pub fn match_priors(
     iou_threshold: f32,
     v: &Variances,
 ) -> Targets {
+    match_priors_relative(priors, objects, iou_threshold, 1.0, v)
+}
+
+/// Like [`match_priors`], and also positive: every prior whose IoU with an object reaches
+/// `relative` times that object's best prior IoU (`relative` = 1 keeps only the best). The
+/// priors fit the grid coarsely (at od320 a typical object's best IoU is about 0.45 and 65 % of
+/// objects over 32 px have no prior at 0.5), so with the fixed threshold alone an object gets one
+/// positive; a relative rule gives each object its few nearest priors, as ATSS does.
+pub fn match_priors_relative(
+    priors: &[Prior],
+    objects: &[TrainObject],
+    iou_threshold: f32,
+    relative: f32,
+    v: &Variances,
+) -> Targets {
     let n = priors.len();
     let mut labels = vec![0u32; n];
     let mut regression = vec![[0f32; 6]; n];
@@ -76,6 +91,18 @@ pub fn match_priors(
         .iter()
         .map(|&(j, iou)| (j != usize::MAX && iou >= iou_threshold).then_some(j))
         .collect();
+    if relative < 1.0 {
+        for (i, pb) in pboxes.iter().enumerate() {
+            if assigned[i].is_some() {
+                continue;
+            }
+            let (j, iou) = best_obj[i];
+            if j != usize::MAX && iou > 0.0 && iou >= relative * best_prior[j].1 {
+                assigned[i] = Some(j);
+            }
+            let _ = pb;
+        }
+    }
     for (j, &(i, _)) in best_prior.iter().enumerate() {
         if i != usize::MAX {
             assigned[i] = Some(j);
@@ -165,5 +192,54 @@ mod tests {
         assert!(ignored.iter().all(|&i| t.labels[i] == 0));
         let small = &objs[1].left;
         assert!(ignored.iter().any(|&i| priors[i].to_box().iou(small) > 0.0));
+    }
+
+    #[test]
+    fn relative_rule_gives_each_object_its_nearest_priors() {
+        let priors = PriorConfig::for_preset(&Preset::od320()).priors();
+        let v = Variances::default();
+        let objs = vec![
+            TrainObject {
+                class: 0,
+                left: BBox::new(101.0, 52.0, 141.0, 80.0),
+                disparity: Some((9.0, 0.0)),
+            },
+            TrainObject {
+                class: 1,
+                left: BBox::new(200.0, 60.0, 206.0, 78.0),
+                disparity: Some((3.0, 0.0)),
+            },
+        ];
+        let strict = match_priors(&priors, &objs, 0.5, &v);
+        let rel = match_priors_relative(&priors, &objs, 0.5, 0.7, &v);
+        for (j, o) in objs.iter().enumerate() {
+            let best = priors
+                .iter()
+                .map(|p| p.to_box().iou(&o.left))
+                .fold(0f32, f32::max);
+            let mine: Vec<usize> = (0..priors.len())
+                .filter(|&i| rel.labels[i] == o.class as u32 + 1)
+                .collect();
+            let strict_n = (0..priors.len())
+                .filter(|&i| strict.labels[i] == o.class as u32 + 1)
+                .count();
+            assert!(
+                mine.len() > strict_n,
+                "object {j}: {} vs {strict_n}",
+                mine.len()
+            );
+            for &i in &mine {
+                let iou = priors[i].to_box().iou(&o.left);
+                assert!(
+                    iou >= 0.7 * best - 1e-6,
+                    "object {j}: iou {iou} best {best}"
+                );
+                let (b, dx, _) = decode(&priors[i], &rel.regression[i], &v);
+                assert!(
+                    (b.x0 - o.left.x0).abs() < 1e-3 && (dx - o.disparity.unwrap().0).abs() < 1e-3
+                );
+                assert!(!rel.ignore[i]);
+            }
+        }
     }
 }
