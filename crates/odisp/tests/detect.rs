@@ -94,8 +94,12 @@ fn detect_empty_grey_and_bad_inputs() {
         &odisp(&["detect", s(&flat), "--model", s(&cut)]),
         "cut.odisp",
     );
-    // no bundled model found
-    assert_error(&odisp(&["detect", s(&flat)]), "bundled");
+    // a model file that does not exist
+    let missing = tmp.path().join("missing.odisp");
+    assert_error(
+        &odisp(&["detect", s(&flat), "--model", s(&missing)]),
+        "missing.odisp",
+    );
 }
 
 #[test]
@@ -257,4 +261,29 @@ fn eval_with_model_info_and_bench() {
     for k in ["preprocess", "inference", "decode_NMS", "total"] {
         assert!(v[k]["median_ms"].as_f64().unwrap() >= 0.0, "{k}: {out}");
     }
+}
+
+#[test]
+fn the_main_command_runs_the_bundled_model_on_the_bundled_samples() {
+    let tmp = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .arg("detect")
+        .current_dir(tmp.path())
+        .env_remove("ODISP_HOME")
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        out.contains("synth-000000.png") && out.contains("pictures in odisp-detect/"),
+        "{out}"
+    );
+    assert!(tmp.path().join("odisp-detect/synth-000000.png").exists());
+    // a second run replaces its own pictures
+    let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .arg("detect")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o).1);
 }
