@@ -345,6 +345,18 @@ pub trait Progress: Sync {
     fn finish(&self);
 }
 
+/// No progress output (tests, library callers).
+pub struct Silent;
+
+impl Progress for Silent {
+    fn stage(&self, _: &str, _: u64) {}
+    fn tick(&self) {}
+    fn set_position(&self, _: u64) {}
+    fn message(&self, _: String) {}
+    fn println(&self, _: String) {}
+    fn finish(&self) {}
+}
+
 fn write_json_line<T: Serialize>(path: &Path, v: &T) -> Result<()> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)

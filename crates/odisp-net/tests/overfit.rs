@@ -3,23 +3,12 @@
 //! encoding, the loss, the optimiser or decoding were wrong, this would not converge.
 
 use burn::tensor::Device;
-use odisp_core::metrics::{evaluate, EvalConfig, EvalImage};
-use odisp_data::dataset::{ground_truth, Dataset};
+use odisp_data::dataset::Dataset;
 use odisp_data::synth::{write_dataset, SynthConfig};
 use odisp_net::config::TrainConfig;
 use odisp_net::modelfile;
-use odisp_net::train::{train, Progress, TrainRun};
+use odisp_net::train::{load_val, train, validate, Silent, TrainRun};
 use odisp_net::Detector;
-
-struct Quiet;
-impl Progress for Quiet {
-    fn stage(&self, _: &str, _: u64) {}
-    fn tick(&self) {}
-    fn set_position(&self, _: u64) {}
-    fn message(&self, _: String) {}
-    fn println(&self, _: String) {}
-    fn finish(&self) {}
-}
 
 #[test]
 fn two_pairs_are_learned_to_sub_pixel_disparity() {
@@ -64,7 +53,7 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
         command: "overfit test".into(),
         max_steps: None,
     };
-    train(&run, &Quiet).unwrap();
+    train(&run, &Silent).unwrap();
     let losses: Vec<f64> = std::fs::read_to_string(out.join("steps.jsonl"))
         .unwrap()
         .lines()
@@ -81,34 +70,11 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
     let mut det = Detector::new(m, Device::flex());
     det.decode.score_threshold = 0.3;
     let ds = Dataset::open(&data).unwrap();
-    let items = ds.split("all").unwrap();
-    let mut gts = Vec::new();
-    let mut dets = Vec::new();
-    for it in &items {
-        let s = it.load().unwrap();
-        gts.push(ground_truth(&s.annotation.unwrap().annotation));
-        dets.push(det.detect(&s.pair).0);
-    }
-    let images: Vec<EvalImage> = items
-        .iter()
-        .enumerate()
-        .map(|(i, it)| EvalImage {
-            id: it.id.clone(),
-            gt: &gts[i],
-            detections: &dets[i],
-            dense: None,
-        })
-        .collect();
-    let r = evaluate(
-        &images,
-        &EvalConfig {
-            iou_threshold: 0.5,
-            score_threshold: 0.3,
-        },
-    );
+    let val = load_val(&ds, "all", 0).unwrap();
+    let r = validate(&det, &val, 0.3);
     eprintln!(
-        "overfit: loss {first:.2} -> {last:.3}, precision {:.3}, recall {:.3}, mean |dx err| {:?} px over {} objects",
-        r.precision, r.recall, r.disparity.mean_abs_error, r.disparity.matched
+        "overfit: loss {first:.2} -> {last:.3}, precision {:.3}, recall {:.3}, mean |dx err| {:?} px",
+        r.precision, r.recall, r.mean_abs_dx
     );
     // Capacity, not calibration, is under test: nearly every object found with its disparity.
     // Precision is lower (0.64 and 0.78 in two runs when this was written): priors the matcher
@@ -119,6 +85,6 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
         r.precision,
         r.recall
     );
-    let dx = r.disparity.mean_abs_error.unwrap();
+    let dx = r.mean_abs_dx.unwrap();
     assert!(dx < 0.5, "mean |dx err| {dx} px");
 }

@@ -6,18 +6,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use odisp_data::synth::{write_dataset, SynthConfig};
 use odisp_net::config::TrainConfig;
 use odisp_net::modelfile;
-use odisp_net::train::{train, Progress, RunState, TrainRun};
+use odisp_net::train::{train, RunState, Silent, TrainRun};
 use std::path::{Path, PathBuf};
-
-struct Quiet;
-impl Progress for Quiet {
-    fn stage(&self, _: &str, _: u64) {}
-    fn tick(&self) {}
-    fn set_position(&self, _: u64) {}
-    fn message(&self, _: String) {}
-    fn println(&self, _: String) {}
-    fn finish(&self) {}
-}
 
 fn dataset(dir: &Path) -> PathBuf {
     let root = dir.join("data");
@@ -67,7 +57,7 @@ fn run(
             command: "test".into(),
             max_steps: max,
         },
-        &Quiet,
+        &Silent,
     )
 }
 
