@@ -633,8 +633,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             epoch_done || (cfg.val_every_steps > 0 && state.step % cfg.val_every_steps == 0);
         if val_now {
             let epoch = state.step / steps_per_epoch;
-            let det = Detector::from_training(&meta, &net, Device::flex());
-            let mut det = det;
+            let mut det = Detector::from_training(&meta, &net, Device::flex());
             det.decode.score_threshold = cfg.val_score_threshold;
             let v = validate(&det, &val, cfg.val_score_threshold);
             let log = EpochLog {

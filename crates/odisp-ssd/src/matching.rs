@@ -92,15 +92,10 @@ pub fn match_priors_relative(
         .map(|&(j, iou)| (j != usize::MAX && iou >= iou_threshold).then_some(j))
         .collect();
     if relative < 1.0 {
-        for (i, pb) in pboxes.iter().enumerate() {
-            if assigned[i].is_some() {
-                continue;
+        for (a, &(j, iou)) in assigned.iter_mut().zip(&best_obj) {
+            if a.is_none() && j != usize::MAX && iou > 0.0 && iou >= relative * best_prior[j].1 {
+                *a = Some(j);
             }
-            let (j, iou) = best_obj[i];
-            if j != usize::MAX && iou > 0.0 && iou >= relative * best_prior[j].1 {
-                assigned[i] = Some(j);
-            }
-            let _ = pb;
         }
     }
     for (j, &(i, _)) in best_prior.iter().enumerate() {
