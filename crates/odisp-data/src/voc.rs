@@ -71,6 +71,8 @@ pub struct Annotation {
     pub height: u32,
     pub depth: u32,
     pub segmented: bool,
+    /// labelImg's `verified="yes"` attribute on `<annotation>`: a person checked every box.
+    pub verified: bool,
     pub objects: Vec<ObjectPair>,
 }
 
@@ -85,6 +87,7 @@ impl Annotation {
             height: 2 * eye_h,
             depth: 3,
             segmented: false,
+            verified: false,
             objects: Vec::new(),
         }
     }
@@ -111,6 +114,8 @@ pub struct Loaded {
 
 #[derive(Deserialize)]
 struct RawAnnotation {
+    #[serde(rename = "@verified")]
+    verified: Option<String>,
     folder: Option<String>,
     filename: Option<String>,
     path: Option<String>,
@@ -412,6 +417,10 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
             height,
             depth,
             segmented: flag(&raw.segmented),
+            verified: matches!(
+                raw.verified.as_deref().map(str::trim),
+                Some("yes" | "true" | "1")
+            ),
             objects,
         },
         warnings,
@@ -452,7 +461,11 @@ fn push_box(out: &mut String, tag: &str, b: &BBox, y_off: f32) {
 /// Serialise to labelImg-style XML (tab-indented, as labelImg writes it).
 pub fn to_xml(a: &Annotation) -> String {
     let e = |s: &str| escape(s).into_owned();
-    let mut out = String::from("<annotation>\n");
+    let mut out = String::from(if a.verified {
+        "<annotation verified=\"yes\">\n"
+    } else {
+        "<annotation>\n"
+    });
     out.push_str(&format!("\t<folder>{}</folder>\n", e(&a.folder)));
     out.push_str(&format!("\t<filename>{}</filename>\n", e(&a.filename)));
     if let Some(p) = &a.path {
@@ -503,12 +516,15 @@ pub fn write(a: &Annotation, path: &Path) -> Result<()> {
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
+    // unique per process *and* call, so that two writers in one process never share a temp file
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let tmp = dir.join(format!(
-        ".{}.tmp-{}",
+        ".{}.tmp-{}-{}",
         path.file_name()
             .map(|s| s.to_string_lossy())
             .unwrap_or_default(),
-        std::process::id()
+        std::process::id(),
+        NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     std::fs::write(&tmp, to_xml(a)).map_err(io(&tmp))?;
     std::fs::rename(&tmp, path).map_err(io(path))
@@ -569,6 +585,24 @@ mod tests {
         assert!(back.warnings[0].contains("no <bndbox2>"));
         // second object: touches the left edge -> dx = lx1 - rx1 = 8; dy by centres = -1
         assert_eq!(back.annotation.objects[1].delta, Some((8.0, -1.0)));
+    }
+
+    #[test]
+    fn verified_attribute_round_trips_like_labelimg() {
+        let mut a = sample();
+        a.verified = true;
+        let xml = to_xml(&a);
+        assert!(xml.starts_with("<annotation verified=\"yes\">"), "{xml}");
+        assert_eq!(parse(&xml, Path::new("t.xml")).unwrap().annotation, a);
+        let plain = to_xml(&sample());
+        assert!(
+            !parse(&plain, Path::new("t.xml"))
+                .unwrap()
+                .annotation
+                .verified
+        );
+        let no = plain.replacen("<annotation>", "<annotation verified=\"no\">", 1);
+        assert!(!parse(&no, Path::new("t.xml")).unwrap().annotation.verified);
     }
 
     #[test]

@@ -31,52 +31,34 @@ impl Timing {
 /// Raw head outputs of one image: per map `(conf, loc)` NCHW without the batch axis.
 pub type RawOutputs = Vec<(Vec<f32>, Vec<f32>)>;
 
-pub struct Detector {
-    pub meta: ModelMeta,
-    net: OdSsd,
-    device: Device,
-    priors: Vec<Prior>,
-    pub decode: DecodeConfig,
+/// Something that runs the network: prepared inputs in, raw head outputs out. Decoding is the
+/// [`Detector`]'s, shared by every engine.
+pub trait Engine: Send + Sync {
+    /// Which backend, precision and threads, for reports.
+    fn describe(&self) -> String;
+    /// Forward prepared inputs (each `[3, 2H, W]`, see `odisp_ssd::input`).
+    fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs>;
+    /// The burn network, when this engine is burn.
+    fn burn_net(&self) -> Option<&OdSsd> {
+        None
+    }
 }
 
-impl Detector {
-    /// Ready a model for inference: validation mode, BatchNorm folded into the convolutions.
-    pub fn new(model: Model, device: Device) -> Self {
-        let mut meta = model.meta;
-        let mut net = model.net.valid();
-        if meta.batchnorm {
-            net = net.fuse_batchnorm();
-            meta.batchnorm = false;
-        }
-        let net = net.to_device(&device);
-        Detector {
-            priors: meta.priors.priors(),
-            meta,
-            net,
-            device,
-            decode: DecodeConfig::default(),
-        }
+/// burn's engine (the default CPU backend flex, or whatever device the network lives on).
+pub struct BurnEngine {
+    net: OdSsd,
+    device: Device,
+    eye_width: usize,
+    eye_height: usize,
+}
+
+impl Engine for BurnEngine {
+    fn describe(&self) -> String {
+        format!("burn {:?} FP32", self.device)
     }
 
-    /// A detector that shares a training network's weights (validation during training).
-    pub fn from_training(meta: &ModelMeta, net: &OdSsd, device: Device) -> Self {
-        Detector {
-            priors: meta.priors.priors(),
-            meta: meta.clone(),
-            net: net.valid(),
-            device,
-            decode: DecodeConfig::default(),
-        }
-    }
-
-    pub fn net(&self) -> &OdSsd {
-        &self.net
-    }
-
-    /// Forward a batch of prepared inputs (each `[3, 2H, W]`, see `odisp_ssd::input`).
-    pub fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {
-        let p = &self.meta.preset;
-        let (w, h2) = (p.eye_width as usize, 2 * p.eye_height as usize);
+    fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {
+        let (w, h2) = (self.eye_width, 2 * self.eye_height);
         let n = inputs.len();
         let mut flat = Vec::with_capacity(n * 3 * h2 * w);
         for x in inputs {
@@ -102,6 +84,73 @@ impl Detector {
             }
         }
         per_image
+    }
+
+    fn burn_net(&self) -> Option<&OdSsd> {
+        Some(&self.net)
+    }
+}
+
+pub struct Detector {
+    pub meta: ModelMeta,
+    engine: Box<dyn Engine>,
+    priors: Vec<Prior>,
+    pub decode: DecodeConfig,
+}
+
+impl Detector {
+    /// Ready a model for inference: validation mode, BatchNorm folded into the convolutions.
+    pub fn new(model: Model, device: Device) -> Self {
+        let mut meta = model.meta;
+        let mut net = model.net.valid();
+        if meta.batchnorm {
+            net = net.fuse_batchnorm();
+            meta.batchnorm = false;
+        }
+        let net = net.to_device(&device);
+        let engine = BurnEngine {
+            net,
+            device,
+            eye_width: meta.preset.eye_width as usize,
+            eye_height: meta.preset.eye_height as usize,
+        };
+        Detector::with_engine(meta, Box::new(engine))
+    }
+
+    /// A detector that shares a training network's weights (validation during training).
+    pub fn from_training(meta: &ModelMeta, net: &OdSsd, device: Device) -> Self {
+        let engine = BurnEngine {
+            net: net.valid(),
+            device,
+            eye_width: meta.preset.eye_width as usize,
+            eye_height: meta.preset.eye_height as usize,
+        };
+        Detector::with_engine(meta.clone(), Box::new(engine))
+    }
+
+    /// A detector over any engine that produces the raw outputs `meta` describes.
+    pub fn with_engine(meta: ModelMeta, engine: Box<dyn Engine>) -> Self {
+        Detector {
+            priors: meta.priors.priors(),
+            meta,
+            engine,
+            decode: DecodeConfig::default(),
+        }
+    }
+
+    /// The burn network (BatchNorm folded), when the engine is burn.
+    pub fn net(&self) -> Option<&OdSsd> {
+        self.engine.burn_net()
+    }
+
+    /// Which engine runs the network.
+    pub fn engine(&self) -> String {
+        self.engine.describe()
+    }
+
+    /// Forward a batch of prepared inputs (each `[3, 2H, W]`, see `odisp_ssd::input`).
+    pub fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {
+        self.engine.raw(inputs)
     }
 
     /// Decode one image's raw outputs into detections in network (preset) pixels.

@@ -18,8 +18,10 @@ pub mod fold;
 pub mod loss;
 pub mod model;
 pub mod modelfile;
+pub mod onnx;
+pub mod ort_engine;
 pub mod shift_probe;
 pub mod train;
 
-pub use detector::{Detector, Timing};
+pub use detector::{Detector, Engine, Timing};
 pub use modelfile::{Model, ModelMeta};

@@ -36,6 +36,8 @@ pub struct Args {
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub engine: crate::models::EngineArgs,
     /// Print JSON
     #[arg(long)]
     pub json: bool,
@@ -58,7 +60,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let device = Device::flex();
     let (det, source) = match (&a.model, &a.preset) {
         (Some(m), p) => (
-            crate::models::detector(Some(m), p.as_deref())?,
+            crate::models::detector_on(Some(m), p.as_deref(), &a.engine)?,
             m.display().to_string(),
         ),
         (None, p) => {
@@ -102,7 +104,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
         t.2.push(tm.decode);
         t.3.push(tm.total());
     }
-    let (params, bytes) = modelfile::size(det.net());
+    let file_bytes = a
+        .model
+        .as_ref()
+        .and_then(|m| std::fs::metadata(m).ok())
+        .map(|m| m.len());
+    let (params, bytes) = det.net().map(modelfile::size).unwrap_or((0, 0));
+    let backend = det.engine();
     let rows = [
         ("preprocess", stats(t.0)),
         ("inference", stats(t.1)),
@@ -112,9 +120,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let threads = rayon::current_num_threads();
     if a.json {
         let mut v = serde_json::json!({
-            "preset": det.meta.preset.name, "model": source, "backend": "burn flex (CPU)",
+            "preset": det.meta.preset.name, "model": source, "backend": backend,
             "threads": threads, "iters": a.iters, "parameters": params, "fp32_bytes": bytes,
-            "detections": n_dets,
+            "file_bytes": file_bytes, "detections": n_dets,
         });
         for (k, (m, p)) in rows {
             v[k.replace(" + ", "_").replace(' ', "_")] =
@@ -127,9 +135,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
         "preset {} ({}x{} per eye), model {source}",
         det.meta.preset.name, det.meta.preset.eye_width, det.meta.preset.eye_height
     );
+    let size = match (det.net(), file_bytes) {
+        (Some(_), _) => format!("{params} parameters ({:.2} MB FP32)", bytes as f64 / 1e6),
+        (None, Some(f)) => format!("model file {:.2} MB", f as f64 / 1e6),
+        (None, None) => String::new(),
+    };
     println!(
-        "backend burn flex (CPU), {threads} threads, {params} parameters ({:.2} MB FP32), input 640x320 per eye, {} iterations, {n_dets} detections",
-        bytes as f64 / 1e6,
+        "backend {backend}, {threads} threads, {size}, input 640x320 per eye, {} iterations, {n_dets} detections",
         a.iters
     );
     println!("{:<14} {:>10} {:>10}", "stage", "median ms", "p90 ms");

@@ -72,6 +72,8 @@ pub struct Args {
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub engine: crate::models::EngineArgs,
 }
 
 pub fn is_image(p: &Path) -> bool {
@@ -209,7 +211,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if !(0.0..=1.0).contains(&a.score_threshold) {
         bail!("--score-threshold must lie in [0, 1]");
     }
-    let mut det: Detector = models::detector(a.model.as_deref(), a.preset.as_deref())?;
+    let mut det: Detector =
+        models::detector_on(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
     det.decode.score_threshold = a.score_threshold.max(1e-4);
     let default_run = a.inputs.is_empty() && a.left.is_none();
     let mut draw = a.draw.clone();

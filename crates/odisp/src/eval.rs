@@ -45,6 +45,8 @@ pub struct Args {
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub engine: crate::models::EngineArgs,
     /// Split to evaluate: train, val, test or all
     #[arg(long, default_value = "test")]
     pub split: String,
@@ -271,7 +273,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let (by_id, source, det) = match &a.detections {
         Some(p) => (load_detections(p)?, p.display().to_string(), None),
         None => {
-            let mut det = crate::models::detector(a.model.as_deref(), None)?;
+            let mut det = crate::models::detector_on(a.model.as_deref(), None, &a.engine)?;
             // AP needs the low-scoring detections too; the operating point applies --score-threshold.
             det.decode.score_threshold = 0.01f32.min(a.score_threshold);
             let ds = Dataset::open(&a.data)?;

@@ -6,8 +6,10 @@ mod dataset;
 mod demo;
 mod detect;
 mod eval;
+mod export;
 mod info;
 mod kitti;
+mod label;
 mod models;
 mod progress;
 mod stack;
@@ -56,6 +58,10 @@ enum Command {
     Train(train::Args),
     /// Detect objects and measure their disparity and distance in stereo pairs
     Detect(detect::Args),
+    /// Label stereo pairs in the browser (pairs of boxes; the right box is proposed)
+    Label(label::Args),
+    /// Export a model to ONNX (FP32, or INT8 calibrated on a dataset)
+    Export(export::Args),
     /// Show a model file's preset, classes, parameter count and size
     Info(info::Args),
     /// Time detection per frame: preprocessing, inference, decode + NMS
@@ -74,6 +80,8 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval::run(a),
         Command::Train(a) => train::run(a),
         Command::Detect(a) => detect::run(a),
+        Command::Label(a) => label::run(a),
+        Command::Export(a) => export::run(a),
         Command::Info(a) => info::run(a),
         Command::Bench(a) => bench::run(a),
     };

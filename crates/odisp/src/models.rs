@@ -37,20 +37,92 @@ pub fn model_path(model: Option<&Path>) -> Result<PathBuf> {
     }
 }
 
+/// Which engine runs the network (`--engine`, `--ort-lib`), shared by detect, eval and bench.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct EngineArgs {
+    /// Inference engine: burn (odisp's own, `.odisp` files) or ort (ONNX Runtime, `.onnx` files from
+    /// `odisp export`) [default: ort for a .onnx --model, else burn]
+    #[arg(long, value_enum)]
+    pub engine: Option<EngineKind>,
+    /// ONNX Runtime shared library (default: $ORT_DYLIB_PATH, else the onnxruntime pip package of python3)
+    #[arg(long)]
+    pub ort_lib: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EngineKind {
+    Burn,
+    Ort,
+}
+
+impl EngineArgs {
+    pub fn kind(&self, model: Option<&Path>) -> EngineKind {
+        self.engine.unwrap_or(
+            if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
+                EngineKind::Ort
+            } else {
+                EngineKind::Burn
+            },
+        )
+    }
+}
+
+pub const BUNDLED_ONNX: &str = "models/od320.onnx";
+
+/// Load a model on the chosen engine; `preset`, when given, must match the file's.
+pub fn detector_on(
+    model: Option<&Path>,
+    preset: Option<&str>,
+    engine: &EngineArgs,
+) -> Result<Detector> {
+    if engine.kind(model) == EngineKind::Burn {
+        if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
+            bail!("--engine burn runs .odisp model files; for an ONNX file use --engine ort");
+        }
+        return detector(model, preset);
+    }
+    let path = match model {
+        Some(p) => p.to_path_buf(),
+        None => bundled(BUNDLED_ONNX).ok_or_else(|| {
+            anyhow::anyhow!("no --model given and the bundled {BUNDLED_ONNX} was not found; pass --model FILE.onnx (made by `odisp export`)")
+        })?,
+    };
+    if path.extension().is_some_and(|e| e == "odisp") {
+        bail!(
+            "{}: --engine ort runs ONNX files; make one with `odisp export {} --onnx OUT.onnx`",
+            path.display(),
+            path.display()
+        );
+    }
+    let det = odisp_net::ort_engine::detector(
+        &path,
+        engine.ort_lib.as_deref(),
+        rayon::current_num_threads(),
+    )
+    .map_err(anyhow::Error::msg)?;
+    check_preset(&path, &det.meta, preset)?;
+    Ok(det)
+}
+
+fn check_preset(path: &Path, meta: &odisp_net::ModelMeta, preset: Option<&str>) -> Result<()> {
+    if let Some(p) = preset {
+        if p != meta.preset.name {
+            bail!(
+                "{}: this is an {} model ({}x{} per eye), but --preset {p} was asked for; pass a model trained for {p} or drop --preset",
+                path.display(),
+                meta.preset.name,
+                meta.preset.eye_width,
+                meta.preset.eye_height
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Load a model for inference on the CPU; `preset`, when given, must match the file's.
 pub fn detector(model: Option<&Path>, preset: Option<&str>) -> Result<Detector> {
     let path = model_path(model)?;
     let m = modelfile::load(&path, &Device::flex())?;
-    if let Some(p) = preset {
-        if p != m.meta.preset.name {
-            bail!(
-                "{}: this is an {} model ({}x{} per eye), but --preset {p} was asked for; pass a model trained for {p} or drop --preset",
-                path.display(),
-                m.meta.preset.name,
-                m.meta.preset.eye_width,
-                m.meta.preset.eye_height
-            );
-        }
-    }
+    check_preset(&path, &m.meta, preset)?;
     Ok(Detector::new(m, Device::flex()))
 }

@@ -1,0 +1,408 @@
+//! ONNX export of a (BatchNorm-folded) OD-SSD, written directly from the weights.
+//!
+//! The network has five operator types (Conv, Relu, MaxPool, Concat, Slice for the fold), so the
+//! graph is emitted here node by node with a small protobuf writer for the few ONNX messages it
+//! needs (ModelProto, GraphProto, NodeProto, AttributeProto, TensorProto, ValueInfoProto; field
+//! numbers from `onnx.proto`, IR version 8, opset 13). The graph stops at the raw per-map head
+//! outputs (NCHW, named `conf_K` / `loc_K`); the reshape to per-prior rows, decoding and NMS are
+//! `odisp_ssd::heads_to_priors` + `decode`, shared by every engine so that they decode identically.
+//! The whole [`ModelMeta`] (preset, classes, priors, variances, normalisation, training record) is
+//! stored as the metadata entry `odisp`, with readable copies under `preset`, `classes` and
+//! `normalisation`. Shapes are static: one file per preset, batch 1.
+
+use burn::nn::conv::Conv2d;
+use burn::nn::PaddingConfig2d;
+use burn::tensor::Tensor;
+
+use crate::model::{ConvBn, OdSsd};
+use crate::modelfile::ModelMeta;
+
+// ---------- protobuf wire format ----------
+
+#[derive(Default)]
+struct Msg(Vec<u8>);
+
+impl Msg {
+    fn varint(&mut self, mut v: u64) {
+        while v >= 0x80 {
+            self.0.push((v as u8 & 0x7f) | 0x80);
+            v >>= 7;
+        }
+        self.0.push(v as u8);
+    }
+    fn tag(&mut self, field: u32, wire: u8) {
+        self.varint(((field as u64) << 3) | wire as u64);
+    }
+    fn int(&mut self, field: u32, v: i64) {
+        self.tag(field, 0);
+        self.varint(v as u64);
+    }
+    fn bytes(&mut self, field: u32, b: &[u8]) {
+        self.tag(field, 2);
+        self.varint(b.len() as u64);
+        self.0.extend_from_slice(b);
+    }
+    fn str(&mut self, field: u32, s: &str) {
+        self.bytes(field, s.as_bytes());
+    }
+    fn msg(&mut self, field: u32, m: Msg) {
+        self.bytes(field, &m.0);
+    }
+}
+
+const FLOAT: i64 = 1;
+const INT64: i64 = 7;
+
+fn tensor_proto(name: &str, dims: &[usize], elem: i64, raw: &[u8]) -> Msg {
+    let mut t = Msg::default();
+    for &d in dims {
+        t.int(1, d as i64);
+    }
+    t.int(2, elem);
+    t.str(8, name);
+    t.bytes(9, raw);
+    t
+}
+
+fn value_info(name: &str, dims: &[usize]) -> Msg {
+    let mut shape = Msg::default();
+    for &d in dims {
+        let mut dim = Msg::default();
+        dim.int(1, d as i64);
+        shape.msg(1, dim);
+    }
+    let mut tt = Msg::default();
+    tt.int(1, FLOAT);
+    tt.msg(2, shape);
+    let mut ty = Msg::default();
+    ty.msg(1, tt);
+    let mut v = Msg::default();
+    v.str(1, name);
+    v.msg(2, ty);
+    v
+}
+
+enum Attr<'a> {
+    Int(i64),
+    Ints(&'a [i64]),
+}
+
+fn attribute(name: &str, a: Attr) -> Msg {
+    let mut m = Msg::default();
+    m.str(1, name);
+    match a {
+        Attr::Int(v) => {
+            m.int(3, v);
+            m.int(20, 2);
+        }
+        Attr::Ints(vs) => {
+            for &v in vs {
+                m.int(8, v);
+            }
+            m.int(20, 7);
+        }
+    }
+    m
+}
+
+// ---------- graph builder with shape tracking ----------
+
+/// `[channels, height, width]` of a value (batch 1).
+type Shape = [usize; 3];
+
+struct Graph {
+    nodes: Vec<Msg>,
+    inits: Vec<Msg>,
+    infos: Vec<Msg>,
+    next: usize,
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .expect("f32 weights")
+}
+
+impl Graph {
+    fn name(&mut self, prefix: &str) -> String {
+        self.next += 1;
+        format!("{prefix}_{}", self.next)
+    }
+
+    fn node(&mut self, op: &str, inputs: &[&str], output: &str, attrs: Vec<Msg>) {
+        let mut n = Msg::default();
+        for i in inputs {
+            n.str(1, i);
+        }
+        n.str(2, output);
+        let name = self.name(&op.to_ascii_lowercase());
+        n.str(3, &name);
+        n.str(4, op);
+        for a in attrs {
+            n.msg(5, a);
+        }
+        self.nodes.push(n);
+    }
+
+    fn info(&mut self, name: &str, s: Shape) {
+        self.infos.push(value_info(name, &[1, s[0], s[1], s[2]]));
+    }
+
+    fn conv(&mut self, x: &str, s: Shape, c: &Conv2d, out_name: Option<&str>) -> (String, Shape) {
+        let w = c.weight.val();
+        let [cout, cin_g, kh, kw] = w.dims();
+        let wname = self.name("weight");
+        self.inits.push(tensor_proto(
+            &wname,
+            &[cout, cin_g, kh, kw],
+            FLOAT,
+            &f32_bytes(&values(w)),
+        ));
+        let mut inputs = vec![x.to_string(), wname];
+        if let Some(b) = &c.bias {
+            let bname = self.name("bias");
+            self.inits.push(tensor_proto(
+                &bname,
+                &[cout],
+                FLOAT,
+                &f32_bytes(&values(b.val())),
+            ));
+            inputs.push(bname);
+        }
+        let (pt, pl, pb, pr) = match c.padding {
+            PaddingConfig2d::Valid => (0, 0, 0, 0),
+            PaddingConfig2d::Explicit(t, l, b, r) => (t, l, b, r),
+            PaddingConfig2d::Same => panic!("Same padding is not used by OD-SSD"),
+        };
+        let [sh, sw] = c.stride;
+        let out = out_name
+            .map(str::to_string)
+            .unwrap_or_else(|| self.name("conv"));
+        let refs: Vec<&str> = inputs.iter().map(String::as_str).collect();
+        self.node(
+            "Conv",
+            &refs,
+            &out,
+            vec![
+                attribute("kernel_shape", Attr::Ints(&[kh as i64, kw as i64])),
+                attribute("strides", Attr::Ints(&[sh as i64, sw as i64])),
+                attribute(
+                    "pads",
+                    Attr::Ints(&[pt as i64, pl as i64, pb as i64, pr as i64]),
+                ),
+                attribute(
+                    "dilations",
+                    Attr::Ints(&[c.dilation[0] as i64, c.dilation[1] as i64]),
+                ),
+                attribute("group", Attr::Int(c.groups as i64)),
+            ],
+        );
+        let oh = (s[1] + pt + pb - c.dilation[0] * (kh - 1) - 1) / sh + 1;
+        let ow = (s[2] + pl + pr - c.dilation[1] * (kw - 1) - 1) / sw + 1;
+        let shape = [cout, oh, ow];
+        self.info(&out, shape);
+        (out, shape)
+    }
+
+    fn conv_bn(&mut self, x: &str, s: Shape, c: &ConvBn) -> (String, Shape) {
+        assert!(c.bn.is_none(), "export needs a BatchNorm-folded network");
+        let (y, shape) = self.conv(x, s, &c.conv, None);
+        if !c.relu {
+            return (y, shape);
+        }
+        let out = self.name("relu");
+        self.node("Relu", &[&y], &out, vec![]);
+        self.info(&out, shape);
+        (out, shape)
+    }
+
+    fn pool(&mut self, x: &str, s: Shape) -> (String, Shape) {
+        let out = self.name("pool");
+        self.node(
+            "MaxPool",
+            &[x],
+            &out,
+            vec![
+                attribute("kernel_shape", Attr::Ints(&[3, 3])),
+                attribute("strides", Attr::Ints(&[2, 2])),
+                attribute("pads", Attr::Ints(&[0, 0, 0, 0])),
+                attribute("ceil_mode", Attr::Int(1)),
+            ],
+        );
+        // ceil mode without padding: ceil((n - 3) / 2) + 1
+        let o = |n: usize| (n - 3).div_ceil(2) + 1;
+        let shape = [s[0], o(s[1]), o(s[2])];
+        self.info(&out, shape);
+        (out, shape)
+    }
+
+    fn concat(&mut self, xs: &[&str], shape: Shape) -> String {
+        let out = self.name("concat");
+        self.node("Concat", xs, &out, vec![attribute("axis", Attr::Int(1))]);
+        self.info(&out, shape);
+        out
+    }
+
+    fn int64_const(&mut self, v: i64) -> String {
+        let n = self.name("const");
+        self.inits
+            .push(tensor_proto(&n, &[1], INT64, &v.to_le_bytes()));
+        n
+    }
+
+    /// The fold: top half's channels, then the bottom half's.
+    fn fold(&mut self, x: &str, s: Shape) -> (String, Shape) {
+        assert!(s[1] % 2 == 0, "fold needs an even map height, got {}", s[1]);
+        let h = s[1] / 2;
+        let axis = self.int64_const(2);
+        let (zero, half, full) = (
+            self.int64_const(0),
+            self.int64_const(h as i64),
+            self.int64_const(s[1] as i64),
+        );
+        let top = self.name("top");
+        self.node("Slice", &[x, &zero, &half, &axis], &top, vec![]);
+        let bottom = self.name("bottom");
+        self.node("Slice", &[x, &half, &full, &axis], &bottom, vec![]);
+        let shape = [2 * s[0], h, s[2]];
+        self.info(&top, [s[0], h, s[2]]);
+        self.info(&bottom, [s[0], h, s[2]]);
+        (self.concat(&[&top, &bottom], shape), shape)
+    }
+}
+
+/// Names of the graph's input and outputs.
+pub const INPUT: &str = "image";
+pub fn conf_name(k: usize) -> String {
+    format!("conf_{k}")
+}
+pub fn loc_name(k: usize) -> String {
+    format!("loc_{k}")
+}
+
+/// Serialise `net` (BatchNorm folded: [`OdSsd::fuse_batchnorm`]) as an ONNX model.
+pub fn export(net: &OdSsd, meta: &ModelMeta) -> Vec<u8> {
+    let p = &meta.preset;
+    let mut g = Graph {
+        nodes: Vec::new(),
+        inits: Vec::new(),
+        infos: Vec::new(),
+        next: 0,
+    };
+    let s0: Shape = [3, 2 * p.eye_height as usize, p.eye_width as usize];
+    let fire = |g: &mut Graph, x: &str, s: Shape, f: &crate::model::Fire| -> (String, Shape) {
+        let (sq, ss) = g.conv_bn(x, s, &f.squeeze);
+        let (e1, s1) = g.conv_bn(&sq, ss, &f.expand1);
+        let (e3, s3) = g.conv_bn(&sq, ss, &f.expand3);
+        let shape = [s1[0] + s3[0], s1[1], s1[2]];
+        (g.concat(&[&e1, &e3], shape), shape)
+    };
+    let mut maps: Vec<(String, Shape)> = Vec::new();
+    let (x, s) = g.conv_bn(INPUT, s0, &net.conv1);
+    let (mut x, mut s) = g.pool(&x, s);
+    for f in &net.fires_s4 {
+        (x, s) = fire(&mut g, &x, s, f);
+    }
+    (x, s) = g.pool(&x, s);
+    for f in &net.fires_s8 {
+        (x, s) = fire(&mut g, &x, s, f);
+    }
+    if net.fold_at_8 {
+        (x, s) = g.fold(&x, s);
+        maps.push((x.clone(), s));
+    }
+    (x, s) = g.pool(&x, s);
+    for f in &net.fires_s16 {
+        (x, s) = fire(&mut g, &x, s, f);
+    }
+    if !net.fold_at_8 {
+        (x, s) = g.fold(&x, s);
+    }
+    maps.push((x.clone(), s));
+    for e in &net.extras {
+        (x, s) = g.conv_bn(&x, s, &e.reduce);
+        (x, s) = g.conv_bn(&x, s, &e.depthwise);
+        (x, s) = g.conv_bn(&x, s, &e.pointwise);
+        maps.push((x.clone(), s));
+    }
+    let mut outputs = Vec::new();
+    for (k, ((m, ms), h)) in maps.iter().zip(&net.heads).enumerate() {
+        let (c, cs) = g.conv_bn(m, *ms, &h.conf_dw);
+        let (cname, lname) = (conf_name(k), loc_name(k));
+        let (_, co) = g.conv(&c, cs, &h.conf, Some(&cname));
+        let (l, ls) = g.conv_bn(m, *ms, &h.loc_dw);
+        let (_, lo) = g.conv(&l, ls, &h.loc, Some(&lname));
+        outputs.push(value_info(&cname, &[1, co[0], co[1], co[2]]));
+        outputs.push(value_info(&lname, &[1, lo[0], lo[1], lo[2]]));
+    }
+    // output names are also in value_info from conv(); drop those duplicates
+    let out_names: Vec<String> = (0..maps.len())
+        .flat_map(|k| [conf_name(k), loc_name(k)])
+        .collect();
+    let mut graph = Msg::default();
+    for n in g.nodes {
+        graph.msg(1, n);
+    }
+    graph.str(2, &format!("odisp_{}", p.name));
+    for t in g.inits {
+        graph.msg(5, t);
+    }
+    graph.str(
+        10,
+        "OD-SSD (Object Disparity SSD): input the stacked stereo pair (left eye on top), normalised as (x - mean) / scale; outputs per feature map: class scores conf_K [1, anchors*(classes+1), h, w] and regression loc_K [1, anchors*6, h, w] (cx, cy, w, h, dx, dy per anchor), before softmax and decoding",
+    );
+    graph.msg(11, value_info(INPUT, &[1, s0[0], s0[1], s0[2]]));
+    for o in outputs {
+        graph.msg(12, o);
+    }
+    for v in g.infos {
+        // value_info for intermediate values only
+        let is_output = out_names.iter().any(|n| {
+            let mut probe = Msg::default();
+            probe.str(1, n);
+            v.0.starts_with(&probe.0)
+        });
+        if !is_output {
+            graph.msg(13, v);
+        }
+    }
+
+    let mut model = Msg::default();
+    model.int(1, 8);
+    model.str(2, "odisp");
+    model.str(3, env!("CARGO_PKG_VERSION"));
+    model.int(5, 1);
+    model.str(
+        6,
+        &format!("odisp {} model, classes {}", p.name, meta.classes.join(",")),
+    );
+    model.msg(7, graph);
+    let mut opset = Msg::default();
+    opset.str(1, "");
+    opset.int(2, 13);
+    model.msg(8, opset);
+    let meta_json = serde_json::to_string(meta).expect("meta serialises");
+    for (k, v) in [
+        ("odisp", meta_json),
+        ("preset", p.name.clone()),
+        ("classes", meta.classes.join(",")),
+        (
+            "normalisation",
+            format!(
+                "(x - {}) / {}",
+                meta.normalisation.mean, meta.normalisation.scale
+            ),
+        ),
+    ] {
+        let mut e = Msg::default();
+        e.str(1, k);
+        e.str(2, &v);
+        model.msg(14, e);
+    }
+    model.0
+}

@@ -1,0 +1,214 @@
+//! The ONNX Runtime engine: runs a model exported by [`crate::onnx::export`] (FP32 or INT8) through
+//! the `ort` crate, with ONNX Runtime loaded at run time from a shared library. Decoding stays the
+//! [`Detector`]'s, identical to burn's.
+//!
+//! The library is looked for in this order: the path given (`--ort-lib`), `ORT_DYLIB_PATH`, the
+//! `onnxruntime` pip package of `python3` (`onnxruntime/capi/libonnxruntime.so.*`).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Mutex, OnceLock};
+
+use ort::environment::Environment;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::session::Session;
+use ort::value::Tensor;
+
+use crate::detector::{Detector, Engine, RawOutputs};
+use crate::modelfile::ModelMeta;
+use crate::onnx::{conf_name, loc_name, INPUT};
+
+/// How to get ONNX Runtime, for error messages.
+pub const HOW_TO_GET: &str = "install it with `pip install onnxruntime` (then it is found through python3), or point ORT_DYLIB_PATH or --ort-lib at libonnxruntime.so";
+
+/// Find the ONNX Runtime shared library.
+pub fn find_library(explicit: Option<&Path>) -> Result<PathBuf, String> {
+    if let Some(p) = explicit {
+        return if p.is_file() {
+            Ok(p.to_path_buf())
+        } else {
+            Err(format!("--ort-lib {}: no such file", p.display()))
+        };
+    }
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        let p = PathBuf::from(p);
+        return if p.is_file() {
+            Ok(p)
+        } else {
+            Err(format!("ORT_DYLIB_PATH={}: no such file", p.display()))
+        };
+    }
+    let out = Command::new("python3")
+        .args([
+            "-c",
+            "import os, onnxruntime; print(os.path.join(os.path.dirname(onnxruntime.__file__), 'capi'))",
+        ])
+        .output();
+    if let Ok(o) = out {
+        if o.status.success() {
+            let dir = PathBuf::from(String::from_utf8_lossy(&o.stdout).trim());
+            if let Ok(rd) = std::fs::read_dir(&dir) {
+                let mut libs: Vec<PathBuf> = rd
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| {
+                        p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                            n.starts_with("libonnxruntime.so")
+                                || n == "onnxruntime.dll"
+                                || n.starts_with("libonnxruntime.") && n.ends_with(".dylib")
+                        })
+                    })
+                    .collect();
+                libs.sort();
+                if let Some(p) = libs.pop() {
+                    return Ok(p);
+                }
+            }
+        }
+    }
+    Err(format!("ONNX Runtime not found: no --ort-lib, no ORT_DYLIB_PATH, and python3 has no onnxruntime package; {HOW_TO_GET}"))
+}
+
+static ENV: OnceLock<Result<(Environment, PathBuf), String>> = OnceLock::new();
+
+fn environment(lib: Option<&Path>) -> Result<&'static Environment, String> {
+    let r = ENV.get_or_init(|| {
+        let path = find_library(lib)?;
+        let env = ort::init_from(&path)
+            .map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?
+            .with_name("odisp")
+            .build()
+            .map_err(|e| format!("cannot start ONNX Runtime from {}: {e}", path.display()))?;
+        Ok((env, path))
+    });
+    r.as_ref().map(|(e, _)| e).map_err(Clone::clone)
+}
+
+/// The library the engine was loaded from (after the first [`OrtEngine::load`]).
+pub fn library_path() -> Option<PathBuf> {
+    ENV.get()
+        .and_then(|r| r.as_ref().ok())
+        .map(|(_, p)| p.clone())
+}
+
+pub struct OrtEngine {
+    session: Mutex<Session>,
+    outputs: Vec<(String, String)>,
+    input_len: usize,
+    input_shape: [usize; 4],
+    label: String,
+}
+
+impl OrtEngine {
+    /// Open an exported model; returns the engine and the odisp metadata stored in it.
+    pub fn load(
+        model: &Path,
+        lib: Option<&Path>,
+        threads: usize,
+    ) -> Result<(OrtEngine, ModelMeta), String> {
+        if !model.is_file() {
+            return Err(format!("{}: no such file", model.display()));
+        }
+        let env = environment(lib)?;
+        let err = |e: &dyn std::fmt::Display| format!("{}: {e}", model.display());
+        let session = Session::builder(env)
+            .map_err(|e| err(&e))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(|e| err(&e))?
+            .with_intra_threads(threads.max(1))
+            .map_err(|e| err(&e))?
+            .with_inter_threads(1)
+            .map_err(|e| err(&e))?
+            .commit_from_file(model)
+            .map_err(|e| {
+                format!(
+                    "{}: not a model ONNX Runtime can load: {e}",
+                    model.display()
+                )
+            })?;
+        let md = session.metadata().map_err(|e| err(&e))?;
+        let json = md.custom("odisp").ok_or_else(|| {
+            format!(
+                "{}: an ONNX model without odisp metadata (export it with `odisp export`)",
+                model.display()
+            )
+        })?;
+        let meta: ModelMeta = serde_json::from_str(&json)
+            .map_err(|e| format!("{}: odisp metadata unreadable: {e}", model.display()))?;
+        let maps = meta.priors.maps.len();
+        let outputs: Vec<(String, String)> =
+            (0..maps).map(|k| (conf_name(k), loc_name(k))).collect();
+        for (c, l) in &outputs {
+            for n in [c, l] {
+                if !session.outputs().iter().any(|o| o.name() == n) {
+                    return Err(format!(
+                        "{}: no output `{n}` (was it exported by odisp?)",
+                        model.display()
+                    ));
+                }
+            }
+        }
+        let p = &meta.preset;
+        let input_shape = [1, 3, 2 * p.eye_height as usize, p.eye_width as usize];
+        // QDQ models carry QuantizeLinear nodes (the file name is only a hint)
+        let int8 = is_quantized(model);
+        drop(md);
+        Ok((
+            OrtEngine {
+                session: Mutex::new(session),
+                outputs,
+                input_len: input_shape.iter().product(),
+                input_shape,
+                label: format!(
+                    "onnxruntime CPU {} ({threads} threads)",
+                    if int8 { "INT8" } else { "FP32" }
+                ),
+            },
+            meta,
+        ))
+    }
+}
+
+/// Whether an ONNX file holds quantisation nodes (looks for the op type's name in the file).
+pub fn is_quantized(path: &Path) -> bool {
+    std::fs::read(path)
+        .map(|b| b.windows(14).any(|w| w == b"QuantizeLinear"))
+        .unwrap_or(false)
+}
+
+impl Engine for OrtEngine {
+    fn describe(&self) -> String {
+        self.label.clone()
+    }
+
+    fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {
+        let mut session = self.session.lock().expect("session lock");
+        inputs
+            .iter()
+            .map(|x| {
+                assert_eq!(x.len(), self.input_len, "prepared input size");
+                let t = Tensor::from_array((self.input_shape, x.clone())).expect("input tensor");
+                let out = session
+                    .run(ort::inputs![INPUT => t])
+                    .expect("ONNX Runtime run");
+                self.outputs
+                    .iter()
+                    .map(|(c, l)| {
+                        let (_, cv) = out[c.as_str()]
+                            .try_extract_tensor::<f32>()
+                            .expect("f32 scores");
+                        let (_, lv) = out[l.as_str()]
+                            .try_extract_tensor::<f32>()
+                            .expect("f32 regression");
+                        (cv.to_vec(), lv.to_vec())
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+/// A detector on ONNX Runtime for an exported model.
+pub fn detector(model: &Path, lib: Option<&Path>, threads: usize) -> Result<Detector, String> {
+    let (engine, meta) = OrtEngine::load(model, lib, threads)?;
+    Ok(Detector::with_engine(meta, Box::new(engine)))
+}
