@@ -1,0 +1,125 @@
+//! `odisp export` + `odisp detect --engine ort` against burn on the bundled model and samples:
+//! the same detections (class, boxes, dx within 1e-3 px, scores within 1e-4), decoded by the same
+//! Rust code. Needs ONNX Runtime (`pip install onnxruntime`; `bash .ci/run` installs it); without
+//! it the test fails and says so (`ODISP_SKIP_ONNX_TEST=1` skips it explicitly). Also checks the
+//! errors: no library, an .odisp file on the ort engine, an existing output.
+
+use odisp_core::detection::DetectionsFile;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn odisp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("odisp runs")
+}
+
+fn ok(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "odisp failed: {err}");
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+#[test]
+fn ort_engine_detects_what_burn_detects() {
+    if std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some() {
+        eprintln!("ODISP_SKIP_ONNX_TEST is set: skipped");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let onnx = tmp.path().join("od320.onnx");
+    let out = ok(&odisp(&[
+        "export",
+        "models/od320.odisp",
+        "--onnx",
+        onnx.to_str().unwrap(),
+    ]));
+    assert!(out.contains("FP32"), "{out}");
+    // an existing output is not replaced without --force
+    let o = odisp(&[
+        "export",
+        "models/od320.odisp",
+        "--onnx",
+        onnx.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+
+    let sample = "samples/synth-000000.png";
+    let burn: DetectionsFile = serde_json::from_str(&ok(&odisp(&[
+        "detect",
+        sample,
+        "--json",
+        "-",
+        "--score-threshold",
+        "0.3",
+    ])))
+    .unwrap();
+    let o = odisp(&[
+        "detect",
+        sample,
+        "--model",
+        onnx.to_str().unwrap(),
+        "--json",
+        "-",
+        "--score-threshold",
+        "0.3",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success(),
+        "the ort engine failed ({err}); it needs ONNX Runtime: `pip install onnxruntime` (bash .ci/run installs it) or ODISP_SKIP_ONNX_TEST=1"
+    );
+    let ort: DetectionsFile = serde_json::from_slice(&o.stdout).unwrap();
+    let (a, b) = (&burn.images[0].detections, &ort.images[0].detections);
+    assert!(
+        !a.is_empty(),
+        "the bundled model finds objects in the sample"
+    );
+    assert_eq!(a.len(), b.len(), "burn {a:?}\nort {b:?}");
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.class, y.class);
+        assert!((x.score - y.score).abs() < 1e-4, "{x:?} vs {y:?}");
+        assert!((x.dx - y.dx).abs() < 1e-3, "{x:?} vs {y:?}");
+        for (p, q) in [x.left, x.right].iter().zip([y.left, y.right]) {
+            let d = [p.x0 - q.x0, p.y0 - q.y0, p.x1 - q.x1, p.y1 - q.y1];
+            assert!(d.iter().all(|v| v.abs() < 1e-3), "{x:?} vs {y:?}");
+        }
+    }
+
+    // clear errors
+    let o = odisp(&[
+        "detect",
+        sample,
+        "--engine",
+        "ort",
+        "--model",
+        "models/od320.odisp",
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("odisp export"));
+    let o = odisp(&[
+        "detect",
+        sample,
+        "--model",
+        onnx.to_str().unwrap(),
+        "--ort-lib",
+        "/nonexistent/libonnxruntime.so",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no such file"));
+    let o = odisp(&[
+        "detect",
+        sample,
+        "--engine",
+        "burn",
+        "--model",
+        onnx.to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--engine ort"));
+}
