@@ -385,24 +385,31 @@ impl Store {
             .collect())
     }
 
-    /// Load the annotation of `id` (an empty one when there is no file yet).
-    pub fn load(&self, id: &str) -> Result<LoadedAnnotation> {
-        let entry = self.entry(id)?;
-        let (eye_width, eye_height) = self.eye_size(&entry)?;
-        let file_name = entry
+    /// A new, empty annotation for an image of `eye_w x eye_h` eyes.
+    fn blank(&self, e: &Entry, eye_w: u32, eye_h: u32) -> Annotation {
+        let name = e
             .image
             .file_name()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
+        let mut a = Annotation::new(&name, eye_w, eye_h);
+        if self.layout == Layout::Flat {
+            a.folder = String::new();
+        }
+        a
+    }
+
+    /// Load the annotation of `id` (an empty one when there is no file yet).
+    pub fn load(&self, id: &str) -> Result<LoadedAnnotation> {
+        let entry = self.entry(id)?;
+        let (eye_width, eye_height) = self.eye_size(&entry)?;
         let (annotation, version, mut warnings) = match self.read_annotation(&entry)? {
             Some(x) => x,
-            None => {
-                let mut a = Annotation::new(&file_name, eye_width, eye_height);
-                if self.layout == Layout::Flat {
-                    a.folder = String::new();
-                }
-                (a, "none".to_string(), Vec::new())
-            }
+            None => (
+                self.blank(&entry, eye_width, eye_height),
+                "none".to_string(),
+                Vec::new(),
+            ),
         };
         if annotation.width != eye_width || annotation.eye_height() != eye_height {
             warnings.push(format!(
@@ -510,20 +517,14 @@ impl Store {
         let base = match self.load(id) {
             Ok(b) => b,
             // an unreadable file on disk is only replaced when the user says so
-            Err(StoreError::Invalid(m)) if force => {
+            Err(StoreError::Invalid(_)) if force => {
                 let entry = self.entry(id)?;
                 let (w, h) = self.eye_size(&entry)?;
-                let name = entry
-                    .image
-                    .file_name()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                let _ = m;
                 LoadedAnnotation {
+                    annotation: self.blank(&entry, w, h),
                     entry,
                     eye_width: w,
                     eye_height: h,
-                    annotation: Annotation::new(&name, w, h),
                     version: String::new(),
                     warnings: Vec::new(),
                 }
