@@ -60,6 +60,9 @@ pub struct RunState {
     /// The current checkpoint: `NAME.odisp` and `NAME.optim` in the run folder.
     #[serde(default)]
     pub checkpoint: Option<String>,
+    /// The model the run started from (`--init`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<String>,
 }
 
 /// One line of `log.jsonl`.
@@ -333,6 +336,9 @@ pub struct TrainRun {
     pub command: String,
     /// Stop after this many steps in this invocation (for short test runs).
     pub max_steps: Option<usize>,
+    /// Start a new run from these weights (a model file of the same preset and classes) instead
+    /// of a fresh initialisation; the optimiser and the schedule start anew.
+    pub init: Option<PathBuf>,
 }
 
 /// Progress callbacks so the binary can draw bars.
@@ -407,6 +413,7 @@ fn training_record(run: &TrainRun, state: &RunState, epoch: usize) -> serde_json
         "training_seconds": state.seconds.round(),
         "threads": rayon::current_num_threads(),
         "device": "cpu (burn flex)",
+        "init": state.init,
     })
 }
 
@@ -486,6 +493,31 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         adamw = adamw.with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.grad_clip)));
     }
     let mut optim: ModuleOptimizer = adamw.init();
+    if let Some(init) = &run.init {
+        if run.resume {
+            bail!("--init starts a new run from a model's weights; it cannot be combined with --resume");
+        }
+        let m =
+            modelfile::load(init, &device).with_context(|| format!("--init {}", init.display()))?;
+        if !m.meta.batchnorm {
+            bail!(
+                "--init {}: its BatchNorm layers are folded (an exported or inference model); use a training checkpoint or last.odisp/best.odisp of a run",
+                init.display()
+            );
+        }
+        if m.meta.classes != cfg.classes || m.meta.preset != preset {
+            bail!(
+                "--init {}: a {} model of {:?}, but the config asks for {} of {:?}",
+                init.display(),
+                m.meta.preset.name,
+                m.meta.classes,
+                preset.name,
+                cfg.classes
+            );
+        }
+        net = m.net;
+        progress.println(format!("starting from the weights of {}", init.display()));
+    }
     let mut state = RunState {
         step: 0,
         steps_per_epoch,
@@ -493,6 +525,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         best_epoch: None,
         seconds: 0.0,
         checkpoint: None,
+        init: run.init.as_ref().map(|p| p.display().to_string()),
     };
     if run.resume {
         let text = std::fs::read_to_string(&state_path)

@@ -48,6 +48,17 @@ fn run(
     resume: bool,
     max: Option<usize>,
 ) -> anyhow::Result<RunState> {
+    run_from(data, out, cfg, resume, max, None)
+}
+
+fn run_from(
+    data: &Path,
+    out: &Path,
+    cfg: &TrainConfig,
+    resume: bool,
+    max: Option<usize>,
+    init: Option<&Path>,
+) -> anyhow::Result<RunState> {
     train(
         &TrainRun {
             data_dir: data.to_path_buf(),
@@ -56,9 +67,63 @@ fn run(
             resume,
             command: "test".into(),
             max_steps: max,
+            init: init.map(Path::to_path_buf),
         },
         &Silent,
     )
+}
+
+fn distance(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max)
+}
+
+#[test]
+fn a_new_run_can_start_from_a_models_weights() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset(tmp.path());
+    let cfg = config();
+    let first = tmp.path().join("first");
+    run(&data, &first, &cfg, false, Some(2)).unwrap();
+    let start = first.join("last.odisp");
+    // a second run from those weights with a negligible learning rate keeps them (up to the
+    // BatchNorm running statistics of one step), while a fresh run is elsewhere entirely
+    let mut still = cfg.clone();
+    still.lr = 1e-12;
+    still.min_lr = 1e-12;
+    still.weight_decay = 0.0;
+    let second = tmp.path().join("second");
+    let s = run_from(&data, &second, &still, false, Some(1), Some(&start)).unwrap();
+    assert_eq!(s.step, 1, "the schedule starts anew");
+    assert_eq!(s.init.as_deref(), Some(start.to_str().unwrap()));
+    let fresh = tmp.path().join("fresh");
+    run(&data, &fresh, &still, false, Some(1)).unwrap();
+    let a = outputs(&start);
+    let near = distance(&outputs(&second.join("last.odisp")), &a);
+    let far = distance(&outputs(&fresh.join("last.odisp")), &a);
+    assert!(near < 0.1 * far, "from the weights {near}, fresh {far}");
+    let header = modelfile::read_meta(&second.join("last.odisp")).unwrap().0;
+    assert_eq!(header.training["init"], start.to_str().unwrap());
+    // not with --resume, not from another preset, not from a folded (inference) model
+    let e = run_from(&data, &second, &still, true, None, Some(&start))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("--init") && e.contains("--resume"), "{e}");
+    let mut other = cfg.clone();
+    other.classes = vec!["car".into()];
+    let e = run_from(
+        &data,
+        &tmp.path().join("x"),
+        &other,
+        false,
+        Some(1),
+        Some(&start),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--init"), "{e}");
 }
 
 fn outputs(model: &Path) -> Vec<f32> {

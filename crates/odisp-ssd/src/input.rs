@@ -1,7 +1,7 @@
 //! Network input: the stereo pair resized to the preset's eye size, stacked (left on top) and
 //! normalised as `(x - mean) / scale`, channel-major (`[3, 2H, W]`, RGB).
 
-use image::{Rgb, RgbImage};
+use image::RgbImage;
 use odisp_core::stereo::{Scale, StereoPair};
 
 use crate::preset::Preset;
@@ -45,43 +45,118 @@ fn taps(o: usize, n: usize) -> ([usize; 4], [f32; 4], usize) {
     (idx, w, k)
 }
 
+/// The vertical pass of [`half`] for output row `o`: the taps' rows summed into `out` (floats, in
+/// tap order, as the image crate sums them).
+fn half_rows(raw: &[u8], row: usize, h: usize, o: usize, out: &mut [f32]) {
+    let (idx, wt, k) = taps(o, h);
+    let r = |j: usize| &raw[idx[j] * row..(idx[j] + 1) * row];
+    if k == 4 {
+        let (a, b, c, d) = (r(0), r(1), r(2), r(3));
+        let (w0, w1, w2, w3) = (wt[0], wt[1], wt[2], wt[3]);
+        for i in 0..row {
+            out[i] =
+                0.0 + a[i] as f32 * w0 + b[i] as f32 * w1 + c[i] as f32 * w2 + d[i] as f32 * w3;
+        }
+    } else {
+        out.fill(0.0);
+        for j in 0..k {
+            let (src, wj) = (r(j), wt[j]);
+            for (d, &s) in out.iter_mut().zip(src) {
+                *d += s as f32 * wj;
+            }
+        }
+    }
+}
+
+/// The horizontal pass of [`half`] on one vertically filtered row: calls `put(x, channel, level)`
+/// with each output level, rounded as the image crate rounds it.
+type Taps = ([usize; 4], [f32; 4], usize);
+
+fn column_taps(w: usize) -> Vec<Taps> {
+    (0..w / 2).map(|x| taps(x, w)).collect()
+}
+
+fn half_cols(v: &[f32], cols: &[Taps], mut put: impl FnMut(usize, usize, u8)) {
+    let level = |t: f32| t.clamp(0.0, 255.0).round() as u8;
+    for (x, &(idx, wt, k)) in cols.iter().enumerate() {
+        if k == 4 {
+            let b = 3 * idx[0];
+            for c in 0..3 {
+                let t = 0.0
+                    + v[b + c] * wt[0]
+                    + v[b + 3 + c] * wt[1]
+                    + v[b + 6 + c] * wt[2]
+                    + v[b + 9 + c] * wt[3];
+                put(x, c, level(t));
+            }
+        } else {
+            for c in 0..3 {
+                let mut t = 0f32;
+                for j in 0..k {
+                    t += v[idx[j] * 3 + c] * wt[j];
+                }
+                put(x, c, level(t));
+            }
+        }
+    }
+}
+
 /// Halve an image's width and height exactly as `image::imageops::resize(.., Triangle)` does
 /// (the filter of `StereoPair::resize`, which made the training data), several times faster:
 /// the same taps ([`taps`]), first vertically into floats, then horizontally, rounded to the
 /// nearest level. Needs even dimensions.
 pub fn half(src: &RgbImage) -> RgbImage {
-    let (w, h) = src.dimensions();
-    let (w, h) = (w as usize, h as usize);
+    let (w, h) = (src.width() as usize, src.height() as usize);
     let (w2, h2) = (w / 2, h / 2);
-    let raw = src.as_raw();
-    let row = w * 3;
-    let mut v = vec![0f32; h2 * row];
-    for o in 0..h2 {
-        let (idx, wt, k) = taps(o, h);
-        let out = &mut v[o * row..(o + 1) * row];
-        for j in 0..k {
-            let src_row = &raw[idx[j] * row..(idx[j] + 1) * row];
-            let wj = wt[j];
-            for (d, &s) in out.iter_mut().zip(src_row) {
-                *d += s as f32 * wj;
-            }
-        }
-    }
-    let cols: Vec<_> = (0..w2).map(|x| taps(x, w)).collect();
+    let (raw, row) = (src.as_raw(), w * 3);
+    let mut v = vec![0f32; row];
     let mut out = vec![0u8; h2 * w2 * 3];
+    let cols = column_taps(w);
     for y in 0..h2 {
-        let vr = &v[y * row..(y + 1) * row];
-        for (x, (idx, wt, k)) in cols.iter().enumerate() {
-            for c in 0..3 {
-                let mut t = 0f32;
-                for j in 0..*k {
-                    t += vr[idx[j] * 3 + c] * wt[j];
-                }
-                out[(y * w2 + x) * 3 + c] = t.clamp(0.0, 255.0).round() as u8;
-            }
-        }
+        half_rows(raw, row, h, y, &mut v);
+        let o = &mut out[y * w2 * 3..(y + 1) * w2 * 3];
+        half_cols(&v, &cols, |x, c, l| o[x * 3 + c] = l);
     }
     RgbImage::from_raw(w2 as u32, h2 as u32, out).expect("buffer size")
+}
+
+/// [`half`] of both eyes and [`push_normalised`] in one pass, without intermediate images: the
+/// same values, bit for bit.
+pub fn push_half_normalised(pair: &StereoPair, mean: f32, scale: f32, out: &mut Vec<f32>) {
+    let (w, h) = (pair.width() as usize, pair.height() as usize);
+    let (w2, h2) = (w / 2, h / 2);
+    let start = out.len();
+    out.resize(start + 3 * 2 * h2 * w2, 0.0);
+    let plane = 2 * h2 * w2;
+    let inv = 1.0 / scale;
+    let row = w * 3;
+    let mut v = vec![0f32; row];
+    let cols = column_taps(w);
+    // the normalised value of each level, looked up instead of computed
+    let lut: Vec<f32> = (0..256).map(|l| (l as f32 - mean) * inv).collect();
+    let dst = &mut out[start..];
+    for (e, eye) in [&pair.left, &pair.right].into_iter().enumerate() {
+        let raw = eye.as_raw();
+        for y in 0..h2 {
+            half_rows(raw, row, h, y, &mut v);
+            let base = e * h2 * w2 + y * w2;
+            let (r, rest) = dst.split_at_mut(plane);
+            let (g, b) = rest.split_at_mut(plane);
+            let (r, g, b) = (
+                &mut r[base..base + w2],
+                &mut g[base..base + w2],
+                &mut b[base..base + w2],
+            );
+            half_cols(&v, &cols, |x, c, l| {
+                let t = lut[l as usize];
+                match c {
+                    0 => r[x] = t,
+                    1 => g[x] = t,
+                    _ => b[x] = t,
+                }
+            });
+        }
+    }
 }
 
 /// Resize to the preset (when needed) and normalise. Returns the input and the scale from the
@@ -92,25 +167,18 @@ pub fn prepare(pair: &StereoPair, preset: &Preset, mean: f32, scale: f32) -> (Ve
         push_normalised(pair, mean, scale, &mut out);
         return (out, Scale::default());
     }
-    let (small, s) =
-        if pair.width() == 2 * preset.eye_width && pair.height() == 2 * preset.eye_height {
-            // the common case (640x320 frames into od320): the same filter, 5-10x faster
-            let s = Scale::between(
-                pair.width(),
-                pair.height(),
-                preset.eye_width,
-                preset.eye_height,
-            );
-            (
-                StereoPair {
-                    left: half(&pair.left),
-                    right: half(&pair.right),
-                },
-                s,
-            )
-        } else {
-            pair.resize(preset.eye_width, preset.eye_height)
-        };
+    if pair.width() == 2 * preset.eye_width && pair.height() == 2 * preset.eye_height {
+        // the common case (640x320 frames into od320): the same filter, several times faster
+        push_half_normalised(pair, mean, scale, &mut out);
+        let s = Scale::between(
+            pair.width(),
+            pair.height(),
+            preset.eye_width,
+            preset.eye_height,
+        );
+        return (out, s);
+    }
+    let (small, s) = pair.resize(preset.eye_width, preset.eye_height);
     push_normalised(&small, mean, scale, &mut out);
     (out, s)
 }
@@ -118,6 +186,34 @@ pub fn prepare(pair: &StereoPair, preset: &Preset, mean: f32, scale: f32) -> (Ve
 #[cfg(test)]
 mod tests {
     use super::*;
+    use image::Rgb;
+
+    #[test]
+    fn fused_half_normalise_equals_the_two_steps() {
+        let eye = |k: u32| {
+            RgbImage::from_fn(40, 22, |x, y| {
+                Rgb([
+                    (x * 13 + y * 7 + k) as u8,
+                    (x * y + k) as u8,
+                    ((x ^ y) * 9) as u8,
+                ])
+            })
+        };
+        let pair = StereoPair::new(eye(0), eye(50)).unwrap();
+        let mut fused = Vec::new();
+        push_half_normalised(&pair, 127.0, 128.0, &mut fused);
+        let small = StereoPair::new(half(&pair.left), half(&pair.right)).unwrap();
+        let mut two = Vec::new();
+        push_normalised(&small, 127.0, 128.0, &mut two);
+        assert_eq!(fused, two);
+        // and prepare takes this path for a 2x input
+        let preset = Preset {
+            eye_width: 20,
+            eye_height: 11,
+            ..Preset::od320()
+        };
+        assert_eq!(prepare(&pair, &preset, 127.0, 128.0).0, two);
+    }
 
     #[test]
     fn half_is_the_triangle_resize() {

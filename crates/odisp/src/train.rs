@@ -59,6 +59,10 @@ pub struct Args {
     /// Stop after this many steps in this invocation (the run stays resumable)
     #[arg(long)]
     pub max_steps: Option<usize>,
+    /// Start this new run from a model's weights (a run's last.odisp, best.odisp or checkpoint of the
+    /// same preset and classes) with a fresh optimiser and schedule: a second cycle, or fine-tuning
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
@@ -147,6 +151,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         resume: a.resume,
         command,
         max_steps: a.max_steps,
+        init: a.init.clone(),
     };
     let bars = Bars {
         pb: Mutex::new(ProgressBar::hidden()),
