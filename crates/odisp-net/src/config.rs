@@ -58,6 +58,11 @@ pub struct AugmentSettings {
     pub max_expand: f32,
     pub min_crop: f32,
     pub vertical_offset: i32,
+    /// Largest shift (columns at the network's size) of the right eye to the left, which adds
+    /// that much to every disparity; 0 = off. Breaks the monocular cue "row and size give dx".
+    pub disparity_shift: i32,
+    /// How often the disparity shift is applied.
+    pub disparity_shift_probability: f64,
     pub photometric: bool,
 }
 
@@ -70,6 +75,8 @@ impl Default for AugmentSettings {
             max_expand: 1.6,
             min_crop: 0.5,
             vertical_offset: 2,
+            disparity_shift: 0,
+            disparity_shift_probability: 0.0,
             photometric: true,
         }
     }

@@ -233,6 +233,8 @@ pub fn augment_config(cfg: &TrainConfig, eye_w: u32, eye_h: u32) -> AugmentConfi
         max_expand: a.max_expand,
         min_crop: a.min_crop,
         max_vertical_offset: a.vertical_offset,
+        max_disparity_shift: a.disparity_shift,
+        disparity_shift_probability: a.disparity_shift_probability,
         photometric: a.photometric.then(PhotometricConfig::default),
     }
 }

@@ -7,6 +7,10 @@
 //! * [`flip_stereo`]: mirror both eyes **and swap them**, so disparities stay positive; the new
 //!   left box is the mirrored old right box and vice versa.
 //! * [`vertical_offset`]: shift the right eye by whole rows (uncalibrated rigs).
+//! * [`disparity_shift`]: shift the right eye left by whole columns, adding the same amount to
+//!   every disparity (a rig with other convergence). In a fixed street geometry an object's image
+//!   row and size predict its disparity; this shift breaks that monocular shortcut, so only
+//!   comparing the eyes tells the network dx.
 //! * [`photometric`]: shared brightness / contrast / saturation, plus a small gain and noise per eye.
 
 use image::{imageops, Rgb, RgbImage};
@@ -131,6 +135,22 @@ pub fn vertical_offset(s: &mut AugSample, k: i32) {
     recompute_disparity(s);
 }
 
+/// Shift the right eye left by `k` columns (right for negative `k`), filling with grey: every
+/// disparity grows by `k` (boxes at the image edge follow the edge rules).
+pub fn disparity_shift(s: &mut AugSample, k: i32) {
+    let (w, h) = (s.pair.width(), s.pair.height());
+    let mut shifted = RgbImage::from_pixel(w, h, Rgb([127, 127, 127]));
+    imageops::replace(&mut shifted, &s.pair.right, -(k as i64), 0);
+    s.pair.right = shifted;
+    for o in &mut s.objects {
+        o.right = o
+            .right
+            .map(|r| r.translate(-(k as f32), 0.0).clip(w as f32, h as f32))
+            .filter(|r| r.width() >= 1.0 && r.height() >= 1.0);
+    }
+    recompute_disparity(s);
+}
+
 #[derive(Debug, Clone)]
 pub struct PhotometricConfig {
     pub brightness: f32,
@@ -204,6 +224,10 @@ pub struct AugmentConfig {
     pub min_crop: f32,
     /// Largest vertical offset of the right eye in rows (0 = off).
     pub max_vertical_offset: i32,
+    /// Largest [`disparity_shift`] in columns (0 = off), applied with `disparity_shift_probability`
+    /// as a uniform 1..=max shift.
+    pub max_disparity_shift: i32,
+    pub disparity_shift_probability: f64,
     pub photometric: Option<PhotometricConfig>,
 }
 
@@ -218,13 +242,16 @@ impl AugmentConfig {
             max_expand: 1.6,
             min_crop: 0.5,
             max_vertical_offset: 2,
+            max_disparity_shift: 0,
+            disparity_shift_probability: 0.0,
             photometric: Some(PhotometricConfig::default()),
         }
     }
 }
 
 /// The whole random pipeline: crop or expand (same window in both eyes, resized to the output
-/// size), photometric (pointwise, so done at the smaller output size), stereo flip, vertical offset.
+/// size), photometric (pointwise, so done at the smaller output size), stereo flip, vertical offset,
+/// disparity shift.
 pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
     let (w, h) = (s.pair.width() as f32, s.pair.height() as f32);
     let r: f64 = rng.gen();
@@ -255,5 +282,10 @@ pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
         if k != 0 {
             vertical_offset(s, k);
         }
+    }
+    // drawn only when on, so that runs without it keep their random streams
+    if cfg.max_disparity_shift > 0 && rng.gen_bool(cfg.disparity_shift_probability) {
+        let k = rng.gen_range(1..=cfg.max_disparity_shift);
+        disparity_shift(s, k);
     }
 }

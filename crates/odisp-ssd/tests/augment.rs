@@ -172,9 +172,38 @@ fn vertical_offset_moves_dy() {
 }
 
 #[test]
+fn disparity_shift_adds_to_dx() {
+    let mut v = samples();
+    let before: Vec<Vec<Option<(f32, f32)>>> = v
+        .iter()
+        .map(|s| s.objects.iter().map(|o| o.disparity).collect())
+        .collect();
+    for s in &mut v {
+        disparity_shift(s, 5);
+    }
+    let mut moved = 0;
+    for (s, b) in v.iter().zip(&before) {
+        for (o, d) in s.objects.iter().zip(b) {
+            // objects clear of the eyes' edges move by exactly the shift
+            if let (Some(r), Some((dx, _)), Some((dx0, _))) = (o.right, o.disparity, d) {
+                if r.x0 > 1.0 && o.left.x0 > 1.0 && o.left.x1 < s.pair.width() as f32 - 1.0 {
+                    assert!((dx - dx0 - 5.0).abs() < 1e-3, "dx {dx} vs {dx0} + 5");
+                    moved += 1;
+                }
+            }
+        }
+    }
+    assert!(moved > 0);
+    // and the pixels agree with the new disparities
+    check(&v, "disparity shift");
+}
+
+#[test]
 fn random_pipeline_keeps_labels_true() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let mut cfg = AugmentConfig::training(320, 160);
+    cfg.max_disparity_shift = 12;
+    cfg.disparity_shift_probability = 0.5;
     cfg.photometric = Some(PhotometricConfig {
         eye_noise_sigma: 1.0,
         ..PhotometricConfig::default()
