@@ -16,15 +16,10 @@ const QUANTIZE_SCRIPT: &str = include_str!("../../../scripts/quantize_int8.py");
 
 #[derive(clap::Args)]
 #[command(
-    long_about = "Export a model to ONNX for ONNX Runtime, TensorRT (trtexec) or Rockchip's converter.\n\n\
-The graph ends at the raw per-map head outputs (conf_K [1, anchors*(classes+1), h, w] and\n\
-loc_K [1, anchors*6, h, w], NCHW); decoding and NMS stay in odisp (`odisp detect --engine ort`),\n\
-identical for every engine. The input `image` is the stacked pair [1, 3, 2H, W], normalised as\n\
-(x - 127) / 128; shapes are static (one file per preset). The model's preset, classes, priors,\n\
-variances and normalisation are stored in the ONNX metadata (key `odisp`).\n\n\
---int8 writes QDQ INT8 (u8 activations, per-channel s8 weights) calibrated on real frames of\n\
---calib DATASET with ONNX Runtime's quantiser; it needs python3 with `pip install onnxruntime onnx numpy`.",
-    after_help = "Examples:\n  odisp export models/od320.odisp --onnx models/od320.onnx\n  odisp export models/od320.odisp --onnx models/od320-int8.onnx --int8 --calib data/synth-train --calib-count 300"
+    after_help = "Export a model to ONNX for ONNX Runtime, TensorRT (trtexec) or Rockchip's converter.\n\n\
+The graph ends at the raw per-map head outputs (conf_K [1, anchors*(classes+1), h, w] and loc_K [1, anchors*6, h, w], NCHW); decoding and NMS stay in odisp (`odisp detect --engine ort`), identical for every engine. The input `image` is the stacked pair [1, 3, 2H, W], normalised as (x - 127) / 128; shapes are static (one file per preset). The model's preset, classes, priors, variances and normalisation are stored in the ONNX metadata (key `odisp`).\n\n\
+--int8 writes QDQ INT8 (u8 activations, per-channel s8 weights) calibrated on real frames of --calib DATASET with ONNX Runtime's quantiser; it needs python3 with `pip install onnxruntime onnx numpy`.\n\n\
+Examples:\n  odisp export models/od320.odisp --onnx models/od320.onnx\n  odisp export models/od320.odisp --onnx models/od320-int8.onnx --int8 --calib data/synth-train --calib-count 300"
 )]
 pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)

@@ -13,17 +13,10 @@ use odisp_label::store::{Store, StoreConfig};
 
 #[derive(Parser, Debug)]
 #[command(
-    long_about = "Label stereo pairs in the browser: each object is a pair of boxes, left and right eye.\n\n\
-Starts a local web server for DIR (a dataset in the VOC layout, JPEGImages/ + Annotations/, or a flat\n\
-folder of stacked images beside their .xml files; docs/FORMAT.md) and prints its address. Open it in a\n\
-browser: draw a box on the left eye (the top half) and the right box is proposed by matching the patch\n\
-along the same rows of the right eye; drag or nudge either box. Files are written as extended Pascal VOC\n\
-(labelImg-compatible; plain labelImg files open too, their boxes waiting for a right box), atomically,\n\
-and never over a file that changed on disk since the page loaded it.\n\n\
-Keys (labelImg's): w new box, d / a next / previous image, Del delete pair, Ctrl+S save, Space verified,\n\
-Ctrl+D duplicate, arrows nudge 1 px (Shift 10), Tab next box, p propose again, Ctrl+Z undo, 1-9 class,\n\
-Ctrl+wheel zoom.",
-    after_help = "Examples:\n  odisp synth --out data/new --count 20 --seed 5 && odisp label data/new\n  odisp label photos/ --classes car,person,bike --port 8080"
+    after_help = "Label stereo pairs in the browser: each object is a pair of boxes, left and right eye.\n\n\
+Starts a local web server for DIR (a dataset in the VOC layout, JPEGImages/ + Annotations/, or a flat folder of stacked images beside their .xml files; docs/FORMAT.md) and prints its address. Open it in a browser: draw a box on the left eye (the top half) and the right box is proposed by matching the patch along the same rows of the right eye; drag or nudge either box. Files are written as extended Pascal VOC (labelImg-compatible; plain labelImg files open too, their boxes waiting for a right box), atomically, and never over a file that changed on disk since the page loaded it.\n\n\
+Keys (labelImg's): w new box, d / a next / previous image, Del delete pair, Ctrl+S save, Space verified, Ctrl+D duplicate, arrows nudge 1 px (Shift 10), Tab next box, p propose again, Ctrl+Z undo, 1-9 class, Ctrl+wheel zoom.\n\n\
+Examples:\n  odisp synth --out data/new --count 20 --seed 5 && odisp label data/new\n  odisp label photos/ --classes car,person,bike --port 8080"
 )]
 pub struct Args {
     /// Dataset folder to label (VOC layout or a flat folder of stacked images)

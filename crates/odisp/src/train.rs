@@ -10,14 +10,8 @@ use std::sync::Mutex;
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "Trains OD-SSD on a dataset in odisp's layout (docs/FORMAT.md) with burn's CPU backend. Every\n\
-hyperparameter is in the TOML config (all fields, with defaults: configs/od320.toml); the flags below override\n\
-single fields. The run folder gets config.toml, log.jsonl (per epoch: train loss, validation precision,\n\
-recall and mean |dx error|), steps.jsonl, state.json + ckpt-STEP.odisp/.optim + last.odisp (every checkpoint_steps\n\
-steps; `--resume` continues from them, the same batches in the same order), epoch-NNN.odisp,\n\
-best.odisp (best validation score) and curve.png. A loss that becomes NaN or infinite stops the run\n\
-with the step named; the last good checkpoint stays.\n\n\
-Examples:\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp train --data data/train --config configs/od320.toml --out runs/od320 --resume"
+    after_help = "Trains OD-SSD on a dataset in odisp's layout (docs/FORMAT.md) with burn's CPU backend. Every hyperparameter is in the TOML config (all fields, with defaults: configs/od320.toml); the flags below override single fields. The run folder gets config.toml, log.jsonl (per epoch: train loss, validation precision, recall and mean |dx error|), steps.jsonl, state.json + ckpt-STEP.odisp/.optim + last.odisp (every checkpoint_steps steps; `--resume` continues from them, the same batches in the same order), epoch-NNN.odisp, best.odisp (best validation score) and curve.png. A loss that becomes NaN or infinite stops the run with the step named; the last good checkpoint stays.\n\n\
+Examples:\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp train --data data/train --config configs/od320.toml --out runs/od320 --resume\n  odisp train --data data/train --config configs/od320-cycle2.toml --out runs/od320-cycle2 --init runs/od320/last.odisp"
 )]
 pub struct Args {
     /// Dataset folder (VOC layout with ImageSets/Main/{train,val}.txt, or a flat folder with --train-split all)
