@@ -68,7 +68,7 @@ impl From<StoreError> for ApiError {
             } => json!({
                 "error": e.to_string(),
                 "disk_version": disk_version,
-                "disk": disk.as_ref().as_ref().map(|a| objects_json(a, a.eye_width(), a.eye_height())),
+                "disk": disk.as_ref().as_ref().map(objects_json),
             }),
             _ => json!({ "error": e.to_string() }),
         };
@@ -161,7 +161,7 @@ struct ClassRequest {
     name: String,
 }
 
-fn objects_json(a: &odisp_data::voc::Annotation, _w: u32, _h: u32) -> Vec<ObjectJson> {
+fn objects_json(a: &odisp_data::voc::Annotation) -> Vec<ObjectJson> {
     a.objects
         .iter()
         .map(|o| ObjectJson {
@@ -232,7 +232,7 @@ async fn load(
         eye_height: l.eye_height,
         verified: l.annotation.verified,
         version: l.version.clone(),
-        objects: objects_json(&l.annotation, l.eye_width, l.eye_height),
+        objects: objects_json(&l.annotation),
         warnings: l.warnings,
     }))
 }
@@ -263,7 +263,7 @@ async fn save(
     Ok(Json(json!({
         "version": version,
         "verified": a.verified,
-        "objects": objects_json(&a, a.eye_width(), a.eye_height()),
+        "objects": objects_json(&a),
     })))
 }
 
