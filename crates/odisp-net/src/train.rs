@@ -419,9 +419,36 @@ fn training_record(run: &TrainRun, state: &RunState, epoch: usize) -> serde_json
     })
 }
 
+/// Refuse a model (`--init` or a `--resume` checkpoint) whose preset or classes differ from the
+/// configuration's.
+fn check_fits(
+    flag: &str,
+    path: &Path,
+    meta: &ModelMeta,
+    cfg: &TrainConfig,
+    preset: &odisp_ssd::Preset,
+) -> Result<()> {
+    if meta.classes != cfg.classes || meta.preset != *preset {
+        bail!(
+            "{flag}: {} is a {} model of {:?}, but the config asks for {} of {:?}",
+            path.display(),
+            meta.preset.name,
+            meta.classes,
+            preset.name,
+            cfg.classes
+        );
+    }
+    Ok(())
+}
+
 pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let mut cfg = run.cfg.clone();
     cfg.validate().map_err(|e| anyhow!(e))?;
+    if run.init.is_some() && run.resume {
+        bail!(
+            "--init starts a new run from a model's weights; it cannot be combined with --resume"
+        );
+    }
     std::fs::create_dir_all(&run.out).with_context(|| run.out.display().to_string())?;
     let state_path = run.out.join("state.json");
     let last_model = run.out.join("last.odisp");
@@ -496,9 +523,6 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     }
     let mut optim: ModuleOptimizer = adamw.init();
     if let Some(init) = &run.init {
-        if run.resume {
-            bail!("--init starts a new run from a model's weights; it cannot be combined with --resume");
-        }
         let m =
             modelfile::load(init, &device).with_context(|| format!("--init {}", init.display()))?;
         if !m.meta.batchnorm {
@@ -507,16 +531,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
                 init.display()
             );
         }
-        if m.meta.classes != cfg.classes || m.meta.preset != preset {
-            bail!(
-                "--init {}: a {} model of {:?}, but the config asks for {} of {:?}",
-                init.display(),
-                m.meta.preset.name,
-                m.meta.classes,
-                preset.name,
-                cfg.classes
-            );
-        }
+        check_fits("--init", init, &m.meta, &cfg, &preset)?;
         net = m.net;
         progress.println(format!("starting from the weights of {}", init.display()));
     }
@@ -546,16 +561,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         let ck_model = run.out.join(format!("{ck}.odisp"));
         let ck_optim = run.out.join(format!("{ck}.optim"));
         let m = modelfile::load(&ck_model, &device)?;
-        if m.meta.classes != cfg.classes || m.meta.preset != preset {
-            bail!(
-                "--resume: {} is a {} model of {:?}, the config asks for {} of {:?}",
-                ck_model.display(),
-                m.meta.preset.name,
-                m.meta.classes,
-                preset.name,
-                cfg.classes
-            );
-        }
+        check_fits("--resume", &ck_model, &m.meta, &cfg, &preset)?;
         net = m.net;
         optim = optim
             .load(&ck_optim)
