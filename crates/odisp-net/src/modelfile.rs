@@ -165,10 +165,10 @@ pub fn read_meta(path: &Path) -> Result<(ModelMeta, Vec<u8>), ModelFileError> {
             ),
         });
     }
-    if meta.priors != PriorConfig::for_preset(&meta.preset) {
+    if let Err(msg) = meta.priors.check(&meta.preset, meta.anchors) {
         return Err(ModelFileError::Header {
             path: path.to_path_buf(),
-            msg: "prior configuration differs from the preset's".into(),
+            msg,
         });
     }
     let weights = bytes[12 + n..].to_vec();

@@ -534,6 +534,12 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         check_fits("--init", init, &m.meta, &cfg, &preset)?;
         net = m.net;
         progress.println(format!("starting from the weights of {}", init.display()));
+        if m.meta.priors != meta.priors {
+            progress.println(
+                "note: that model was trained with another prior layout; this run uses the current one (the heads relearn it)"
+                    .to_string(),
+            );
+        }
     }
     let mut state = RunState {
         step: 0,
@@ -563,6 +569,8 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         let m = modelfile::load(&ck_model, &device)?;
         check_fits("--resume", &ck_model, &m.meta, &cfg, &preset)?;
         net = m.net;
+        // A run keeps the prior layout it started with, also across a change of the default.
+        meta.priors = m.meta.priors;
         optim = optim
             .load(&ck_optim)
             .map_err(|e| anyhow!("--resume: {}: {e}", ck_optim.display()))?;

@@ -35,9 +35,41 @@ pub struct PriorConfig {
 }
 
 impl PriorConfig {
-    /// Sizes from `min_size` up to about the eye height, geometric, scaled with the eye width.
-    /// At 320 px width the smallest prior is 7 px (small objects dominate street scenes).
+    /// The layout of new models (a model file carries its own, see [`PriorConfig::check`]).
+    ///
+    /// At 320 px eye width the squares are 16, 40, 80, 140, 200 and 260 px on the six maps (strides
+    /// 8, 16, 32, ~60, ~100, 160), scaled with the eye width. A same-size object can only reach
+    /// IoU 0.5 with a prior whose centre is within about 0.18 of its size, so a prior needs to be
+    /// some 2-3 strides wide for every object of its size to find one: with these sizes 90 % of
+    /// the objects at least 32 px tall in `odisp synth` scenes (at 320 px) have a prior at IoU >= 0.5
+    /// (4.0 on average), against 36 % (0.7) for the first layout (geometric from 7 px), whose
+    /// priors were narrower than their stride; objects under 8 px are matched to their best prior
+    /// only, as before. `cargo run --release -p odisp-ssd --example match_stats` measures it.
     pub fn for_preset(p: &Preset) -> Self {
+        let maps = p.feature_maps();
+        let s = p.eye_width as f32 / 320.0;
+        let base = [16.0f32, 40.0, 80.0, 140.0, 200.0, 260.0, 320.0];
+        let n = maps.len();
+        let sizes = (0..=n)
+            .map(|k| {
+                s * base
+                    .get(k)
+                    .copied()
+                    .unwrap_or(320.0 + 60.0 * (k as f32 - 6.0))
+            })
+            .collect();
+        PriorConfig {
+            eye_width: p.eye_width,
+            eye_height: p.eye_height,
+            maps,
+            sizes,
+            aspect_ratios: vec![2.0, 0.5, 3.0, 1.0 / 3.0],
+        }
+    }
+
+    /// The first layout (models trained before the 2026-12-14 change): squares geometric from
+    /// 7 px (at 320 px width) to 1.5 eye heights.
+    pub fn geometric_from_7px(p: &Preset) -> Self {
         let maps = p.feature_maps();
         let s = p.eye_width as f32 / 320.0;
         let n = maps.len();
@@ -52,6 +84,47 @@ impl PriorConfig {
             sizes,
             aspect_ratios: vec![2.0, 0.5, 3.0, 1.0 / 3.0],
         }
+    }
+
+    /// Whether this layout fits a network of preset `p` with `anchors` priors per cell: the same
+    /// eye size and maps, one size per map plus one, all sizes and ratios finite and positive.
+    pub fn check(&self, p: &Preset, anchors: usize) -> Result<(), String> {
+        if (self.eye_width, self.eye_height) != (p.eye_width, p.eye_height)
+            || self.maps != p.feature_maps()
+        {
+            return Err(format!(
+                "priors are laid out for {}x{} eyes with maps {:?}, the preset `{}` has {}x{} and {:?}",
+                self.eye_width,
+                self.eye_height,
+                self.maps,
+                p.name,
+                p.eye_width,
+                p.eye_height,
+                p.feature_maps()
+            ));
+        }
+        if self.sizes.len() != self.maps.len() + 1 {
+            return Err(format!(
+                "{} prior sizes for {} maps (one per map plus one expected)",
+                self.sizes.len(),
+                self.maps.len()
+            ));
+        }
+        if self.per_cell() != anchors {
+            return Err(format!(
+                "{} priors per cell, the network has {anchors}",
+                self.per_cell()
+            ));
+        }
+        if !self
+            .sizes
+            .iter()
+            .chain(&self.aspect_ratios)
+            .all(|v| v.is_finite() && *v > 0.0)
+        {
+            return Err("prior sizes and aspect ratios must be finite and positive".into());
+        }
+        Ok(())
     }
 
     pub fn per_cell(&self) -> usize {
@@ -108,11 +181,35 @@ mod tests {
         assert_eq!((p[0].cx, p[0].cy), (4.0, 4.0));
         assert_eq!((p[6].cx, p[6].cy), (12.0, 4.0));
         assert_eq!(p[40 * 6].cy, 12.0);
-        assert!((p[0].w - 7.0).abs() < 1e-4);
+        assert!((p[0].w - 16.0).abs() < 1e-4);
         // aspect 2: twice as wide as tall, same area as the square
         assert!((p[2].w / p[2].h - 2.0).abs() < 1e-4);
-        assert!((p[2].w * p[2].h - 49.0).abs() < 1e-2);
-        // sizes grow
+        assert!((p[2].w * p[2].h - 256.0).abs() < 1e-2);
+        // sizes grow, and scale with the eye
         assert!(cfg.sizes.windows(2).all(|w| w[1] > w[0]));
+        let big = PriorConfig::for_preset(&Preset::od640());
+        assert!((big.sizes[0] - 32.0).abs() < 1e-4);
+        let old = PriorConfig::geometric_from_7px(&Preset::od320());
+        assert!((old.sizes[0] - 7.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn check_accepts_either_layout_and_names_what_does_not_fit() {
+        let p = Preset::od320();
+        assert!(PriorConfig::for_preset(&p).check(&p, 6).is_ok());
+        assert!(PriorConfig::geometric_from_7px(&p).check(&p, 6).is_ok());
+        let e = PriorConfig::for_preset(&Preset::od640())
+            .check(&p, 6)
+            .unwrap_err();
+        assert!(e.contains("640x320"), "{e}");
+        assert!(PriorConfig::for_preset(&p)
+            .check(&p, 4)
+            .unwrap_err()
+            .contains("6 priors per cell"));
+        let mut bad = PriorConfig::for_preset(&p);
+        bad.sizes[2] = f32::NAN;
+        assert!(bad.check(&p, 6).is_err());
+        bad.sizes.pop();
+        assert!(bad.check(&p, 6).unwrap_err().contains("prior sizes"));
     }
 }
