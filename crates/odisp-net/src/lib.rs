@@ -14,6 +14,7 @@
 pub mod config;
 pub mod curve;
 pub mod detector;
+pub mod device;
 pub mod fold;
 pub mod loss;
 pub mod model;

@@ -341,6 +341,8 @@ pub struct TrainRun {
     /// Start a new run from these weights (a model file of the same preset and classes) instead
     /// of a fresh initialisation; the optimiser and the schedule start anew.
     pub init: Option<PathBuf>,
+    /// Where the network trains and validates (`crate::device::parse_device`; CPU by default).
+    pub device: Device,
 }
 
 /// Progress callbacks so the binary can draw bars.
@@ -414,7 +416,7 @@ fn training_record(run: &TrainRun, state: &RunState, epoch: usize) -> serde_json
         "samples_seen": state.step * run.cfg.batch,
         "training_seconds": state.seconds.round(),
         "threads": rayon::current_num_threads(),
-        "device": "cpu (burn flex)",
+        "device": if run.device == Device::flex() { "cpu (burn flex)".to_string() } else { format!("{:?}", run.device) },
         "init": state.init,
     })
 }
@@ -512,7 +514,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
     let total_steps = steps_per_epoch * cfg.epochs;
 
-    let device = Device::flex().autodiff();
+    let device = run.device.clone().autodiff();
     let mut net = OdSsd::new(&meta.net_config(), &device);
     if cfg.background_prior > 0.0 {
         net = net.with_background_prior(cfg.background_prior);
@@ -682,7 +684,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             epoch_done || (cfg.val_every_steps > 0 && state.step % cfg.val_every_steps == 0);
         if val_now {
             let epoch = state.step / steps_per_epoch;
-            let mut det = Detector::from_training(&meta, &net, Device::flex());
+            let mut det = Detector::from_training(&meta, &net, run.device.clone());
             det.decode.score_threshold = cfg.val_score_threshold;
             let v = validate(&det, &val, cfg.val_score_threshold);
             let log = EpochLog {

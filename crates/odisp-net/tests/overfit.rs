@@ -53,6 +53,7 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
         command: "overfit test".into(),
         max_steps: None,
         init: None,
+        device: burn::tensor::Device::flex(),
     };
     train(&run, &Silent).unwrap();
     let losses: Vec<f64> = std::fs::read_to_string(out.join("steps.jsonl"))

@@ -68,6 +68,7 @@ fn run_from(
             command: "test".into(),
             max_steps: max,
             init: init.map(Path::to_path_buf),
+            device: burn::tensor::Device::flex(),
         },
         &Silent,
     )

@@ -1,5 +1,8 @@
 //! How well the priors fit a dataset's objects at a preset: per object, the best prior IoU and
-//! the number of positives it gets. `cargo run --release -p odisp-ssd --example match_stats -- DATA [N]`
+//! the number of positives it gets.
+//! `cargo run --release -p odisp-ssd --example match_stats -- DATA [N [RELATIVE [first]]]`:
+//! N images, positives also at RELATIVE x the best IoU (1 = plain IoU 0.5 + best prior), `first`
+//! for the first prior layout (geometric from 7 px) instead of the current one.
 use odisp_data::dataset::Dataset;
 use odisp_ssd::{match_priors_relative, Preset, PriorConfig, TrainObject, Variances};
 
@@ -9,7 +12,12 @@ fn main() {
     let n: usize = a.get(2).map_or(200, |s| s.parse().unwrap());
     let rel: f32 = a.get(3).map_or(1.0, |s| s.parse().unwrap());
     let preset = Preset::od320();
-    let priors = PriorConfig::for_preset(&preset).priors();
+    let priors = if a.get(4).is_some_and(|s| s == "first") {
+        PriorConfig::geometric_from_7px(&preset)
+    } else {
+        PriorConfig::for_preset(&preset)
+    }
+    .priors();
     let v = Variances::default();
     let mut bands: Vec<(f32, usize, f32, usize, usize)> = vec![(0.0, 0, 0.0, 0, 0); 4]; // sum best iou, objects, sum positives, forced, ignored
     let mut total_ignored = 0usize;

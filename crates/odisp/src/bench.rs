@@ -1,7 +1,6 @@
 //! `odisp bench`: per-frame cost of detection, stage by stage.
 
 use anyhow::{bail, Result};
-use burn::tensor::Device;
 use odisp_data::synth::{generate, SynthConfig};
 use odisp_net::model::OdSsd;
 use odisp_net::{modelfile, Detector, Model, ModelMeta};
@@ -57,7 +56,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.iters == 0 {
         bail!("--iters must be at least 1");
     }
-    let device = Device::flex();
+    let device = odisp_net::device::parse_device(&a.engine.device).map_err(anyhow::Error::msg)?;
     let (det, source) = match (&a.model, &a.preset) {
         (Some(m), p) => (
             crate::models::detector_on(Some(m), p.as_deref(), &a.engine)?,

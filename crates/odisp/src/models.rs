@@ -47,6 +47,10 @@ pub struct EngineArgs {
     /// ONNX Runtime shared library (default: $ORT_DYLIB_PATH, else the onnxruntime pip package of python3)
     #[arg(long)]
     pub ort_lib: Option<PathBuf>,
+    /// Device for the burn engine: cpu (burn's flex backend), or in builds with the feature of that
+    /// name cuda[:N], wgpu, tch[:cuda:N]
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,7 +83,8 @@ pub fn detector_on(
         if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
             bail!("--engine burn runs .odisp model files; for an ONNX file use --engine ort");
         }
-        return detector(model, preset);
+        let device = odisp_net::device::parse_device(&engine.device).map_err(anyhow::Error::msg)?;
+        return detector(model, preset, device);
     }
     let path = match model {
         Some(p) => p.to_path_buf(),
@@ -119,10 +124,10 @@ fn check_preset(path: &Path, meta: &odisp_net::ModelMeta, preset: Option<&str>) 
     Ok(())
 }
 
-/// Load a model for inference on the CPU; `preset`, when given, must match the file's.
-pub fn detector(model: Option<&Path>, preset: Option<&str>) -> Result<Detector> {
+/// Load a model for inference on `device`; `preset`, when given, must match the file's.
+pub fn detector(model: Option<&Path>, preset: Option<&str>, device: Device) -> Result<Detector> {
     let path = model_path(model)?;
-    let m = modelfile::load(&path, &Device::flex())?;
+    let m = modelfile::load(&path, &device)?;
     check_preset(&path, &m.meta, preset)?;
-    Ok(Detector::new(m, Device::flex()))
+    Ok(Detector::new(m, device))
 }

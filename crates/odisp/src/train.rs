@@ -60,6 +60,10 @@ pub struct Args {
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Device to train on: cpu (burn's flex backend), or in builds with the feature of that name
+    /// cuda[:N], wgpu, tch[:cuda:N]
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 struct Bars {
@@ -146,6 +150,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         command,
         max_steps: a.max_steps,
         init: a.init.clone(),
+        device: odisp_net::device::parse_device(&a.device).map_err(anyhow::Error::msg)?,
     };
     let bars = Bars {
         pb: Mutex::new(ProgressBar::hidden()),
