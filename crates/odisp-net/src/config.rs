@@ -36,6 +36,9 @@ pub struct TrainConfig {
     pub relative_positive: f32,
     pub neg_pos_ratio: f32,
     pub dx_weight: f32,
+    /// dx target unit in network-input pixels (0 = relative to the prior's width, SSD-style;
+    /// see `odisp_ssd::encode`). Stored in the model file's `variances.dx_unit`.
+    pub dx_unit: f32,
     /// Train on objects marked difficult too.
     pub use_difficult: bool,
     pub augment: AugmentSettings,
@@ -104,6 +107,7 @@ impl Default for TrainConfig {
             relative_positive: 0.7,
             neg_pos_ratio: 3.0,
             dx_weight: 1.0,
+            dx_unit: 0.0,
             use_difficult: false,
             augment: AugmentSettings::default(),
             val_score_threshold: 0.5,
@@ -148,10 +152,24 @@ impl TrainConfig {
                 self.background_prior
             ));
         }
+        if !(self.dx_unit >= 0.0 && self.dx_unit.is_finite()) {
+            return Err(format!(
+                "dx_unit {}: expected 0 (relative to the prior width) or a positive number of pixels",
+                self.dx_unit
+            ));
+        }
         if self.checkpoint_steps == 0 || self.checkpoint_every == 0 {
             return Err("checkpoint_steps and checkpoint_every must be at least 1".into());
         }
         Ok(())
+    }
+
+    /// The target encoding of this configuration.
+    pub fn variances(&self) -> odisp_ssd::Variances {
+        odisp_ssd::Variances {
+            dx_unit: self.dx_unit,
+            ..odisp_ssd::Variances::default()
+        }
     }
 
     /// Learning rate at `step` of `total`.

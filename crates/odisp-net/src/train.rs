@@ -259,7 +259,7 @@ pub fn make_batch(
     cfg: &TrainConfig,
     step: usize,
 ) -> Batch {
-    let v = odisp_ssd::Variances::default();
+    let v = cfg.variances();
     let mut input = Vec::new();
     let mut targets = Vec::with_capacity(idx.len());
     for (k, &i) in idx.iter().enumerate() {
@@ -486,6 +486,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     }
     let preset = odisp_ssd::Preset::by_name(&cfg.preset).expect("validated");
     let mut meta = ModelMeta::new(preset.clone(), cfg.classes.clone());
+    meta.variances = cfg.variances();
 
     let n_items = ds.split(&cfg.train_split)?.len();
     progress.stage("loading training images", n_items as u64);
@@ -573,6 +574,14 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         net = m.net;
         // A run keeps the prior layout it started with, also across a change of the default.
         meta.priors = m.meta.priors;
+        if m.meta.variances != meta.variances {
+            bail!(
+                "--resume: {} encodes its targets with {:?}, the config asks for {:?}",
+                ck_model.display(),
+                m.meta.variances,
+                meta.variances
+            );
+        }
         optim = optim
             .load(&ck_optim)
             .map_err(|e| anyhow!("--resume: {}: {e}", ck_optim.display()))?;

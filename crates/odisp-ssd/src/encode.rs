@@ -12,6 +12,11 @@
 //! Disparity is relative to the prior's width because, for one kind of object, disparity grows
 //! with apparent size (both are proportional to 1 / depth): `dx / w` stays in about 0.05..0.8 for
 //! street objects, so `t_dx` is of order 1 like the other targets.
+//!
+//! That also means a pixel of dx error costs a large prior little: at `pw` = 140 px a 5 px error
+//! is `t` 0.18 and a smooth-L1 loss of 0.016. With `dx_unit > 0` the dx target is in fixed pixels
+//! instead, `t_dx = dx / dx_unit`, so every object pays the same for the same pixel error
+//! (`dx_unit = 0`, the default and what older model files mean, keeps the prior-width encoding).
 
 use crate::priors::Prior;
 use odisp_core::BBox;
@@ -23,6 +28,9 @@ pub struct Variances {
     pub size: f32,
     pub dx: f32,
     pub dy: f32,
+    /// When above 0, `t_dx = dx / dx_unit` (network-input pixels) instead of `dx / (dx * pw)`.
+    #[serde(default)]
+    pub dx_unit: f32,
 }
 
 impl Default for Variances {
@@ -32,6 +40,7 @@ impl Default for Variances {
             size: 0.2,
             dx: 0.2,
             dy: 0.1,
+            dx_unit: 0.0,
         }
     }
 }
@@ -43,9 +52,18 @@ pub fn encode(p: &Prior, b: &BBox, dx: f32, dy: f32, v: &Variances) -> [f32; 6] 
         (b.cy() - p.cy) / (v.center * p.h),
         (b.width() / p.w).ln() / v.size,
         (b.height() / p.h).ln() / v.size,
-        dx / (v.dx * p.w),
+        dx / dx_scale(p, v),
         dy / (v.dy * p.h),
     ]
+}
+
+/// Pixels of dx per unit of `t_dx` for prior `p`.
+fn dx_scale(p: &Prior, v: &Variances) -> f32 {
+    if v.dx_unit > 0.0 {
+        v.dx_unit
+    } else {
+        v.dx * p.w
+    }
 }
 
 /// Decode regression outputs against a prior: the left box and `(dx, dy)`.
@@ -57,7 +75,7 @@ pub fn decode(p: &Prior, t: &[f32; 6], v: &Variances) -> (BBox, f32, f32) {
     let h = p.h * (t[3] * v.size).clamp(-10.0, 10.0).exp();
     (
         BBox::from_center(cx, cy, w, h),
-        t[4] * v.dx * p.w,
+        t[4] * dx_scale(p, v),
         t[5] * v.dy * p.h,
     )
 }
@@ -105,5 +123,30 @@ mod tests {
             &v,
         );
         assert!((t[0] - 5.0).abs() < 1e-5 && (t[4] - 2.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn fixed_pixel_dx_unit_round_trips_and_ignores_the_prior_size() {
+        let v = Variances {
+            dx_unit: 2.0,
+            ..Variances::default()
+        };
+        for w in [16.0, 140.0] {
+            let p = Prior {
+                cx: 100.0,
+                cy: 50.0,
+                w,
+                h: w,
+            };
+            let b = BBox::from_center(103.0, 52.0, 30.0, 20.0);
+            let t = encode(&p, &b, 9.0, 1.0, &v);
+            assert!((t[4] - 4.5).abs() < 1e-6, "{t:?}");
+            let (_, dx, dy) = decode(&p, &t, &v);
+            assert!((dx - 9.0).abs() < 1e-4 && (dy - 1.0).abs() < 1e-4);
+        }
+        // model files written before the field existed mean the prior-width encoding
+        let old: Variances =
+            serde_json::from_str(r#"{"center":0.1,"size":0.2,"dx":0.2,"dy":0.1}"#).unwrap();
+        assert_eq!(old, Variances::default());
     }
 }
