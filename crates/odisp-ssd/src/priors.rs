@@ -46,42 +46,34 @@ impl PriorConfig {
     /// priors were narrower than their stride; objects under 8 px are matched to their best prior
     /// only, as before. `cargo run --release -p odisp-ssd --example match_stats` measures it.
     pub fn for_preset(p: &Preset) -> Self {
-        let maps = p.feature_maps();
         let s = p.eye_width as f32 / 320.0;
         let base = [16.0f32, 40.0, 80.0, 140.0, 200.0, 260.0, 320.0];
-        let n = maps.len();
-        let sizes = (0..=n)
-            .map(|k| {
-                s * base
-                    .get(k)
-                    .copied()
-                    .unwrap_or(320.0 + 60.0 * (k as f32 - 6.0))
-            })
-            .collect();
-        PriorConfig {
-            eye_width: p.eye_width,
-            eye_height: p.eye_height,
-            maps,
-            sizes,
-            aspect_ratios: vec![2.0, 0.5, 3.0, 1.0 / 3.0],
-        }
+        Self::with_sizes(p, |k, _| {
+            s * base
+                .get(k)
+                .copied()
+                .unwrap_or(320.0 + 60.0 * (k as f32 - 6.0))
+        })
     }
 
     /// The first layout (models trained before the 2026-12-14 change): squares geometric from
     /// 7 px (at 320 px width) to 1.5 eye heights.
     pub fn geometric_from_7px(p: &Preset) -> Self {
-        let maps = p.feature_maps();
         let s = p.eye_width as f32 / 320.0;
-        let n = maps.len();
         let (lo, hi) = (7.0 * s, 0.95 * p.eye_height as f32 * 1.6);
-        let sizes = (0..=n)
-            .map(|k| lo * (hi / lo).powf(k as f32 / n as f32))
-            .collect();
+        Self::with_sizes(p, |k, n| lo * (hi / lo).powf(k as f32 / n as f32))
+    }
+
+    /// The preset's maps with square size `size(k, maps)` for `k` in `0..=maps` and the aspect
+    /// ratios 2, 1/2, 3, 1/3.
+    fn with_sizes(p: &Preset, size: impl Fn(usize, usize) -> f32) -> Self {
+        let maps = p.feature_maps();
+        let n = maps.len();
         PriorConfig {
             eye_width: p.eye_width,
             eye_height: p.eye_height,
             maps,
-            sizes,
+            sizes: (0..=n).map(|k| size(k, n)).collect(),
             aspect_ratios: vec![2.0, 0.5, 3.0, 1.0 / 3.0],
         }
     }
