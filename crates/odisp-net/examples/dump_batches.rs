@@ -8,7 +8,7 @@
 use odisp_data::dataset::Dataset;
 use odisp_net::config::TrainConfig;
 use odisp_net::modelfile::ModelMeta;
-use odisp_net::train::{augment_config, epoch_order, load_train, make_batch};
+use odisp_net::train::{augment_config, epoch_order, load_train, make_batch, step_indices};
 use std::io::Write;
 
 fn main() {
@@ -45,8 +45,7 @@ fn main() {
     );
     for step in first..last {
         let order = epoch_order(data.len(), cfg.seed, step / spe);
-        let k = step % spe;
-        let idx = &order[k * cfg.batch..((k + 1) * cfg.batch).min(order.len())];
+        let idx = step_indices(&order, step, spe, cfg.batch);
         let b = make_batch(&data, idx, &aug, &priors, &cfg, step);
         let mut bytes: Vec<u8> = b
             .input

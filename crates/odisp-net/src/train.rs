@@ -250,6 +250,17 @@ pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
     v
 }
 
+/// The images of training step `step`: its slice of its epoch's order (`epoch_order`).
+pub fn step_indices(
+    order: &[usize],
+    step: usize,
+    steps_per_epoch: usize,
+    batch: usize,
+) -> &[usize] {
+    let k = step % steps_per_epoch;
+    &order[k * batch..((k + 1) * batch).min(order.len())]
+}
+
 /// Augment, normalise and match one batch. Deterministic in (seed, step).
 pub fn make_batch(
     data: &[TrainSample],
@@ -317,8 +328,7 @@ fn spawn_loader(
                 order = epoch_order(data.len(), cfg.seed, epoch);
                 order_epoch = epoch;
             }
-            let k = step % steps_per_epoch;
-            let idx = &order[k * cfg.batch..((k + 1) * cfg.batch).min(order.len())];
+            let idx = step_indices(&order, step, steps_per_epoch, cfg.batch);
             let b = make_batch(&data, idx, &aug, &priors, &cfg, step);
             if tx.send((step, b)).is_err() {
                 return;

@@ -56,7 +56,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.iters == 0 {
         bail!("--iters must be at least 1");
     }
-    let device = odisp_net::device::parse_device(&a.engine.device).map_err(anyhow::Error::msg)?;
+    let device = a.engine.device()?;
     let (det, source) = match (&a.model, &a.preset) {
         (Some(m), p) => (
             crate::models::detector_on(Some(m), p.as_deref(), &a.engine)?,

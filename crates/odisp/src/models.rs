@@ -60,6 +60,11 @@ pub enum EngineKind {
 }
 
 impl EngineArgs {
+    /// The burn device named by `--device`.
+    pub fn device(&self) -> Result<Device> {
+        odisp_net::device::parse_device(&self.device).map_err(anyhow::Error::msg)
+    }
+
     pub fn kind(&self, model: Option<&Path>) -> EngineKind {
         self.engine.unwrap_or(
             if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
@@ -83,8 +88,7 @@ pub fn detector_on(
         if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
             bail!("--engine burn runs .odisp model files; for an ONNX file use --engine ort");
         }
-        let device = odisp_net::device::parse_device(&engine.device).map_err(anyhow::Error::msg)?;
-        return detector(model, preset, device);
+        return detector(model, preset, engine.device()?);
     }
     let path = match model {
         Some(p) => p.to_path_buf(),
