@@ -20,6 +20,10 @@ pub struct Detection {
     pub right: BBox,
     pub dx: f32,
     pub dy: f32,
+    /// The network's own `dx` when `dx` was refined by matching the left box in the right eye
+    /// (see `refine`); absent when it was not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dx_net: Option<f32>,
     /// Distance in metres when a calibration was given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distance_m: Option<f32>,
@@ -124,6 +128,7 @@ mod tests {
                 right: BBox::new(2.0, 20.0, 42.0, 40.0),
                 dx: 8.0,
                 dy: 0.0,
+                dx_net: None,
                 distance_m: Some(12.5),
             }],
         }]);

@@ -170,6 +170,7 @@ mod tests {
             right: BBox::new(50.0, 40.0, 90.0, 70.0),
             dx: 10.0,
             dy: 0.0,
+            dx_net: None,
             distance_m: Some(12.0),
         };
         let img = draw_detections(&pair, &[d], None);

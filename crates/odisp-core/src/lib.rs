@@ -7,6 +7,7 @@
 //! * [`detection`]: the detections file format shared by the detector and `odisp eval`.
 //! * [`nms`]: per-class hard non-maximum suppression.
 //! * [`metrics`]: precision, recall, AP, disparity-error statistics, dense percentile comparison.
+//! * [`refine`]: a detection's dx refined by matching its left box in the right eye.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
 //! * [`draw`]: pictures of detections (Figure 6 style) with bundled-font labels.
 
@@ -19,6 +20,7 @@ pub mod error;
 pub mod geometry;
 pub mod metrics;
 pub mod nms;
+pub mod refine;
 pub mod stereo;
 
 pub use error::{CoreError, Result};

@@ -421,6 +421,7 @@ mod tests {
             right: BBox::from(b).translate(-dx, 0.0),
             dx,
             dy: 0.0,
+            dx_net: None,
             distance_m: None,
         }
     }

@@ -36,6 +36,7 @@ fn main() {
                 right: o.right.unwrap_or(o.left),
                 dx: o.disparity.map_or(0.0, |d| d.0),
                 dy: o.disparity.map_or(0.0, |d| d.1),
+                dx_net: None,
                 distance_m: None,
             })
             .collect();

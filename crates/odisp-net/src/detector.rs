@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::detection::Detection;
+use odisp_core::refine::{refine_detections, RefineConfig};
 use odisp_core::stereo::StereoPair;
 use odisp_ssd::input::prepare;
 use odisp_ssd::raw::{heads_to_priors, RawMap};
@@ -20,11 +21,13 @@ pub struct Timing {
     pub preprocess: Duration,
     pub inference: Duration,
     pub decode: Duration,
+    /// Refining each detection's dx by matching its box in the right eye (zero when off).
+    pub refine: Duration,
 }
 
 impl Timing {
     pub fn total(&self) -> Duration {
-        self.preprocess + self.inference + self.decode
+        self.preprocess + self.inference + self.decode + self.refine
     }
 }
 
@@ -96,6 +99,9 @@ pub struct Detector {
     engine: Box<dyn Engine>,
     priors: Vec<Prior>,
     pub decode: DecodeConfig,
+    /// Refine each detection's dx by matching its left box in the right eye
+    /// (`odisp_core::refine`); `None` reports the network's own dx.
+    pub refine: Option<RefineConfig>,
 }
 
 impl Detector {
@@ -125,7 +131,11 @@ impl Detector {
             eye_width: meta.preset.eye_width as usize,
             eye_height: meta.preset.eye_height as usize,
         };
-        Detector::with_engine(meta.clone(), Box::new(engine))
+        // Validation during training measures the network itself.
+        Detector {
+            refine: None,
+            ..Detector::with_engine(meta.clone(), Box::new(engine))
+        }
     }
 
     /// A detector over any engine that produces the raw outputs `meta` describes.
@@ -135,6 +145,7 @@ impl Detector {
             meta,
             engine,
             decode: DecodeConfig::default(),
+            refine: Some(RefineConfig::default()),
         }
     }
 
@@ -183,7 +194,8 @@ impl Detector {
         )
     }
 
-    /// Detect objects in one pair of any size; boxes and disparities in the pair's own pixels.
+    /// Detect objects in one pair of any size; boxes and disparities in the pair's own pixels,
+    /// dx refined by box matching unless `refine` is `None`.
     pub fn detect(&self, pair: &StereoPair) -> (Vec<Detection>, Timing) {
         let t0 = Instant::now();
         let norm = self.meta.normalisation;
@@ -202,12 +214,17 @@ impl Detector {
             d.dy = scale.dy_back(d.dy);
         }
         let t3 = Instant::now();
+        if let Some(cfg) = &self.refine {
+            refine_detections(pair, &mut dets, cfg);
+        }
+        let t4 = Instant::now();
         (
             dets,
             Timing {
                 preprocess: t1 - t0,
                 inference: t2 - t1,
                 decode: t3 - t2,
+                refine: t4 - t3,
             },
         )
     }

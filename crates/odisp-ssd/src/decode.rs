@@ -74,6 +74,7 @@ pub fn decode_detections(
                 right: if right.is_valid() { right } else { boxes[k] },
                 dx,
                 dy,
+                dx_net: None,
                 distance_m: None,
             });
         }

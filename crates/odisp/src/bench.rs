@@ -13,7 +13,8 @@ use std::time::Duration;
 #[command(
     after_help = "Runs the detector on a synthetic 640x320-per-eye pair (seed 7) --iters times after --warmup\n\
 untimed runs and prints median and 90th percentile per frame of: preprocessing (resize to the preset,\n\
-normalise), inference (the network), decode + NMS, and the total; with the backend, thread count,\n\
+normalise), inference (the network), decode + NMS, dx refinement (matching each detection's box in the\n\
+right eye; 0 with --no-refine), and the total; with the backend, thread count,\n\
 parameter count and model size. With no --model it uses the bundled model when its preset matches,\n\
 else freshly initialised weights of the preset (same cost for preprocessing and inference; decode +\n\
 NMS then sees few candidates, so say so when quoting it).\n\n\
@@ -88,12 +89,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
             }
         }
     };
+    let mut det = det;
+    a.engine.apply_refine(&mut det);
     let sample = generate(&SynthConfig::default(), 7);
     let pair = sample.pair;
     for _ in 0..a.warmup {
         det.detect(&pair);
     }
-    let mut t = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut t = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut n_dets = 0;
     for _ in 0..a.iters {
         let (d, tm) = det.detect(&pair);
@@ -101,7 +104,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         t.0.push(tm.preprocess);
         t.1.push(tm.inference);
         t.2.push(tm.decode);
-        t.3.push(tm.total());
+        t.3.push(tm.refine);
+        t.4.push(tm.total());
     }
     let file_bytes = a
         .model
@@ -114,7 +118,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         ("preprocess", stats(t.0)),
         ("inference", stats(t.1)),
         ("decode + NMS", stats(t.2)),
-        ("total", stats(t.3)),
+        ("dx refinement", stats(t.3)),
+        ("total", stats(t.4)),
     ];
     let threads = rayon::current_num_threads();
     if a.json {

@@ -4,7 +4,7 @@ use crate::progress::bar;
 use anyhow::{bail, Result};
 use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
 use odisp_core::dispmap::DispMap;
-use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, EvalReport, GtObject};
+use odisp_core::metrics::{evaluate, DisparityReport, EvalConfig, EvalImage, EvalReport, GtObject};
 use odisp_core::stereo::StereoPair;
 use odisp_data::dataset::{ground_truth, Dataset};
 use odisp_net::shift_probe::{run_probe, ProbeShift};
@@ -27,6 +27,8 @@ right-eye patch is moved k further pixels to the left (the hole it leaves is fil
 each row between the pixels beside it), and the report says how far the predicted dx moved: mean\n\
 |change - k| per k. A network that reads disparity from the pair follows the shift; one that guesses\n\
 disparity from the object's size does not.\n\n\
+Disparities are refined by matching each box in the right eye (see `odisp detect --help`) unless\n\
+--no-refine is given; the report then also shows the network's own dx error (JSON: network_disparity).\n\n\
 Examples:\n  odisp eval --data data/synth-test --split test\n  odisp eval --data data/synth-test --model runs/od320/best.odisp --json\n  odisp eval --data data/synth-test --detections dets.json --split test\n  odisp eval --data data/synth-test --shift-probe 20,40,60"
 )]
 pub struct Args {
@@ -276,6 +278,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let mut det = crate::models::detector_on(a.model.as_deref(), None, &a.engine)?;
             // AP needs the low-scoring detections too; the operating point applies --score-threshold.
             det.decode.score_threshold = 0.01f32.min(a.score_threshold);
+            // Disparities are scored at the operating point only: refine just those detections.
+            if let Some(r) = &mut det.refine {
+                r.min_score = a.score_threshold;
+            }
             let ds = Dataset::open(&a.data)?;
             let items = ds.split(&a.split)?;
             let by_id = run_model(&det, &items)?;
@@ -286,6 +292,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     for n in &notes {
         eprintln!("note: {n}");
     }
+    let network = network_disparity(&a, &by_id, &source)?;
     let probe = match (&a.shift_probe, det) {
         (Some(ks), Some(mut det)) => {
             det.decode.score_threshold = a.score_threshold;
@@ -295,17 +302,59 @@ pub fn run(a: Args) -> Result<ExitCode> {
     };
     if a.json {
         let mut v = serde_json::to_value(&r)?;
+        v["dx_refined"] = serde_json::Value::Bool(network.is_some());
+        if let Some(n) = &network {
+            v["network_disparity"] = serde_json::to_value(n)?;
+        }
         if let Some(p) = &probe {
             v["shift_probe"] = serde_json::to_value(p)?;
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print_report(&r);
+        if let Some(n) = &network {
+            print_network(n);
+        }
         if let Some(p) = &probe {
             print_probe(p);
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The disparity statistics of the network's own dx (`dx_net`), where the detections were
+/// refined; `None` when none was.
+fn network_disparity(a: &Args, by_id: &DetsById, source: &str) -> Result<Option<DisparityReport>> {
+    let refined = by_id
+        .values()
+        .any(|im| im.detections.iter().any(|d| d.dx_net.is_some()));
+    if !refined {
+        return Ok(None);
+    }
+    let mut raw = by_id.clone();
+    for im in raw.values_mut() {
+        for d in &mut im.detections {
+            if let Some(n) = d.dx_net.take() {
+                d.dx = n;
+            }
+        }
+    }
+    Ok(Some(eval_dets(a, &raw, source)?.0.disparity))
+}
+
+fn print_network(d: &DisparityReport) {
+    println!();
+    println!(
+        "The network's own dx, before refinement by box matching (--no-refine reports it alone):"
+    );
+    println!(
+        "  mean abs error {}, within 1 / 2 / 3 / 5 px {} / {} / {} / {}",
+        px(d.mean_abs_error),
+        pct(d.within_1px),
+        pct(d.within_2px),
+        pct(d.within_3px),
+        pct(d.within_5px)
+    );
 }
 
 fn shift_probe(det: &Detector, a: &Args, ks: &[f32]) -> Result<Vec<ProbeShift>> {

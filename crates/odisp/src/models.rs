@@ -51,6 +51,11 @@ pub struct EngineArgs {
     /// name cuda[:N], wgpu, tch[:cuda:N]
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Report the network's own dx. By default each detection's dx is refined by matching its left
+    /// box in the right eye at whole-pixel offsets within dx ± (0.5 dx + 4) px (at most 20), with a
+    /// sub-pixel parabola fit; the network's value is kept as `dx_net` in --json output
+    #[arg(long)]
+    pub no_refine: bool,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -63,6 +68,13 @@ impl EngineArgs {
     /// The burn device named by `--device`.
     pub fn device(&self) -> Result<Device> {
         odisp_net::device::parse_device(&self.device).map_err(anyhow::Error::msg)
+    }
+
+    /// Turn dx refinement off when `--no-refine` was given.
+    pub fn apply_refine(&self, det: &mut Detector) {
+        if self.no_refine {
+            det.refine = None;
+        }
     }
 
     pub fn kind(&self, model: Option<&Path>) -> EngineKind {
@@ -88,7 +100,9 @@ pub fn detector_on(
         if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
             bail!("--engine burn runs .odisp model files; for an ONNX file use --engine ort");
         }
-        return detector(model, preset, engine.device()?);
+        let mut det = detector(model, preset, engine.device()?)?;
+        engine.apply_refine(&mut det);
+        return Ok(det);
     }
     let path = match model {
         Some(p) => p.to_path_buf(),
@@ -110,6 +124,8 @@ pub fn detector_on(
     )
     .map_err(anyhow::Error::msg)?;
     check_preset(&path, &det.meta, preset)?;
+    let mut det = det;
+    engine.apply_refine(&mut det);
     Ok(det)
 }
 

@@ -222,6 +222,7 @@ fn eval_of_ground_truth_detections() {
                 right: o.right.unwrap().scale(2.0, 2.0),
                 dx: 2.0 * (o.delta.unwrap().0 + 1.5),
                 dy: 0.0,
+                dx_net: None,
                 distance_m: None,
             })
             .collect();

@@ -1,0 +1,364 @@
+//! Refining a detection's object disparity by matching its left box in the right eye.
+//!
+//! The network regresses `dx` from feature maps of stride 8 and coarser, which places the right
+//! box to a few pixels. Given that estimate, the left box's pixels are compared with the right eye
+//! at each whole-pixel offset `d` within `dx ± r` (zero-mean normalised cross-correlation of luma,
+//! shifted by the detection's rounded `dy` vertically), and a parabola through the best offset and
+//! its two neighbours gives the sub-pixel `dx`. Only one box-sized window per object and a few dozen
+//! offsets are compared: no disparity map is computed, and objects the network did not find are not
+//! looked at. Where no offset correlates (a flat, textureless box, a box outside the image) the
+//! network's `dx` is kept.
+//!
+//! The search radius grows with the estimate, `r = clamp(fraction * |dx| + base, base, max)`,
+//! because the network's error does: near objects have large disparities and large errors.
+
+use crate::detection::Detection;
+use crate::disparity::right_box_from_disparity;
+use crate::geometry::BBox;
+use crate::stereo::StereoPair;
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+/// How far around the network's `dx` to search, and how many pixels of a box to compare.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RefineConfig {
+    /// Radius per pixel of estimated disparity.
+    pub radius_fraction: f32,
+    /// Smallest radius, and the constant added to `radius_fraction * |dx|` (pixels).
+    pub base_radius: f32,
+    /// Largest radius (pixels).
+    pub max_radius: f32,
+    /// A large box is compared on a regular grid of at most about this many pixels.
+    pub max_samples: usize,
+    /// The best correlation must exceed this, else the network's `dx` is kept.
+    pub min_correlation: f32,
+    /// Detections scoring below this are left as the network made them (`odisp eval` keeps
+    /// low-scoring detections for AP, whose disparities it does not score).
+    pub min_score: f32,
+}
+
+impl Default for RefineConfig {
+    /// Chosen on the validation split of `odisp synth --seed 1` (see `docs/FORMAT.md`).
+    fn default() -> Self {
+        RefineConfig {
+            radius_fraction: 0.5,
+            base_radius: 4.0,
+            max_radius: 20.0,
+            max_samples: 8192,
+            min_correlation: 0.0,
+            min_score: 0.0,
+        }
+    }
+}
+
+impl RefineConfig {
+    /// The search radius in whole pixels for an estimate `dx`.
+    pub fn radius(&self, dx: f32) -> i64 {
+        let r = (self.radius_fraction * dx.abs() + self.base_radius)
+            .clamp(self.base_radius, self.max_radius.max(self.base_radius));
+        r.round() as i64
+    }
+}
+
+/// One eye as luma (`0.299 R + 0.587 G + 0.114 B`), row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Luma {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl Luma {
+    pub fn from_rgb(img: &RgbImage) -> Luma {
+        let data = img
+            .pixels()
+            .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
+            .collect();
+        Luma {
+            width: img.width() as usize,
+            height: img.height() as usize,
+            data,
+        }
+    }
+    fn at(&self, x: i64, y: i64) -> f32 {
+        self.data[y as usize * self.width + x as usize]
+    }
+}
+
+/// The refined disparity and how well the box matched there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refined {
+    pub dx: f32,
+    /// Normalised cross-correlation at the best whole-pixel offset, in [-1, 1].
+    pub correlation: f32,
+}
+
+/// Zero-mean normalised cross-correlation of the left box's sample grid with the right eye at
+/// offset `(d, dy)`; `None` where fewer than 4 samples overlap or either side is flat.
+#[allow(clippy::too_many_arguments)]
+fn ncc(
+    left: &Luma,
+    right: &Luma,
+    (x0, y0, x1, y1): (i64, i64, i64, i64),
+    step: usize,
+    d: i64,
+    dy: i64,
+) -> Option<f64> {
+    let (w, h) = (left.width as i64, left.height as i64);
+    let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
+    for y in (y0..y1).step_by(step) {
+        let yr = y + dy;
+        if yr < 0 || yr >= h {
+            continue;
+        }
+        for x in (x0..x1).step_by(step) {
+            let xr = x - d;
+            if xr < 0 || xr >= w {
+                continue;
+            }
+            let a = left.at(x, y) as f64;
+            let b = right.at(xr, yr) as f64;
+            n += 1.0;
+            sa += a;
+            sb += b;
+            saa += a * a;
+            sbb += b * b;
+            sab += a * b;
+        }
+    }
+    if n < 4.0 {
+        return None;
+    }
+    let va = saa - sa * sa / n;
+    let vb = sbb - sb * sb / n;
+    // A flat window (variance under a hundredth of a grey level squared per sample) has no match.
+    if va <= 0.01 * n || vb <= 0.01 * n {
+        return None;
+    }
+    Some((sab - sa * sb / n) / (va * vb).sqrt())
+}
+
+/// Refine one detection's `dx` (pixels of these images) by matching its left box in the right eye;
+/// `None` keeps the network's value.
+pub fn refine_dx(
+    left: &Luma,
+    right: &Luma,
+    b: &BBox,
+    dx: f32,
+    dy: f32,
+    cfg: &RefineConfig,
+) -> Option<Refined> {
+    if !(dx.is_finite() && dy.is_finite() && b.is_valid()) {
+        return None;
+    }
+    let (w, h) = (left.width as i64, left.height as i64);
+    let x0 = (b.x0.round() as i64).max(0);
+    let y0 = (b.y0.round() as i64).max(0);
+    let x1 = (b.x1.round() as i64).min(w);
+    let y1 = (b.y1.round() as i64).min(h);
+    if x1 - x0 < 2 || y1 - y0 < 2 {
+        return None;
+    }
+    let area = ((x1 - x0) * (y1 - y0)) as f64;
+    let step = ((area / cfg.max_samples.max(1) as f64).sqrt().ceil() as usize).max(1);
+    let r = cfg.radius(dx);
+    let centre = dx.round() as i64;
+    let dyi = dy.round() as i64;
+    // Disparities are never negative: the right eye sees an object further left.
+    let offsets: Vec<i64> = ((centre - r).max(0)..=(centre + r).max(0)).collect();
+    if offsets.len() < 3 {
+        return None;
+    }
+    let scores: Vec<Option<f64>> = offsets
+        .iter()
+        .map(|&d| ncc(left, right, (x0, y0, x1, y1), step, d, dyi))
+        .collect();
+    let (best, score) = scores
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.map(|s| (i, s)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    if score <= cfg.min_correlation as f64 {
+        return None;
+    }
+    let mut d = offsets[best] as f64;
+    if best > 0 && best + 1 < offsets.len() {
+        if let (Some(a), Some(c)) = (scores[best - 1], scores[best + 1]) {
+            // Parabola through the three scores; its peak lies within half a pixel of the best.
+            let den = a - 2.0 * score + c;
+            if den < 0.0 {
+                d += (0.5 * (a - c) / den).clamp(-0.5, 0.5);
+            }
+        }
+    }
+    Some(Refined {
+        dx: d as f32,
+        correlation: score as f32,
+    })
+}
+
+/// Refine every detection of a pair in place (boxes and disparities in the pair's own pixels):
+/// `dx` becomes the matched value, the network's is kept in `dx_net`, and the right box is the left
+/// box moved by the new `(dx, dy)`.
+pub fn refine_detections(pair: &StereoPair, dets: &mut [Detection], cfg: &RefineConfig) {
+    if dets.is_empty() {
+        return;
+    }
+    let left = Luma::from_rgb(&pair.left);
+    let right = Luma::from_rgb(&pair.right);
+    let (w, h) = (pair.width() as f32, pair.height() as f32);
+    for det in dets.iter_mut().filter(|d| d.score >= cfg.min_score) {
+        let Some(r) = refine_dx(&left, &right, &det.left, det.dx, det.dy, cfg) else {
+            continue;
+        };
+        det.dx_net = Some(det.dx);
+        det.dx = r.dx;
+        let rb = right_box_from_disparity(&det.left, r.dx, det.dy).clip(w, h);
+        if rb.is_valid() {
+            det.right = rb;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Rgb;
+
+    /// A deterministic texture value at continuous `x` (linear interpolation between whole pixels).
+    fn tex(seed: u32, x: f32, y: u32) -> f32 {
+        let v = |xi: i64| {
+            let mut s = (xi as u32)
+                .wrapping_mul(2_654_435_761)
+                .wrapping_add(y.wrapping_mul(40_503))
+                .wrapping_add(seed.wrapping_mul(97));
+            s ^= s >> 13;
+            s = s.wrapping_mul(1_274_126_177);
+            (s >> 24) as f32
+        };
+        let xf = x.floor();
+        let t = x - xf;
+        v(xf as i64) * (1.0 - t) + v(xf as i64 + 1) * t
+    }
+
+    /// A 200x80 pair: background texture at disparity 3, an object (x 60..140, y 20..70 in the
+    /// left eye) with its own texture at disparity `d` (fractional).
+    fn pair(d: f32) -> StereoPair {
+        let (w, h) = (200u32, 80u32);
+        let obj = |x: f32, y: u32| (60.0..140.0).contains(&x) && (20..70).contains(&y);
+        let paint = |shift_obj: f32, shift_bg: f32| {
+            RgbImage::from_fn(w, h, |x, y| {
+                // Right eye: the pixel at x shows the left eye's point x + disparity.
+                let xo = x as f32 + shift_obj;
+                let v = if obj(xo, y) {
+                    tex(1, xo, y)
+                } else {
+                    tex(2, x as f32 + shift_bg, y)
+                };
+                let g = v.round().clamp(0.0, 255.0) as u8;
+                Rgb([g, g, g])
+            })
+        };
+        StereoPair {
+            left: paint(0.0, 0.0),
+            right: paint(d, 3.0),
+        }
+    }
+
+    fn det(dx: f32) -> Detection {
+        let left = BBox::new(60.0, 20.0, 140.0, 70.0);
+        Detection {
+            class: "car".into(),
+            score: 0.9,
+            left,
+            right: right_box_from_disparity(&left, dx, 0.0),
+            dx,
+            dy: 0.0,
+            dx_net: None,
+            distance_m: None,
+        }
+    }
+
+    #[test]
+    fn finds_the_true_disparity_from_an_estimate_several_pixels_off() {
+        for (truth, estimate) in [(13.4f32, 9.0f32), (13.4, 18.0), (27.75, 22.0), (6.0, 2.5)] {
+            let p = pair(truth);
+            let mut dets = vec![det(estimate)];
+            refine_detections(&p, &mut dets, &RefineConfig::default());
+            let d = &dets[0];
+            assert!(
+                (d.dx - truth).abs() < 0.25,
+                "truth {truth}, estimate {estimate}: refined {}",
+                d.dx
+            );
+            assert_eq!(d.dx_net, Some(estimate));
+            assert!(
+                (d.left.x0 - d.right.x0 - d.dx).abs() < 1e-4,
+                "right box follows dx"
+            );
+        }
+    }
+
+    #[test]
+    fn an_estimate_beyond_the_radius_is_not_rescued() {
+        // Truth 30, estimate 10: radius 0.5 * 10 + 4 = 9 reaches 19 only.
+        let p = pair(30.0);
+        let l = Luma::from_rgb(&p.left);
+        let r = Luma::from_rgb(&p.right);
+        let b = BBox::new(60.0, 20.0, 140.0, 70.0);
+        let got = refine_dx(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).map(|r| r.dx);
+        assert!(got.is_none_or(|d| (10.0 - 9.0..=19.0 + 0.5).contains(&d)));
+        assert_eq!(RefineConfig::default().radius(10.0), 9);
+        assert_eq!(RefineConfig::default().radius(0.0), 4);
+        assert_eq!(RefineConfig::default().radius(100.0), 20);
+    }
+
+    #[test]
+    fn flat_or_outside_boxes_keep_the_network_value() {
+        let flat = StereoPair {
+            left: RgbImage::from_pixel(100, 50, Rgb([90, 90, 90])),
+            right: RgbImage::from_pixel(100, 50, Rgb([90, 90, 90])),
+        };
+        let mut dets = vec![det(7.0)];
+        refine_detections(&flat, &mut dets, &RefineConfig::default());
+        assert_eq!(dets[0].dx, 7.0);
+        assert_eq!(dets[0].dx_net, None);
+
+        let p = pair(10.0);
+        let l = Luma::from_rgb(&p.left);
+        let r = Luma::from_rgb(&p.right);
+        let cfg = RefineConfig::default();
+        let outside = BBox::new(300.0, 10.0, 340.0, 30.0);
+        assert!(refine_dx(&l, &r, &outside, 10.0, 0.0, &cfg).is_none());
+        let sliver = BBox::new(50.0, 10.0, 51.0, 30.0);
+        assert!(refine_dx(&l, &r, &sliver, 10.0, 0.0, &cfg).is_none());
+        let b = BBox::new(60.0, 20.0, 140.0, 70.0);
+        assert!(refine_dx(&l, &r, &b, f32::NAN, 0.0, &cfg).is_none());
+    }
+
+    #[test]
+    fn a_vertical_offset_is_followed_and_large_boxes_are_subsampled() {
+        // Right eye 2 rows lower than the left: the object is found at dy = 2.
+        let p = pair(12.0);
+        let mut right = RgbImage::new(200, 80);
+        for (x, y, px) in p.right.enumerate_pixels() {
+            if y + 2 < 80 {
+                right.put_pixel(x, y + 2, *px);
+            }
+        }
+        let l = Luma::from_rgb(&p.left);
+        let r = Luma::from_rgb(&right);
+        let b = BBox::new(60.0, 20.0, 140.0, 70.0);
+        let cfg = RefineConfig::default();
+        let got = refine_dx(&l, &r, &b, 15.0, 2.0, &cfg).expect("a match");
+        assert!((got.dx - 12.0).abs() < 0.25, "{got:?}");
+        assert!(got.correlation > 0.9, "{got:?}");
+        // 4,000 box pixels compared on a grid of about 1,000: still the same answer.
+        let sparse = RefineConfig {
+            max_samples: 1000,
+            ..cfg
+        };
+        let got = refine_dx(&l, &r, &b, 15.0, 2.0, &sparse).expect("a match");
+        assert!((got.dx - 12.0).abs() < 0.25, "{got:?}");
+    }
+}
