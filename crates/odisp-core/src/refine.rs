@@ -30,7 +30,12 @@ pub struct RefineConfig {
     pub max_radius: f32,
     /// A large box is compared on a regular grid of at most about this many pixels.
     pub max_samples: usize,
-    /// The best correlation must exceed this, else the network's `dx` is kept.
+    /// The box is split into `cells x cells` parts, each correlated on its own, and their mean
+    /// scores an offset (1: the whole box as one).
+    pub cells: usize,
+    /// Smallest cell side in pixels; smaller boxes are matched whole.
+    pub min_cell_side: usize,
+    /// The best score must exceed this, else the network's `dx` is kept.
     pub min_correlation: f32,
     /// Detections scoring below this are left as the network made them (`odisp eval` keeps
     /// low-scoring detections for AP, whose disparities it does not score).
@@ -45,6 +50,8 @@ impl Default for RefineConfig {
             base_radius: 4.0,
             max_radius: 20.0,
             max_samples: 8192,
+            cells: 3,
+            min_cell_side: 8,
             min_correlation: 0.0,
             min_score: 0.0,
         }
@@ -89,53 +96,114 @@ impl Luma {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Refined {
     pub dx: f32,
-    /// Normalised cross-correlation at the best whole-pixel offset, in [-1, 1].
+    /// The match score at the best whole-pixel offset: the mean normalised cross-correlation of
+    /// the box's cells, in [-1, 1].
     pub correlation: f32,
 }
 
-/// Zero-mean normalised cross-correlation of the left box's sample grid with the right eye at
-/// offset `(d, dy)`; `None` where fewer than 4 samples overlap or either side is flat.
-#[allow(clippy::too_many_arguments)]
-fn ncc(
-    left: &Luma,
-    right: &Luma,
-    (x0, y0, x1, y1): (i64, i64, i64, i64),
-    step: usize,
-    d: i64,
-    dy: i64,
-) -> Option<f64> {
+/// Running sums for a zero-mean normalised cross-correlation.
+#[derive(Debug, Clone, Copy, Default)]
+struct Sums {
+    n: f64,
+    sa: f64,
+    sb: f64,
+    saa: f64,
+    sbb: f64,
+    sab: f64,
+}
+
+impl Sums {
+    fn add(&mut self, a: f64, b: f64) {
+        self.n += 1.0;
+        self.sa += a;
+        self.sb += b;
+        self.saa += a * a;
+        self.sbb += b * b;
+        self.sab += a * b;
+    }
+    fn merge(&mut self, o: &Sums) {
+        self.n += o.n;
+        self.sa += o.sa;
+        self.sb += o.sb;
+        self.saa += o.saa;
+        self.sbb += o.sbb;
+        self.sab += o.sab;
+    }
+    /// `None` where fewer than 4 samples overlap or either side is flat.
+    fn ncc(&self) -> Option<f64> {
+        let n = self.n;
+        if n < 4.0 {
+            return None;
+        }
+        let va = self.saa - self.sa * self.sa / n;
+        let vb = self.sbb - self.sb * self.sb / n;
+        // A flat window (variance under a hundredth of a grey level squared per sample) has no match.
+        if va <= 0.01 * n || vb <= 0.01 * n {
+            return None;
+        }
+        Some((self.sab - self.sa * self.sb / n) / (va * vb).sqrt())
+    }
+}
+
+/// The box's sample grid and which of the `g x g` cells each sampled column and row falls in.
+struct Grid {
+    xs: Vec<(i64, usize)>,
+    ys: Vec<(i64, usize)>,
+    g: usize,
+}
+
+impl Grid {
+    fn new((x0, y0, x1, y1): (i64, i64, i64, i64), step: usize, g: usize) -> Grid {
+        let axis = |a: i64, b: i64| -> Vec<(i64, usize)> {
+            (a..b)
+                .step_by(step)
+                .map(|v| {
+                    let c = ((v - a) as f64 / (b - a) as f64 * g as f64) as usize;
+                    (v, c.min(g - 1))
+                })
+                .collect()
+        };
+        Grid {
+            xs: axis(x0, x1),
+            ys: axis(y0, y1),
+            g,
+        }
+    }
+}
+
+/// How well the left box matches the right eye at offset `(d, dy)`: the average correlation of its
+/// cells, each normalised on its own, so that one high-contrast part (an occluder's edge) cannot
+/// outvote the rest of the object; the whole box's correlation where it has one cell.
+fn match_score(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Option<f64> {
     let (w, h) = (left.width as i64, left.height as i64);
-    let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
-    for y in (y0..y1).step_by(step) {
+    let mut cells = vec![Sums::default(); grid.g * grid.g];
+    for &(y, cy) in &grid.ys {
         let yr = y + dy;
         if yr < 0 || yr >= h {
             continue;
         }
-        for x in (x0..x1).step_by(step) {
+        let row = &mut cells[cy * grid.g..(cy + 1) * grid.g];
+        for &(x, cx) in &grid.xs {
             let xr = x - d;
             if xr < 0 || xr >= w {
                 continue;
             }
-            let a = left.at(x, y) as f64;
-            let b = right.at(xr, yr) as f64;
-            n += 1.0;
-            sa += a;
-            sb += b;
-            saa += a * a;
-            sbb += b * b;
-            sab += a * b;
+            row[cx].add(left.at(x, y) as f64, right.at(xr, yr) as f64);
         }
     }
-    if n < 4.0 {
-        return None;
+    let mut whole = Sums::default();
+    for c in &cells {
+        whole.merge(c);
     }
-    let va = saa - sa * sa / n;
-    let vb = sbb - sb * sb / n;
-    // A flat window (variance under a hundredth of a grey level squared per sample) has no match.
-    if va <= 0.01 * n || vb <= 0.01 * n {
-        return None;
+    let whole = whole.ncc()?;
+    if grid.g == 1 {
+        return Some(whole);
     }
-    Some((sab - sa * sb / n) / (va * vb).sqrt())
+    let per_cell: Vec<f64> = cells.iter().filter_map(Sums::ncc).collect();
+    if per_cell.is_empty() {
+        return Some(whole);
+    }
+    Some(per_cell.iter().sum::<f64>() / per_cell.len() as f64)
 }
 
 /// Refine one detection's `dx` (pixels of these images) by matching its left box in the right eye;
@@ -169,9 +237,17 @@ pub fn refine_dx(
     if offsets.len() < 3 {
         return None;
     }
+    // Cells only where each is at least `min_cell_side` pixels wide and tall.
+    let side = (x1 - x0).min(y1 - y0) as usize;
+    let g = if cfg.cells > 1 && side >= cfg.cells * cfg.min_cell_side.max(1) {
+        cfg.cells
+    } else {
+        1
+    };
+    let grid = Grid::new((x0, y0, x1, y1), step, g);
     let scores: Vec<Option<f64>> = offsets
         .iter()
-        .map(|&d| ncc(left, right, (x0, y0, x1, y1), step, d, dyi))
+        .map(|&d| match_score(left, right, &grid, d, dyi))
         .collect();
     let (best, score) = scores
         .iter()
@@ -360,5 +436,39 @@ mod tests {
         };
         let got = refine_dx(&l, &r, &b, 15.0, 2.0, &sparse).expect("a match");
         assert!((got.dx - 12.0).abs() < 0.25, "{got:?}");
+    }
+
+    #[test]
+    fn a_nearer_high_contrast_post_over_one_side_does_not_decide() {
+        // An object (x 60..140, y 20..70, disparity 12) whose right eighth is covered by a
+        // nearer pale post (x 130..140, disparity 22) whose edge against the object is the
+        // strongest contrast in the box.
+        let (w, h) = (200u32, 80u32);
+        let paint = |right: bool| {
+            RgbImage::from_fn(w, h, |x, y| {
+                let at = |d: f32| x as f32 + if right { d } else { 0.0 };
+                let post = |xp: f32| (130.0..140.0).contains(&xp) && (20..70).contains(&y);
+                let obj = |xo: f32| (60.0..140.0).contains(&xo) && (20..70).contains(&y);
+                let v = if post(at(22.0)) {
+                    220.0 + tex(3, at(22.0), y) / 16.0
+                } else if obj(at(12.0)) {
+                    80.0 + tex(1, at(12.0), y) / 3.0
+                } else {
+                    100.0 + tex(2, at(3.0), y) / 6.0
+                };
+                let g = v.round() as u8;
+                Rgb([g, g, g])
+            })
+        };
+        let l = Luma::from_rgb(&paint(false));
+        let r = Luma::from_rgb(&paint(true));
+        let b = BBox::new(60.0, 20.0, 140.0, 70.0);
+        let cfg = RefineConfig::default();
+        let got = refine_dx(&l, &r, &b, 17.0, 0.0, &cfg).expect("a match");
+        assert!((got.dx - 12.0).abs() < 0.3, "cells: {got:?}");
+        // The whole box alone follows the post: this is what the cells are for.
+        let whole = RefineConfig { cells: 1, ..cfg };
+        let got = refine_dx(&l, &r, &b, 17.0, 0.0, &whole).expect("a match");
+        assert!((got.dx - 12.0).abs() > 3.0, "whole box: {got:?}");
     }
 }
