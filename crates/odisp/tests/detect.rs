@@ -288,3 +288,34 @@ fn the_main_command_runs_the_bundled_model_on_the_bundled_samples() {
         .unwrap();
     assert!(o.status.success(), "{}", text(&o).1);
 }
+
+#[test]
+fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let sample = root.join("samples/synth-000000.png");
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], name: &str| -> DetectionsFile {
+        let json = tmp.path().join(name);
+        let mut args = vec!["detect", s(&sample), "--json", s(&json)];
+        args.extend_from_slice(extra);
+        let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+            .args(&args)
+            .env("ODISP_HOME", &root)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o).1);
+        DetectionsFile::load(&json).unwrap()
+    };
+    let refined = run(&[], "refined.json");
+    let raw = run(&["--no-refine"], "raw.json");
+    let (r, n) = (&refined.images[0].detections, &raw.images[0].detections);
+    assert!(!n.is_empty() && r.len() == n.len());
+    assert!(n.iter().all(|d| d.dx_net.is_none()));
+    assert!(r.iter().any(|d| d.dx_net.is_some()), "nothing refined");
+    for (a, b) in r.iter().zip(n) {
+        // Same network, same boxes; the refined detection remembers the network's dx.
+        assert_eq!(a.left, b.left);
+        assert_eq!(a.dx_net.unwrap_or(a.dx), b.dx);
+        assert!((a.left.x0 - a.right.x0 - a.dx).abs() < 0.01 || a.right.x0 == 0.0);
+    }
+}
