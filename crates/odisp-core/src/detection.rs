@@ -24,6 +24,9 @@ pub struct Detection {
     /// (see `refine`); absent when it was not.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dx_net: Option<f32>,
+    /// The network's own `dy`, likewise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dy_net: Option<f32>,
     /// Distance in metres when a calibration was given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distance_m: Option<f32>,
@@ -129,6 +132,7 @@ mod tests {
                 dx: 8.0,
                 dy: 0.0,
                 dx_net: None,
+                dy_net: None,
                 distance_m: Some(12.5),
             }],
         }]);

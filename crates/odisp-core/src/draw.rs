@@ -171,6 +171,7 @@ mod tests {
             dx: 10.0,
             dy: 0.0,
             dx_net: None,
+            dy_net: None,
             distance_m: Some(12.0),
         };
         let img = draw_detections(&pair, &[d], None);

@@ -422,6 +422,7 @@ mod tests {
             dx,
             dy: 0.0,
             dx_net: None,
+            dy_net: None,
             distance_m: None,
         }
     }

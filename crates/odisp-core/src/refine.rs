@@ -35,6 +35,8 @@ pub struct RefineConfig {
     pub cells: usize,
     /// Smallest cell side in pixels; smaller boxes are matched whole.
     pub min_cell_side: usize,
+    /// Rows searched above and below the network's rounded dy (0: dy is kept).
+    pub dy_radius: usize,
     /// The best score must exceed this, else the network's `dx` is kept.
     pub min_correlation: f32,
     /// Detections scoring below this are left as the network made them (`odisp eval` keeps
@@ -52,6 +54,7 @@ impl Default for RefineConfig {
             max_samples: 8192,
             cells: 3,
             min_cell_side: 8,
+            dy_radius: 2,
             min_correlation: 0.0,
             min_score: 0.0,
         }
@@ -96,6 +99,8 @@ impl Luma {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Refined {
     pub dx: f32,
+    /// The network's dy where `dy_radius` is 0, else the best row refined to sub-pixel.
+    pub dy: f32,
     /// The match score at the best whole-pixel offset: the mean normalised cross-correlation of
     /// the box's cells, in [-1, 1].
     pub correlation: f32,
@@ -178,7 +183,8 @@ fn match_score(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Optio
     let (w, h) = (left.width as i64, left.height as i64);
     let mut cells = vec![Sums::default(); grid.g * grid.g];
     for &(y, cy) in &grid.ys {
-        let yr = y + dy;
+        // The left pixel (x, y) shows in the right eye at (x - dx, y - dy) (docs/FORMAT.md).
+        let yr = y - dy;
         if yr < 0 || yr >= h {
             continue;
         }
@@ -206,9 +212,33 @@ fn match_score(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Optio
     Some(per_cell.iter().sum::<f64>() / per_cell.len() as f64)
 }
 
-/// Refine one detection's `dx` (pixels of these images) by matching its left box in the right eye;
-/// `None` keeps the network's value.
-pub fn refine_dx(
+/// The sub-pixel peak of `scores` (one per offset in `offsets`, consecutive whole pixels): the
+/// best offset moved by the vertex of the parabola through it and its two neighbours (within half
+/// a pixel). `None` where no offset scored.
+fn peak(offsets: &[i64], scores: &[Option<f64>]) -> Option<(f64, f64, usize)> {
+    let (best, score) = scores
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.map(|s| (i, s)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let mut v = offsets[best] as f64;
+    if best > 0 && best + 1 < offsets.len() {
+        if let (Some(a), Some(c)) = (scores[best - 1], scores[best + 1]) {
+            let den = a - 2.0 * score + c;
+            if den < 0.0 {
+                v += (0.5 * (a - c) / den).clamp(-0.5, 0.5);
+            }
+        }
+    }
+    Some((v, score, best))
+}
+
+/// Refine one detection's `(dx, dy)` (pixels of these images) by matching its left box in the
+/// right eye; `None` keeps the network's values. `dx` is searched at the network's rounded `dy`;
+/// then `dy` within `± dy_radius` rows at the best whole-pixel `dx`, and where a different row
+/// matches better, `dx` once more at that row. This relies on the network's row being close enough
+/// for the box to correlate there (neighbouring rows of real images are alike).
+pub fn refine_disparity(
     left: &Luma,
     right: &Luma,
     b: &BBox,
@@ -231,10 +261,9 @@ pub fn refine_dx(
     let step = ((area / cfg.max_samples.max(1) as f64).sqrt().ceil() as usize).max(1);
     let r = cfg.radius(dx);
     let centre = dx.round() as i64;
-    let dyi = dy.round() as i64;
     // Disparities are never negative: the right eye sees an object further left.
-    let offsets: Vec<i64> = ((centre - r).max(0)..=(centre + r).max(0)).collect();
-    if offsets.len() < 3 {
+    let dxs: Vec<i64> = ((centre - r).max(0)..=(centre + r).max(0)).collect();
+    if dxs.len() < 3 {
         return None;
     }
     // Cells only where each is at least `min_cell_side` pixels wide and tall.
@@ -245,37 +274,44 @@ pub fn refine_dx(
         1
     };
     let grid = Grid::new((x0, y0, x1, y1), step, g);
-    let scores: Vec<Option<f64>> = offsets
-        .iter()
-        .map(|&d| match_score(left, right, &grid, d, dyi))
-        .collect();
-    let (best, score) = scores
-        .iter()
-        .enumerate()
-        .filter_map(|(i, s)| s.map(|s| (i, s)))
-        .max_by(|a, b| a.1.total_cmp(&b.1))?;
-    if score <= cfg.min_correlation as f64 {
-        return None;
-    }
-    let mut d = offsets[best] as f64;
-    if best > 0 && best + 1 < offsets.len() {
-        if let (Some(a), Some(c)) = (scores[best - 1], scores[best + 1]) {
-            // Parabola through the three scores; its peak lies within half a pixel of the best.
-            let den = a - 2.0 * score + c;
-            if den < 0.0 {
-                d += (0.5 * (a - c) / den).clamp(-0.5, 0.5);
+    let along_x = |row: i64| -> Option<(f64, f64, usize)> {
+        let scores: Vec<Option<f64>> = dxs
+            .iter()
+            .map(|&d| match_score(left, right, &grid, d, row))
+            .collect();
+        peak(&dxs, &scores)
+    };
+    let row = dy.round() as i64;
+    let (mut fx, mut score, bi) = along_x(row)?;
+    let mut fy = dy as f64;
+    if cfg.dy_radius > 0 {
+        let dys: Vec<i64> = (row - cfg.dy_radius as i64..=row + cfg.dy_radius as i64).collect();
+        let scores: Vec<Option<f64>> = dys
+            .iter()
+            .map(|&v| match_score(left, right, &grid, dxs[bi], v))
+            .collect();
+        if let Some((vy, _, yi)) = peak(&dys, &scores) {
+            fy = vy;
+            if dys[yi] != row {
+                if let Some((vx, s, _)) = along_x(dys[yi]) {
+                    (fx, score) = (vx, s);
+                }
             }
         }
     }
+    if score <= cfg.min_correlation as f64 {
+        return None;
+    }
     Some(Refined {
-        dx: d as f32,
+        dx: fx as f32,
+        dy: fy as f32,
         correlation: score as f32,
     })
 }
 
 /// Refine every detection of a pair in place (boxes and disparities in the pair's own pixels):
-/// `dx` becomes the matched value, the network's is kept in `dx_net`, and the right box is the left
-/// box moved by the new `(dx, dy)`.
+/// `dx` and `dy` become the matched values, the network's are kept in `dx_net` and `dy_net`, and
+/// the right box is the left box moved by the new `(dx, dy)`.
 pub fn refine_detections(pair: &StereoPair, dets: &mut [Detection], cfg: &RefineConfig) {
     if dets.is_empty() {
         return;
@@ -284,12 +320,14 @@ pub fn refine_detections(pair: &StereoPair, dets: &mut [Detection], cfg: &Refine
     let right = Luma::from_rgb(&pair.right);
     let (w, h) = (pair.width() as f32, pair.height() as f32);
     for det in dets.iter_mut().filter(|d| d.score >= cfg.min_score) {
-        let Some(r) = refine_dx(&left, &right, &det.left, det.dx, det.dy, cfg) else {
+        let Some(r) = refine_disparity(&left, &right, &det.left, det.dx, det.dy, cfg) else {
             continue;
         };
         det.dx_net = Some(det.dx);
+        det.dy_net = Some(det.dy);
         det.dx = r.dx;
-        let rb = right_box_from_disparity(&det.left, r.dx, det.dy).clip(w, h);
+        det.dy = r.dy;
+        let rb = right_box_from_disparity(&det.left, r.dx, r.dy).clip(w, h);
         if rb.is_valid() {
             det.right = rb;
         }
@@ -301,20 +339,26 @@ mod tests {
     use super::*;
     use image::Rgb;
 
-    /// A deterministic texture value at continuous `x` (linear interpolation between whole pixels).
+    /// A deterministic texture value at continuous `x` (linear interpolation between whole
+    /// pixels), varying from pixel to pixel along a row and smoothly over rows (a cycle of 4
+    /// rows), as the rows of a real image do.
     fn tex(seed: u32, x: f32, y: u32) -> f32 {
-        let v = |xi: i64| {
+        let v = |xi: i64, yi: u32| {
             let mut s = (xi as u32)
                 .wrapping_mul(2_654_435_761)
-                .wrapping_add(y.wrapping_mul(40_503))
+                .wrapping_add(yi.wrapping_mul(40_503))
                 .wrapping_add(seed.wrapping_mul(97));
             s ^= s >> 13;
             s = s.wrapping_mul(1_274_126_177);
             (s >> 24) as f32
         };
-        let xf = x.floor();
-        let t = x - xf;
-        v(xf as i64) * (1.0 - t) + v(xf as i64 + 1) * t
+        let row = |yi: u32| {
+            let xf = x.floor();
+            let t = x - xf;
+            v(xf as i64, yi) * (1.0 - t) + v(xf as i64 + 1, yi) * t
+        };
+        let (ya, t) = (y / 4, (y % 4) as f32 / 4.0);
+        row(ya) * (1.0 - t) + row(ya + 1) * t
     }
 
     /// A 200x80 pair: background texture at disparity 3, an object (x 60..140, y 20..70 in the
@@ -351,6 +395,7 @@ mod tests {
             dx,
             dy: 0.0,
             dx_net: None,
+            dy_net: None,
             distance_m: None,
         }
     }
@@ -368,6 +413,8 @@ mod tests {
                 d.dx
             );
             assert_eq!(d.dx_net, Some(estimate));
+            assert_eq!(d.dy_net, Some(0.0));
+            assert!(d.dy.abs() < 0.25, "dy {}", d.dy);
             assert!(
                 (d.left.x0 - d.right.x0 - d.dx).abs() < 1e-4,
                 "right box follows dx"
@@ -382,7 +429,7 @@ mod tests {
         let l = Luma::from_rgb(&p.left);
         let r = Luma::from_rgb(&p.right);
         let b = BBox::new(60.0, 20.0, 140.0, 70.0);
-        let got = refine_dx(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).map(|r| r.dx);
+        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).map(|r| r.dx);
         assert!(got.is_none_or(|d| (10.0 - 9.0..=19.0 + 0.5).contains(&d)));
         assert_eq!(RefineConfig::default().radius(10.0), 9);
         assert_eq!(RefineConfig::default().radius(0.0), 4);
@@ -405,16 +452,16 @@ mod tests {
         let r = Luma::from_rgb(&p.right);
         let cfg = RefineConfig::default();
         let outside = BBox::new(300.0, 10.0, 340.0, 30.0);
-        assert!(refine_dx(&l, &r, &outside, 10.0, 0.0, &cfg).is_none());
+        assert!(refine_disparity(&l, &r, &outside, 10.0, 0.0, &cfg).is_none());
         let sliver = BBox::new(50.0, 10.0, 51.0, 30.0);
-        assert!(refine_dx(&l, &r, &sliver, 10.0, 0.0, &cfg).is_none());
+        assert!(refine_disparity(&l, &r, &sliver, 10.0, 0.0, &cfg).is_none());
         let b = BBox::new(60.0, 20.0, 140.0, 70.0);
-        assert!(refine_dx(&l, &r, &b, f32::NAN, 0.0, &cfg).is_none());
+        assert!(refine_disparity(&l, &r, &b, f32::NAN, 0.0, &cfg).is_none());
     }
 
     #[test]
-    fn a_vertical_offset_is_followed_and_large_boxes_are_subsampled() {
-        // Right eye 2 rows lower than the left: the object is found at dy = 2.
+    fn a_vertical_offset_is_found_and_large_boxes_are_subsampled() {
+        // Right eye 2 rows lower than the left: right = left - (dx, dy) gives dy = -2.
         let p = pair(12.0);
         let mut right = RgbImage::new(200, 80);
         for (x, y, px) in p.right.enumerate_pixels() {
@@ -426,16 +473,28 @@ mod tests {
         let r = Luma::from_rgb(&right);
         let b = BBox::new(60.0, 20.0, 140.0, 70.0);
         let cfg = RefineConfig::default();
-        let got = refine_dx(&l, &r, &b, 15.0, 2.0, &cfg).expect("a match");
+        // The network said dy = -1: one row off.
+        let got = refine_disparity(&l, &r, &b, 15.0, -1.0, &cfg).expect("a match");
         assert!((got.dx - 12.0).abs() < 0.25, "{got:?}");
+        assert!((got.dy + 2.0).abs() < 0.25, "{got:?}");
         assert!(got.correlation > 0.9, "{got:?}");
+        // With the row search off, dy stays and dx is still found (one row off matches less well).
+        let fixed = RefineConfig {
+            dy_radius: 0,
+            ..cfg
+        };
+        let got = refine_disparity(&l, &r, &b, 15.0, -2.0, &fixed).expect("a match");
+        assert!((got.dx - 12.0).abs() < 0.25 && got.dy == -2.0, "{got:?}");
         // 4,000 box pixels compared on a grid of about 1,000: still the same answer.
         let sparse = RefineConfig {
             max_samples: 1000,
             ..cfg
         };
-        let got = refine_dx(&l, &r, &b, 15.0, 2.0, &sparse).expect("a match");
-        assert!((got.dx - 12.0).abs() < 0.25, "{got:?}");
+        let got = refine_disparity(&l, &r, &b, 15.0, -1.0, &sparse).expect("a match");
+        assert!(
+            (got.dx - 12.0).abs() < 0.25 && (got.dy + 2.0).abs() < 0.25,
+            "{got:?}"
+        );
     }
 
     #[test]
@@ -464,11 +523,11 @@ mod tests {
         let r = Luma::from_rgb(&paint(true));
         let b = BBox::new(60.0, 20.0, 140.0, 70.0);
         let cfg = RefineConfig::default();
-        let got = refine_dx(&l, &r, &b, 17.0, 0.0, &cfg).expect("a match");
+        let got = refine_disparity(&l, &r, &b, 17.0, 0.0, &cfg).expect("a match");
         assert!((got.dx - 12.0).abs() < 0.3, "cells: {got:?}");
         // The whole box alone follows the post: this is what the cells are for.
         let whole = RefineConfig { cells: 1, ..cfg };
-        let got = refine_dx(&l, &r, &b, 17.0, 0.0, &whole).expect("a match");
+        let got = refine_disparity(&l, &r, &b, 17.0, 0.0, &whole).expect("a match");
         assert!((got.dx - 12.0).abs() > 3.0, "whole box: {got:?}");
     }
 }

@@ -37,6 +37,7 @@ fn main() {
                 dx: o.disparity.map_or(0.0, |d| d.0),
                 dy: o.disparity.map_or(0.0, |d| d.1),
                 dx_net: None,
+                dy_net: None,
                 distance_m: None,
             })
             .collect();

@@ -75,6 +75,7 @@ pub fn decode_detections(
                 dx,
                 dy,
                 dx_net: None,
+                dy_net: None,
                 distance_m: None,
             });
         }

@@ -24,9 +24,10 @@ with --left/--right; a folder means every image in it, sorted by name (the frame
 as an image sequence). Without inputs the bundled model runs on the bundled sample pairs (samples/)\n\
 and draws them into ./odisp-detect/.\n\n\
 The network gives each object's class, left box and (dx, dy). Its dx is then refined by matching the\n\
-left box's pixels in the right eye at whole-pixel offsets within dx +- (0.5 dx + 4) px (at most 20;\n\
-normalised cross-correlation, sub-pixel parabola); where nothing correlates the network's value stays.\n\
---no-refine reports the network's dx alone; --json keeps the network's value as dx_net.\n\n\
+left box's pixels in the right eye at whole-pixel offsets within dx +- (0.5 dx + 4) px (at most 20),\n\
+and its dy within +- 2 rows (mean normalised cross-correlation of the box's 3 x 3 cells, sub-pixel\n\
+parabola); where nothing correlates the network's values stay. --no-refine reports the network's\n\
+values alone; --json keeps them as dx_net, dy_net.\n\n\
 Boxes, dx and dy are in the input's own per-eye pixels. Distance Z = f * B / dx needs --focal and\n\
 --baseline (f in pixels at the input's width) or --calib: odisp's calibration JSON (written by\n\
 `odisp kitti`), KITTI's calib_cam_to_cam.txt (P_rect_02/P_rect_03) or an object calib file (P2/P3).\n\

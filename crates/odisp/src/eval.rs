@@ -322,7 +322,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The disparity statistics of the network's own dx (`dx_net`), where the detections were
+/// The disparity statistics of the network's own dx and dy (`dx_net`, `dy_net`), where the detections were
 /// refined; `None` when none was.
 fn network_disparity(a: &Args, by_id: &DetsById, source: &str) -> Result<Option<DisparityReport>> {
     let refined = by_id
@@ -336,6 +336,9 @@ fn network_disparity(a: &Args, by_id: &DetsById, source: &str) -> Result<Option<
         for d in &mut im.detections {
             if let Some(n) = d.dx_net.take() {
                 d.dx = n;
+            }
+            if let Some(n) = d.dy_net.take() {
+                d.dy = n;
             }
         }
     }

@@ -223,6 +223,7 @@ fn eval_of_ground_truth_detections() {
                 dx: 2.0 * (o.delta.unwrap().0 + 1.5),
                 dy: 0.0,
                 dx_net: None,
+                dy_net: None,
                 distance_m: None,
             })
             .collect();

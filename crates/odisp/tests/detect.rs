@@ -191,6 +191,7 @@ fn detect_json_draw_and_distance() {
         v.iter()
             .map(|d| odisp_core::detection::Detection {
                 dx_net: None,
+                dy_net: None,
                 distance_m: None,
                 ..d.clone()
             })
@@ -310,12 +311,14 @@ fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
     let raw = run(&["--no-refine"], "raw.json");
     let (r, n) = (&refined.images[0].detections, &raw.images[0].detections);
     assert!(!n.is_empty() && r.len() == n.len());
-    assert!(n.iter().all(|d| d.dx_net.is_none()));
+    assert!(n.iter().all(|d| d.dx_net.is_none() && d.dy_net.is_none()));
     assert!(r.iter().any(|d| d.dx_net.is_some()), "nothing refined");
     for (a, b) in r.iter().zip(n) {
         // Same network, same boxes; the refined detection remembers the network's dx.
         assert_eq!(a.left, b.left);
         assert_eq!(a.dx_net.unwrap_or(a.dx), b.dx);
+        assert_eq!(a.dy_net.unwrap_or(a.dy), b.dy);
         assert!((a.left.x0 - a.right.x0 - a.dx).abs() < 0.01 || a.right.x0 == 0.0);
+        assert!((a.left.y0 - a.right.y0 - a.dy).abs() < 0.01 || a.right.y0 == 0.0);
     }
 }
