@@ -348,15 +348,16 @@ fn network_disparity(a: &Args, by_id: &DetsById, source: &str) -> Result<Option<
 fn print_network(d: &DisparityReport) {
     println!();
     println!(
-        "The network's own dx, before refinement by box matching (--no-refine reports it alone):"
+        "The network's own dx and dy, before refinement by box matching (--no-refine reports them alone):"
     );
     println!(
-        "  mean abs error {}, within 1 / 2 / 3 / 5 px {} / {} / {} / {}",
+        "  mean abs dx error {}, within 1 / 2 / 3 / 5 px {} / {} / {} / {}; mean abs dy error {}",
         px(d.mean_abs_error),
         pct(d.within_1px),
         pct(d.within_2px),
         pct(d.within_3px),
-        pct(d.within_5px)
+        pct(d.within_5px),
+        px(d.mean_abs_dy_error)
     );
 }
 
