@@ -50,7 +50,7 @@ impl Default for RefineConfig {
         RefineConfig {
             radius_fraction: 0.5,
             base_radius: 4.0,
-            max_radius: 20.0,
+            max_radius: 48.0,
             max_samples: 8192,
             cells: 3,
             min_cell_side: 8,
@@ -433,7 +433,8 @@ mod tests {
         assert!(got.is_none_or(|d| (10.0 - 9.0..=19.0 + 0.5).contains(&d)));
         assert_eq!(RefineConfig::default().radius(10.0), 9);
         assert_eq!(RefineConfig::default().radius(0.0), 4);
-        assert_eq!(RefineConfig::default().radius(100.0), 20);
+        assert_eq!(RefineConfig::default().radius(100.0), 48);
+        assert_eq!(RefineConfig::default().radius(40.0), 24);
     }
 
     #[test]
