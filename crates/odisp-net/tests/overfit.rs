@@ -71,6 +71,10 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
     let m = modelfile::load(&out.join("last.odisp"), &Device::flex()).unwrap();
     let mut det = Detector::new(m, Device::flex());
     det.decode.score_threshold = 0.3;
+    // The network's own dx is under test, not the box-matching refinement (which, from exact
+    // estimates, moves some partly covered objects to their occluder's disparity: 1.12 px mean
+    // here against the network's 0.03 px when this was written).
+    det.refine = None;
     let ds = Dataset::open(&data).unwrap();
     let val = load_val(&ds, "all", 0).unwrap();
     let r = validate(&det, &val, 0.3);
