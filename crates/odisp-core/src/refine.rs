@@ -17,6 +17,7 @@ use crate::disparity::right_box_from_disparity;
 use crate::geometry::BBox;
 use crate::stereo::StereoPair;
 use image::RgbImage;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// How far around the network's `dx` to search, and how many pixels of a box to compare.
@@ -28,7 +29,9 @@ pub struct RefineConfig {
     pub base_radius: f32,
     /// Largest radius (pixels).
     pub max_radius: f32,
-    /// A large box is compared on a regular grid of at most about this many pixels.
+    /// A large box is compared on a regular grid of at most about this many pixels (validation
+    /// split, od320-v3: 2,048 / 4,096 / 8,192 gave 95.1 / 96.1 / 96.1 % within 3 px, 0.79 / 0.72 /
+    /// 0.69 px; 4,096 costs half of 8,192).
     pub max_samples: usize,
     /// The box is split into `cells x cells` parts, each correlated on its own, and their mean
     /// scores an offset (1: the whole box as one).
@@ -51,7 +54,7 @@ impl Default for RefineConfig {
             radius_fraction: 0.5,
             base_radius: 4.0,
             max_radius: 48.0,
-            max_samples: 8192,
+            max_samples: 4096,
             cells: 3,
             min_cell_side: 8,
             dy_radius: 2,
@@ -80,13 +83,19 @@ pub struct Luma {
 
 impl Luma {
     pub fn from_rgb(img: &RgbImage) -> Luma {
-        let data = img
-            .pixels()
-            .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
-            .collect();
+        let (width, height) = (img.width() as usize, img.height() as usize);
+        let mut data = vec![0f32; width * height];
+        // Rows in parallel: on a 2-core machine this halves a cost comparable to the matching's.
+        data.par_chunks_mut(width.max(1))
+            .zip(img.as_raw().par_chunks((3 * width).max(1)))
+            .for_each(|(out, rgb)| {
+                for (o, p) in out.iter_mut().zip(rgb.chunks_exact(3)) {
+                    *o = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
+                }
+            });
         Luma {
-            width: img.width() as usize,
-            height: img.height() as usize,
+            width,
+            height,
             data,
         }
     }
@@ -319,19 +328,22 @@ pub fn refine_detections(pair: &StereoPair, dets: &mut [Detection], cfg: &Refine
     let left = Luma::from_rgb(&pair.left);
     let right = Luma::from_rgb(&pair.right);
     let (w, h) = (pair.width() as f32, pair.height() as f32);
-    for det in dets.iter_mut().filter(|d| d.score >= cfg.min_score) {
-        let Some(r) = refine_disparity(&left, &right, &det.left, det.dx, det.dy, cfg) else {
-            continue;
-        };
-        det.dx_net = Some(det.dx);
-        det.dy_net = Some(det.dy);
-        det.dx = r.dx;
-        det.dy = r.dy;
-        let rb = right_box_from_disparity(&det.left, r.dx, r.dy).clip(w, h);
-        if rb.is_valid() {
-            det.right = rb;
-        }
-    }
+    // Each detection is matched on its own: spread them over the worker threads.
+    dets.par_iter_mut()
+        .filter(|d| d.score >= cfg.min_score)
+        .for_each(|det| {
+            let Some(r) = refine_disparity(&left, &right, &det.left, det.dx, det.dy, cfg) else {
+                return;
+            };
+            det.dx_net = Some(det.dx);
+            det.dy_net = Some(det.dy);
+            det.dx = r.dx;
+            det.dy = r.dy;
+            let rb = right_box_from_disparity(&det.left, r.dx, r.dy).clip(w, h);
+            if rb.is_valid() {
+                det.right = rb;
+            }
+        });
 }
 
 #[cfg(test)]
