@@ -99,9 +99,6 @@ impl Luma {
             data,
         }
     }
-    fn at(&self, x: i64, y: i64) -> f32 {
-        self.data[y as usize * self.width + x as usize]
-    }
 }
 
 /// The refined disparity and how well the box matched there.
@@ -159,27 +156,40 @@ impl Sums {
     }
 }
 
-/// The box's sample grid and which of the `g x g` cells each sampled column and row falls in.
+/// The box's sample grid: sampled rows with their cell row, and for each cell column the run of
+/// sampled columns `x0 + k * step` for `k` in `cols[j]`.
 struct Grid {
-    xs: Vec<(i64, usize)>,
     ys: Vec<(i64, usize)>,
+    x0: i64,
+    step: i64,
+    cols: Vec<std::ops::Range<i64>>,
     g: usize,
 }
 
 impl Grid {
     fn new((x0, y0, x1, y1): (i64, i64, i64, i64), step: usize, g: usize) -> Grid {
-        let axis = |a: i64, b: i64| -> Vec<(i64, usize)> {
-            (a..b)
-                .step_by(step)
-                .map(|v| {
-                    let c = ((v - a) as f64 / (b - a) as f64 * g as f64) as usize;
-                    (v, c.min(g - 1))
-                })
-                .collect()
+        let cell = |v: i64, a: i64, b: i64| -> usize {
+            (((v - a) as f64 / (b - a) as f64 * g as f64) as usize).min(g - 1)
         };
+        let ys = (y0..y1)
+            .step_by(step)
+            .map(|y| (y, cell(y, y0, y1)))
+            .collect();
+        let n = (x1 - x0 + step as i64 - 1) / step as i64;
+        let mut cols = vec![0..0; g];
+        for k in 0..n {
+            let j = cell(x0 + k * step as i64, x0, x1);
+            if cols[j].is_empty() {
+                cols[j] = k..k + 1;
+            } else {
+                cols[j].end = k + 1;
+            }
+        }
         Grid {
-            xs: axis(x0, x1),
-            ys: axis(y0, y1),
+            ys,
+            x0,
+            step: step as i64,
+            cols,
             g,
         }
     }
@@ -190,6 +200,14 @@ impl Grid {
 /// outvote the rest of the object; the whole box's correlation where it has one cell.
 fn match_score(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Option<f64> {
     let (w, h) = (left.width as i64, left.height as i64);
+    // Sampled columns whose right-eye column `x - d` lies inside the image: `k` in `ks`.
+    let k_lo = (d - grid.x0 + grid.step - 1).div_euclid(grid.step).max(0);
+    let k_hi = (w + d - grid.x0 + grid.step - 1).div_euclid(grid.step);
+    let cols: Vec<std::ops::Range<i64>> = grid
+        .cols
+        .iter()
+        .map(|c| c.start.max(k_lo)..c.end.min(k_hi))
+        .collect();
     let mut cells = vec![Sums::default(); grid.g * grid.g];
     for &(y, cy) in &grid.ys {
         // The left pixel (x, y) shows in the right eye at (x - dx, y - dy) (docs/FORMAT.md).
@@ -197,13 +215,15 @@ fn match_score(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Optio
         if yr < 0 || yr >= h {
             continue;
         }
-        let row = &mut cells[cy * grid.g..(cy + 1) * grid.g];
-        for &(x, cx) in &grid.xs {
-            let xr = x - d;
-            if xr < 0 || xr >= w {
-                continue;
+        let lrow = &left.data[(y * w) as usize..((y + 1) * w) as usize];
+        let rrow = &right.data[(yr * w) as usize..((yr + 1) * w) as usize];
+        for (j, ks) in cols.iter().enumerate() {
+            let mut acc = Sums::default();
+            for k in ks.clone() {
+                let x = grid.x0 + k * grid.step;
+                acc.add(lrow[x as usize] as f64, rrow[(x - d) as usize] as f64);
             }
-            row[cx].add(left.at(x, y) as f64, right.at(xr, yr) as f64);
+            cells[cy * grid.g + j].merge(&acc);
         }
     }
     let mut whole = Sums::default();
