@@ -32,6 +32,24 @@ pub struct Detection {
     pub distance_m: Option<f32>,
 }
 
+impl Detection {
+    /// A detection whose right box is its left box moved by `(-dx, -dy)` (unclipped), with no
+    /// refinement record and no distance.
+    pub fn from_disparity(class: &str, score: f32, left: BBox, dx: f32, dy: f32) -> Detection {
+        Detection {
+            class: class.into(),
+            score,
+            left,
+            right: crate::disparity::right_box_from_disparity(&left, dx, dy),
+            dx,
+            dy,
+            dx_net: None,
+            dy_net: None,
+            distance_m: None,
+        }
+    }
+}
+
 /// The detections of one image.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImageDetections {

@@ -414,17 +414,7 @@ mod tests {
     }
 
     fn det(class: &str, score: f32, b: [f32; 4], dx: f32) -> Detection {
-        Detection {
-            class: class.into(),
-            score,
-            left: b.into(),
-            right: BBox::from(b).translate(-dx, 0.0),
-            dx,
-            dy: 0.0,
-            dx_net: None,
-            dy_net: None,
-            distance_m: None,
-        }
+        Detection::from_disparity(class, score, b.into(), dx, 0.0)
     }
 
     #[test]

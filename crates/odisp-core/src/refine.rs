@@ -418,18 +418,7 @@ mod tests {
     }
 
     fn det(dx: f32) -> Detection {
-        let left = BBox::new(60.0, 20.0, 140.0, 70.0);
-        Detection {
-            class: "car".into(),
-            score: 0.9,
-            left,
-            right: right_box_from_disparity(&left, dx, 0.0),
-            dx,
-            dy: 0.0,
-            dx_net: None,
-            dy_net: None,
-            distance_m: None,
-        }
+        Detection::from_disparity("car", 0.9, BBox::new(60.0, 20.0, 140.0, 70.0), dx, 0.0)
     }
 
     #[test]

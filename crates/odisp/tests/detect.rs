@@ -190,8 +190,6 @@ fn detect_json_draw_and_distance() {
     let plain = |v: &[odisp_core::detection::Detection]| {
         v.iter()
             .map(|d| odisp_core::detection::Detection {
-                dx_net: None,
-                dy_net: None,
                 distance_m: None,
                 ..d.clone()
             })
