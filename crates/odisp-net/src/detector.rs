@@ -21,7 +21,7 @@ pub struct Timing {
     pub preprocess: Duration,
     pub inference: Duration,
     pub decode: Duration,
-    /// Refining each detection's dx by matching its box in the right eye (zero when off).
+    /// Refining each detection's dx and dy by matching its box in the right eye (zero when off).
     pub refine: Duration,
 }
 
@@ -99,8 +99,8 @@ pub struct Detector {
     engine: Box<dyn Engine>,
     priors: Vec<Prior>,
     pub decode: DecodeConfig,
-    /// Refine each detection's dx by matching its left box in the right eye
-    /// (`odisp_core::refine`); `None` reports the network's own dx.
+    /// Refine each detection's dx and dy by matching its left box in the right eye
+    /// (`odisp_core::refine`); `None` reports the network's own values.
     pub refine: Option<RefineConfig>,
 }
 
@@ -195,7 +195,7 @@ impl Detector {
     }
 
     /// Detect objects in one pair of any size; boxes and disparities in the pair's own pixels,
-    /// dx refined by box matching unless `refine` is `None`.
+    /// dx and dy refined by box matching unless `refine` is `None`.
     pub fn detect(&self, pair: &StereoPair) -> (Vec<Detection>, Timing) {
         let t0 = Instant::now();
         let norm = self.meta.normalisation;
