@@ -48,7 +48,7 @@ pub struct RefineConfig {
 }
 
 impl Default for RefineConfig {
-    /// Chosen on the validation split of `odisp synth --seed 1` (see `docs/FORMAT.md`).
+    /// Chosen on the validation split of `odisp synth --seed 1` (see `models/README.md`).
     fn default() -> Self {
         RefineConfig {
             radius_fraction: 0.5,
