@@ -2,12 +2,15 @@
 //!
 //! The network regresses `dx` from feature maps of stride 8 and coarser, which places the right
 //! box to a few pixels. Given that estimate, the left box's pixels are compared with the right eye
-//! at each whole-pixel offset `d` within `dx ± r` (zero-mean normalised cross-correlation of luma,
-//! shifted by the detection's rounded `dy` vertically), and a parabola through the best offset and
-//! its two neighbours gives the sub-pixel `dx`. Only one box-sized window per object and a few dozen
-//! offsets are compared: no disparity map is computed, and objects the network did not find are not
-//! looked at. Where no offset correlates (a flat, textureless box, a box outside the image) the
-//! network's `dx` is kept.
+//! at each whole-pixel offset `d` within `dx ± r`, at the row of the network's rounded `dy`. Each
+//! offset is scored by the mean zero-mean normalised cross-correlation (luma) of the box's 3 x 3
+//! cells, each normalised on its own, so that a high-contrast part of the box (the edge of a nearer
+//! object over one side) does not decide alone; a parabola through the best offset and its two
+//! neighbours gives the sub-pixel `dx`. Then rows `± dy_radius` are scored at that `dx` for the
+//! sub-pixel `dy` (and `dx` searched once more where another row wins). Only one box-sized window
+//! per object and a few dozen offsets are compared: no disparity map is computed, and objects the
+//! network did not find are not looked at. Where no offset correlates (a flat, textureless box, a
+//! box outside the image) the network's values are kept.
 //!
 //! The search radius grows with the estimate, `r = clamp(fraction * |dx| + base, base, max)`,
 //! because the network's error does: near objects have large disparities and large errors.
@@ -84,15 +87,10 @@ pub struct Luma {
 impl Luma {
     pub fn from_rgb(img: &RgbImage) -> Luma {
         let (width, height) = (img.width() as usize, img.height() as usize);
-        let mut data = vec![0f32; width * height];
-        // Rows in parallel: on a 2-core machine this halves a cost comparable to the matching's.
-        data.par_chunks_mut(width.max(1))
-            .zip(img.as_raw().par_chunks((3 * width).max(1)))
-            .for_each(|(out, rgb)| {
-                for (o, p) in out.iter_mut().zip(rgb.chunks_exact(3)) {
-                    *o = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
-                }
-            });
+        let data = img
+            .pixels()
+            .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
+            .collect();
         Luma {
             width,
             height,
@@ -342,7 +340,7 @@ pub fn refine_disparity(
 /// `dx` and `dy` become the matched values, the network's are kept in `dx_net` and `dy_net`, and
 /// the right box is the left box moved by the new `(dx, dy)`.
 pub fn refine_detections(pair: &StereoPair, dets: &mut [Detection], cfg: &RefineConfig) {
-    if dets.is_empty() {
+    if !dets.iter().any(|d| d.score >= cfg.min_score) {
         return;
     }
     let left = Luma::from_rgb(&pair.left);

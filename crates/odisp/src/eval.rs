@@ -192,8 +192,14 @@ fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) -> Result<Det
     Ok(out)
 }
 
-/// Evaluate detections against a dataset split.
-pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<(EvalReport, Vec<String>)> {
+/// Evaluate detections against a dataset split. Where the detections were refined (`dx_net`), the
+/// second value is the disparity statistics of the network's own dx and dy, scored against the
+/// same ground truth.
+pub fn eval_dets(
+    a: &Args,
+    by_id: &DetsById,
+    source: &str,
+) -> Result<(EvalReport, Option<DisparityReport>, Vec<String>)> {
     let ds = Dataset::open(&a.data)?;
     let items = ds.split(&a.split)?;
     let mut notes = Vec::new();
@@ -224,6 +230,8 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<(EvalReport
                         right: d.right.scale(sx, sy),
                         dx: d.dx * sx,
                         dy: d.dy * sy,
+                        dx_net: d.dx_net.map(|v| v * sx),
+                        dy_net: d.dy_net.map(|v| v * sy),
                         ..d.clone()
                     })
                     .collect()
@@ -250,21 +258,41 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<(EvalReport
             a.split
         ));
     }
-    let images: Vec<EvalImage> = items
-        .iter()
-        .enumerate()
-        .map(|(i, it)| EvalImage {
-            id: it.id.clone(),
-            gt: &gts[i],
-            detections: &ds_dets[i],
-            dense: dense[i].as_ref(),
-        })
-        .collect();
     let cfg = EvalConfig {
         iou_threshold: a.iou,
         score_threshold: a.score_threshold,
     };
-    Ok((evaluate(&images, &cfg), notes))
+    let score = |dets: &[Vec<Detection>]| {
+        let images: Vec<EvalImage> = items
+            .iter()
+            .enumerate()
+            .map(|(i, it)| EvalImage {
+                id: it.id.clone(),
+                gt: &gts[i],
+                detections: &dets[i],
+                dense: dense[i].as_ref(),
+            })
+            .collect();
+        evaluate(&images, &cfg)
+    };
+    let report = score(&ds_dets);
+    let refined = ds_dets.iter().flatten().any(|d| d.dx_net.is_some());
+    let network = refined.then(|| {
+        let raw: Vec<Vec<Detection>> = ds_dets
+            .iter()
+            .map(|im| {
+                im.iter()
+                    .map(|d| Detection {
+                        dx: d.dx_net.unwrap_or(d.dx),
+                        dy: d.dy_net.unwrap_or(d.dy),
+                        ..d.clone()
+                    })
+                    .collect()
+            })
+            .collect();
+        score(&raw).disparity
+    });
+    Ok((report, network, notes))
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -288,11 +316,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             (by_id, "the model's detections".to_string(), Some(det))
         }
     };
-    let (r, notes) = eval_dets(&a, &by_id, &source)?;
+    let (r, network, notes) = eval_dets(&a, &by_id, &source)?;
     for n in &notes {
         eprintln!("note: {n}");
     }
-    let network = network_disparity(&a, &by_id, &source)?;
     let probe = match (&a.shift_probe, det) {
         (Some(ks), Some(mut det)) => {
             det.decode.score_threshold = a.score_threshold;
@@ -320,29 +347,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// The disparity statistics of the network's own dx and dy (`dx_net`, `dy_net`), where the detections were
-/// refined; `None` when none was.
-fn network_disparity(a: &Args, by_id: &DetsById, source: &str) -> Result<Option<DisparityReport>> {
-    let refined = by_id
-        .values()
-        .any(|im| im.detections.iter().any(|d| d.dx_net.is_some()));
-    if !refined {
-        return Ok(None);
-    }
-    let mut raw = by_id.clone();
-    for im in raw.values_mut() {
-        for d in &mut im.detections {
-            if let Some(n) = d.dx_net.take() {
-                d.dx = n;
-            }
-            if let Some(n) = d.dy_net.take() {
-                d.dy = n;
-            }
-        }
-    }
-    Ok(Some(eval_dets(a, &raw, source)?.0.disparity))
 }
 
 fn print_network(d: &DisparityReport) {
