@@ -2,7 +2,8 @@
 //!
 //! The network regresses `dx` from feature maps of stride 8 and coarser, which places the right
 //! box to a few pixels. Given that estimate, the left box's pixels are compared with the right eye
-//! at each whole-pixel offset `d` within `dx ± r`, at the row of the network's rounded `dy`. Each
+//! at each whole-pixel offset `d` from 0 up to `dx + r` (or within `dx ± r`, see
+//! [`RefineConfig::down_to_zero`]), at the row of the network's rounded `dy`. Each
 //! offset is scored by the mean zero-mean normalised cross-correlation (luma) of the box's 3 x 3
 //! cells, each normalised on its own, so that a high-contrast part of the box (the edge of a nearer
 //! object over one side) does not decide alone; a parabola through the best offset and its two
@@ -32,6 +33,11 @@ pub struct RefineConfig {
     pub base_radius: f32,
     /// Largest radius (pixels).
     pub max_radius: f32,
+    /// Search every offset from 0 up to `dx + radius` instead of `dx ± radius`. The network's
+    /// large errors are mostly overestimates: a far object partly behind a nearer one given (close
+    /// to) the nearer one's disparity, many pixels beyond the radius (validation split, od320-v4:
+    /// within 3 px 96.5 -> 97.2 %, mean 0.73 -> 0.61 px).
+    pub down_to_zero: bool,
     /// A large box is compared on a regular grid of at most about this many pixels (validation
     /// split, od320-v3: 2,048 / 4,096 / 8,192 gave 95.1 / 96.1 / 96.1 % within 3 px, 0.79 / 0.72 /
     /// 0.69 px; 4,096 costs half of 8,192).
@@ -57,6 +63,7 @@ impl Default for RefineConfig {
             radius_fraction: 0.5,
             base_radius: 4.0,
             max_radius: 48.0,
+            down_to_zero: true,
             max_samples: 4096,
             cells: 3,
             min_cell_side: 8,
@@ -289,7 +296,8 @@ pub fn refine_disparity(
     let r = cfg.radius(dx);
     let centre = dx.round() as i64;
     // Disparities are never negative: the right eye sees an object further left.
-    let dxs: Vec<i64> = ((centre - r).max(0)..=(centre + r).max(0)).collect();
+    let lo = if cfg.down_to_zero { 0 } else { centre - r };
+    let dxs: Vec<i64> = (lo.max(0)..=(centre + r).max(0)).collect();
     if dxs.len() < 3 {
         return None;
     }
@@ -454,6 +462,25 @@ mod tests {
         assert_eq!(RefineConfig::default().radius(0.0), 4);
         assert_eq!(RefineConfig::default().radius(100.0), 48);
         assert_eq!(RefineConfig::default().radius(40.0), 24);
+    }
+
+    #[test]
+    fn an_overestimate_beyond_the_radius_is_found_by_searching_down_to_zero() {
+        // Truth 6, estimate 26: radius 0.5 * 26 + 4 = 17 reaches down to 9 only.
+        let p = pair(6.0);
+        let l = Luma::from_rgb(&p.left);
+        let r = Luma::from_rgb(&p.right);
+        let b = BBox::new(60.0, 20.0, 140.0, 70.0);
+        let cfg = RefineConfig::default();
+        assert!(cfg.down_to_zero);
+        let got = refine_disparity(&l, &r, &b, 26.0, 0.0, &cfg).expect("a match");
+        assert!((got.dx - 6.0).abs() < 0.25, "{got:?}");
+        let around = RefineConfig {
+            down_to_zero: false,
+            ..cfg
+        };
+        let got = refine_disparity(&l, &r, &b, 26.0, 0.0, &around).map(|r| r.dx);
+        assert!(got.is_none_or(|d| d >= 9.0 - 0.5), "{got:?}");
     }
 
     #[test]

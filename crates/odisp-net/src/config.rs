@@ -34,6 +34,10 @@ pub struct TrainConfig {
     /// the object's best prior IoU (1 = only the best), are positives.
     pub iou_threshold: f32,
     pub relative_positive: f32,
+    /// Unmatched priors overlapping an object by at least `min(0.5 * its best prior IoU,
+    /// ignore_cap)` are left out of the class loss (never mined as negatives); 0 turns that
+    /// ignore zone off, so that near misses are taught as background.
+    pub ignore_cap: f32,
     pub neg_pos_ratio: f32,
     pub dx_weight: f32,
     /// dx target unit in network-input pixels (0 = relative to the prior's width, SSD-style;
@@ -105,6 +109,7 @@ impl Default for TrainConfig {
             checkpoint_every: 1,
             iou_threshold: 0.5,
             relative_positive: 0.7,
+            ignore_cap: odisp_ssd::DEFAULT_IGNORE_CAP,
             neg_pos_ratio: 3.0,
             dx_weight: 1.0,
             dx_unit: 0.0,
@@ -144,6 +149,12 @@ impl TrainConfig {
             return Err(format!(
                 "relative_positive {}: expected a fraction in (0, 1]",
                 self.relative_positive
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.ignore_cap) {
+            return Err(format!(
+                "ignore_cap {}: expected an IoU in [0, 1] (0 = no ignore zone)",
+                self.ignore_cap
             ));
         }
         if !(0.0..1.0).contains(&self.background_prior) {

@@ -299,6 +299,7 @@ pub fn make_batch(
             &objs,
             cfg.iou_threshold,
             cfg.relative_positive,
+            cfg.ignore_cap,
             &v,
         ));
     }

@@ -4,7 +4,9 @@
 //! N images, positives also at RELATIVE x the best IoU (1 = plain IoU 0.5 + best prior), `first`
 //! for the first prior layout (geometric from 7 px) instead of the current one.
 use odisp_data::dataset::Dataset;
-use odisp_ssd::{match_priors_relative, Preset, PriorConfig, TrainObject, Variances};
+use odisp_ssd::{
+    match_priors_relative, Preset, PriorConfig, TrainObject, Variances, DEFAULT_IGNORE_CAP,
+};
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -38,7 +40,7 @@ fn main() {
                 disparity: o.delta,
             })
             .collect();
-        let t = match_priors_relative(&priors, &objs, 0.5, rel, &v);
+        let t = match_priors_relative(&priors, &objs, 0.5, rel, DEFAULT_IGNORE_CAP, &v);
         total_pos += t.positives();
         total_ignored += t.ignore.iter().filter(|&&x| x).count();
         for o in &objs {

@@ -25,7 +25,8 @@ pub struct Targets {
     /// Whether the matched object has a disparity (dx, dy count in the loss).
     pub has_disparity: Vec<bool>,
     /// Priors that are neither positive nor negative: unmatched, but overlapping an object by at
-    /// least half its best prior's IoU (capped at 0.4). Mining must not pick them as negatives:
+    /// least half its best prior's IoU, that floor capped at `ignore_cap` (0.4 in
+    /// [`match_priors`]; 0 turns the zone off). Mining must not pick them as negatives:
     /// for small objects they look just like the one matched prior beside them, and teaching them
     /// as background contradicts the positive.
     pub ignore: Vec<bool>,
@@ -37,13 +38,16 @@ impl Targets {
     }
 }
 
+/// The cap of the ignore zone's floor in models trained before it was configurable.
+pub const DEFAULT_IGNORE_CAP: f32 = 0.4;
+
 pub fn match_priors(
     priors: &[Prior],
     objects: &[TrainObject],
     iou_threshold: f32,
     v: &Variances,
 ) -> Targets {
-    match_priors_relative(priors, objects, iou_threshold, 1.0, v)
+    match_priors_relative(priors, objects, iou_threshold, 1.0, DEFAULT_IGNORE_CAP, v)
 }
 
 /// Like [`match_priors`], and also positive: every prior whose IoU with an object reaches
@@ -51,11 +55,14 @@ pub fn match_priors(
 /// priors fit the grid coarsely (at od320 a typical object's best IoU is about 0.45 and 65 % of
 /// objects over 32 px have no prior at 0.5), so with the fixed threshold alone an object gets one
 /// positive; a relative rule gives each object its few nearest priors, as ATSS does.
+/// Unmatched priors overlapping an object by at least `min(0.5 * best IoU, ignore_cap)` are
+/// ignored (neither positive nor negative); `ignore_cap` 0 makes every unmatched prior a negative.
 pub fn match_priors_relative(
     priors: &[Prior],
     objects: &[TrainObject],
     iou_threshold: f32,
     relative: f32,
+    ignore_cap: f32,
     v: &Variances,
 ) -> Targets {
     let n = priors.len();
@@ -108,7 +115,7 @@ pub fn match_priors_relative(
             continue;
         }
         ignore[i] = objects.iter().enumerate().any(|(j, o)| {
-            let floor = (0.5 * best_prior[j].1).min(0.4);
+            let floor = (0.5 * best_prior[j].1).min(ignore_cap);
             floor > 0.0 && pb.iou(&o.left) >= floor
         });
     }
@@ -206,7 +213,7 @@ mod tests {
             },
         ];
         let strict = match_priors(&priors, &objs, 0.5, &v);
-        let rel = match_priors_relative(&priors, &objs, 0.5, 0.7, &v);
+        let rel = match_priors_relative(&priors, &objs, 0.5, 0.7, DEFAULT_IGNORE_CAP, &v);
         for (j, o) in objs.iter().enumerate() {
             let best = priors
                 .iter()
@@ -236,5 +243,44 @@ mod tests {
                 assert!(!rel.ignore[i]);
             }
         }
+    }
+
+    #[test]
+    fn ignore_cap_bounds_the_ignore_zone_and_zero_turns_it_off() {
+        let priors = PriorConfig::for_preset(&Preset::od320()).priors();
+        let v = Variances::default();
+        let objs = vec![TrainObject {
+            class: 0,
+            left: BBox::new(101.0, 52.0, 141.0, 80.0),
+            disparity: Some((9.0, 0.0)),
+        }];
+        let best = priors
+            .iter()
+            .map(|p| p.to_box().iou(&objs[0].left))
+            .fold(0f32, f32::max);
+        let wide = match_priors_relative(&priors, &objs, 0.5, 0.7, DEFAULT_IGNORE_CAP, &v);
+        let low = match_priors_relative(&priors, &objs, 0.5, 0.7, 0.2, &v);
+        let off = match_priors_relative(&priors, &objs, 0.5, 0.7, 0.0, &v);
+        // the positives do not depend on the cap
+        assert_eq!(wide.labels, low.labels);
+        assert_eq!(wide.labels, off.labels);
+        let ignored = |t: &Targets| -> Vec<f32> {
+            (0..priors.len())
+                .filter(|&i| t.ignore[i])
+                .map(|i| priors[i].to_box().iou(&objs[0].left))
+                .collect()
+        };
+        let (w, n) = (ignored(&wide), ignored(&low));
+        assert!(
+            !w.is_empty() && n.len() > w.len(),
+            "{} vs {}",
+            n.len(),
+            w.len()
+        );
+        let floor_w = (0.5 * best).min(DEFAULT_IGNORE_CAP);
+        assert!(w.iter().all(|&iou| iou >= floor_w - 1e-6));
+        assert!(n.iter().all(|&iou| iou >= 0.2 - 1e-6));
+        assert!(n.iter().any(|&iou| iou < floor_w));
+        assert!(!off.ignore.iter().any(|&x| x));
     }
 }
