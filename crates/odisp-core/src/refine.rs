@@ -2,8 +2,8 @@
 //!
 //! The network regresses `dx` from feature maps of stride 8 and coarser, which places the right
 //! box to a few pixels. Given that estimate, the left box's pixels are compared with the right eye
-//! at each whole-pixel offset `d` from 0 up to `dx + r` (or within `dx ± r`, see
-//! [`RefineConfig::down_to_zero`]), at the row of the network's rounded `dy`. Each
+//! at each whole-pixel offset `d` within `dx ± r` (not below 0), at the row of the network's
+//! rounded `dy`. Each
 //! offset is scored by the mean zero-mean normalised cross-correlation (luma) of the box's 3 x 3
 //! cells, each normalised on its own, so that a high-contrast part of the box (the edge of a nearer
 //! object over one side) does not decide alone; a parabola through the best offset and its two
@@ -14,7 +14,12 @@
 //! box outside the image) the network's values are kept.
 //!
 //! The search radius grows with the estimate, `r = clamp(fraction * |dx| + base, base, max)`,
-//! because the network's error does: near objects have large disparities and large errors.
+//! because the network's error does: near objects have large disparities and large errors. With
+//! the default fraction 1 the search reaches down to 0 (below 92 px): the network's largest errors
+//! are overestimates, a far object partly behind a nearer one given (close to) the nearer one's
+//! disparity. Validation split, od320-v4 detections, fraction 0.5 / 1 / 1.5 / unlimited (0 to
+//! dx + 110): within 3 px 96.5 / 97.3 / 97.0 / 94.9 %, shift probe k = 40: 2.59 / 2.82 / 2.78 /
+//! 4.35 px, k = 60: 5.92 / 5.13 / 5.06 / 5.34 px: a wider search finds more false matches.
 
 use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
@@ -33,11 +38,6 @@ pub struct RefineConfig {
     pub base_radius: f32,
     /// Largest radius (pixels).
     pub max_radius: f32,
-    /// Search every offset from 0 up to `dx + radius` instead of `dx ± radius`. The network's
-    /// large errors are mostly overestimates: a far object partly behind a nearer one given (close
-    /// to) the nearer one's disparity, many pixels beyond the radius (validation split, od320-v4:
-    /// within 3 px 96.5 -> 97.2 %, mean 0.73 -> 0.61 px).
-    pub down_to_zero: bool,
     /// A large box is compared on a regular grid of at most about this many pixels (validation
     /// split, od320-v3: 2,048 / 4,096 / 8,192 gave 95.1 / 96.1 / 96.1 % within 3 px, 0.79 / 0.72 /
     /// 0.69 px; 4,096 costs half of 8,192).
@@ -60,10 +60,9 @@ impl Default for RefineConfig {
     /// Chosen on the validation split of `odisp synth --seed 1` (see `models/README.md`).
     fn default() -> Self {
         RefineConfig {
-            radius_fraction: 0.5,
+            radius_fraction: 1.0,
             base_radius: 4.0,
-            max_radius: 48.0,
-            down_to_zero: true,
+            max_radius: 96.0,
             max_samples: 4096,
             cells: 3,
             min_cell_side: 8,
@@ -296,8 +295,7 @@ pub fn refine_disparity(
     let r = cfg.radius(dx);
     let centre = dx.round() as i64;
     // Disparities are never negative: the right eye sees an object further left.
-    let lo = if cfg.down_to_zero { 0 } else { centre - r };
-    let dxs: Vec<i64> = (lo.max(0)..=(centre + r).max(0)).collect();
+    let dxs: Vec<i64> = ((centre - r).max(0)..=(centre + r).max(0)).collect();
     if dxs.len() < 3 {
         return None;
     }
@@ -451,35 +449,35 @@ mod tests {
 
     #[test]
     fn an_estimate_beyond_the_radius_is_not_rescued() {
-        // Truth 30, estimate 10: radius 0.5 * 10 + 4 = 9 reaches 19 only.
+        // Truth 30, estimate 10: radius 10 + 4 = 14 reaches 24 only.
         let p = pair(30.0);
         let l = Luma::from_rgb(&p.left);
         let r = Luma::from_rgb(&p.right);
         let b = BBox::new(60.0, 20.0, 140.0, 70.0);
         let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).map(|r| r.dx);
-        assert!(got.is_none_or(|d| (10.0 - 9.0..=19.0 + 0.5).contains(&d)));
-        assert_eq!(RefineConfig::default().radius(10.0), 9);
+        assert!(got.is_none_or(|d| (0.0..=24.0 + 0.5).contains(&d)));
+        assert_eq!(RefineConfig::default().radius(10.0), 14);
         assert_eq!(RefineConfig::default().radius(0.0), 4);
-        assert_eq!(RefineConfig::default().radius(100.0), 48);
-        assert_eq!(RefineConfig::default().radius(40.0), 24);
+        assert_eq!(RefineConfig::default().radius(100.0), 96);
+        assert_eq!(RefineConfig::default().radius(40.0), 44);
     }
 
     #[test]
-    fn an_overestimate_beyond_the_radius_is_found_by_searching_down_to_zero() {
-        // Truth 6, estimate 26: radius 0.5 * 26 + 4 = 17 reaches down to 9 only.
+    fn an_overestimate_is_searched_down_to_zero() {
+        // Truth 6, estimate 26: the default radius 26 + 4 reaches 0; with fraction 0.5 the
+        // search (26 +- 17) stops at 9.
         let p = pair(6.0);
         let l = Luma::from_rgb(&p.left);
         let r = Luma::from_rgb(&p.right);
         let b = BBox::new(60.0, 20.0, 140.0, 70.0);
         let cfg = RefineConfig::default();
-        assert!(cfg.down_to_zero);
         let got = refine_disparity(&l, &r, &b, 26.0, 0.0, &cfg).expect("a match");
         assert!((got.dx - 6.0).abs() < 0.25, "{got:?}");
-        let around = RefineConfig {
-            down_to_zero: false,
+        let half = RefineConfig {
+            radius_fraction: 0.5,
             ..cfg
         };
-        let got = refine_disparity(&l, &r, &b, 26.0, 0.0, &around).map(|r| r.dx);
+        let got = refine_disparity(&l, &r, &b, 26.0, 0.0, &half).map(|r| r.dx);
         assert!(got.is_none_or(|d| d >= 9.0 - 0.5), "{got:?}");
     }
 

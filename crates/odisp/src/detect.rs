@@ -24,8 +24,8 @@ with --left/--right; a folder means every image in it, sorted by name (the frame
 as an image sequence). Without inputs the bundled model runs on the bundled sample pairs (samples/)\n\
 and draws them into ./odisp-detect/.\n\n\
 The network gives each object's class, left box and (dx, dy). Its dx is then refined by matching the\n\
-left box's pixels in the right eye at whole-pixel offsets from 0 up to dx + (0.5 dx + 4) px (that\n\
-radius at most 48), and its dy within +- 2 rows (mean normalised cross-correlation of the box's 3 x 3 cells, sub-pixel\n\
+left box's pixels in the right eye at whole-pixel offsets within dx +- (dx + 4) px (at most 96, never\n\
+below 0), and its dy within +- 2 rows (mean normalised cross-correlation of the box's 3 x 3 cells, sub-pixel\n\
 parabola); where nothing correlates the network's values stay. --no-refine reports the network's\n\
 values alone; --json keeps them as dx_net, dy_net.\n\n\
 Boxes, dx and dy are in the input's own per-eye pixels. Distance Z = f * B / dx needs --focal and\n\

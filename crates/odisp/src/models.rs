@@ -52,8 +52,8 @@ pub struct EngineArgs {
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Report the network's own dx and dy. By default each detection's dx is refined by matching
-    /// its left box in the right eye at whole-pixel offsets from 0 up to dx + (0.5 dx + 4) px
-    /// (that radius at most 48), then dy within ± 2 rows, each with a sub-pixel parabola fit; the network's values are
+    /// its left box in the right eye at whole-pixel offsets within dx ± (dx + 4) px (at most 96,
+    /// never below 0), then dy within ± 2 rows, each with a sub-pixel parabola fit; the network's values are
     /// kept as `dx_net`, `dy_net` in --json output
     #[arg(long)]
     pub no_refine: bool,
