@@ -2,7 +2,8 @@
 //! the number of positives it gets.
 //! `cargo run --release -p odisp-ssd --example match_stats -- DATA [N [RELATIVE [first]]]`:
 //! N images, positives also at RELATIVE x the best IoU (1 = plain IoU 0.5 + best prior), `first`
-//! for the first prior layout (geometric from 7 px) instead of the current one.
+//! for the first prior layout (geometric from 7 px) instead of the current one, or a comma list of
+//! square sizes at 320 px width (one per map plus one).
 use odisp_data::dataset::Dataset;
 use odisp_ssd::{
     match_priors_relative, Preset, PriorConfig, TrainObject, Variances, DEFAULT_IGNORE_CAP,
@@ -14,10 +15,16 @@ fn main() {
     let n: usize = a.get(2).map_or(200, |s| s.parse().unwrap());
     let rel: f32 = a.get(3).map_or(1.0, |s| s.parse().unwrap());
     let preset = Preset::od320();
-    let priors = if a.get(4).is_some_and(|s| s == "first") {
-        PriorConfig::geometric_from_7px(&preset)
-    } else {
-        PriorConfig::for_preset(&preset)
+    let priors = match a.get(4).map(String::as_str) {
+        Some("first") => PriorConfig::geometric_from_7px(&preset),
+        // square sizes at 320 px eye width, one per map plus one, e.g. 10,40,80,140,200,260,320
+        Some(list) => {
+            let mut c = PriorConfig::for_preset(&preset);
+            c.sizes = list.split(',').map(|v| v.parse().unwrap()).collect();
+            c.check(&preset, 6).unwrap();
+            c
+        }
+        None => PriorConfig::for_preset(&preset),
     }
     .priors();
     let v = Variances::default();
