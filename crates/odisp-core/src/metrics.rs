@@ -8,6 +8,10 @@
 //! least the threshold and the ground truth is not yet matched, otherwise a false positive.
 //! Ground truth marked `difficult` is neither counted as missed nor as found: a detection matched to
 //! it is ignored.
+//!
+//! False positives at the score threshold are sorted by kind (see [`FalsePositives`]), the first
+//! that applies: a duplicate of an object already found, the wrong class on an object, a poorly
+//! placed box on an object of its class, or background.
 
 use crate::detection::Detection;
 use crate::dispmap::DispMap;
@@ -115,7 +119,26 @@ pub struct EvalReport {
     pub dense: Option<DenseReport>,
     /// Recall by ground-truth left-box height in per-eye pixels: "0-16", "16-32", "32-64", "64+".
     pub recall_by_height: BTreeMap<String, BandRecall>,
+    /// The false positives at the score threshold by kind; they add up to `fp`.
+    pub false_positives: FalsePositives,
 }
+
+/// False positives by kind, each counted once, in this order of precedence.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
+pub struct FalsePositives {
+    /// On an object of its class (IoU at the threshold) that a higher-scoring detection found.
+    pub duplicate: usize,
+    /// On an object of another class (IoU at the threshold).
+    pub wrong_class: usize,
+    /// On an object of its class at IoU 0.1 up to the threshold: the box is poorly placed or
+    /// sized (for small objects, a few pixels do it).
+    pub mislocalised: usize,
+    /// Overlapping no object by IoU 0.1 or more.
+    pub background: usize,
+}
+
+/// IoU from which a false positive counts as near an object (mislocalised, not background).
+pub const NEAR_IOU: f32 = 0.1;
 
 /// Height bands of `recall_by_height`.
 pub const HEIGHT_BANDS: [(&str, f32, f32); 4] = [
@@ -128,7 +151,12 @@ pub const HEIGHT_BANDS: [(&str, f32, f32); 4] = [
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Outcome {
     Tp(usize),
-    Fp,
+    /// `duplicate`: the best same-class ground truth is at the IoU threshold but already taken;
+    /// `best_iou`: that ground truth's IoU (`f32::MIN` without any of the class).
+    Fp {
+        duplicate: bool,
+        best_iou: f32,
+    },
     Ignored,
 }
 
@@ -162,10 +190,16 @@ fn match_image(
                     used[g] = true;
                     Outcome::Tp(g)
                 } else {
-                    Outcome::Fp
+                    Outcome::Fp {
+                        duplicate: true,
+                        best_iou,
+                    }
                 }
             }
-            _ => Outcome::Fp,
+            _ => Outcome::Fp {
+                duplicate: false,
+                best_iou,
+            },
         };
         out.push((d, outcome));
     }
@@ -236,6 +270,7 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
             .unwrap_or(3)
     };
     let (mut tp_all, mut fp_all, mut gt_all) = (0, 0, 0);
+    let mut fps = FalsePositives::default();
 
     for im in images {
         for g in im.gt.iter().filter(|g| !g.difficult) {
@@ -263,7 +298,7 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
                 let det = &im.detections[d];
                 match o {
                     Outcome::Tp(_) => scored.push((det.score, true)),
-                    Outcome::Fp => scored.push((det.score, false)),
+                    Outcome::Fp { .. } => scored.push((det.score, false)),
                     Outcome::Ignored => {}
                 }
                 if det.score < cfg.score_threshold {
@@ -281,7 +316,24 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
                             }
                         }
                     }
-                    Outcome::Fp => fp += 1,
+                    Outcome::Fp {
+                        duplicate,
+                        best_iou,
+                    } => {
+                        fp += 1;
+                        let other_class = im.gt.iter().any(|g| {
+                            &g.class != class && det.left.iou(&g.left) >= cfg.iou_threshold
+                        });
+                        if duplicate {
+                            fps.duplicate += 1;
+                        } else if other_class {
+                            fps.wrong_class += 1;
+                        } else if best_iou >= NEAR_IOU {
+                            fps.mislocalised += 1;
+                        } else {
+                            fps.background += 1;
+                        }
+                    }
                     Outcome::Ignored => {}
                 }
             }
@@ -333,6 +385,7 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
                 )
             })
             .collect(),
+        false_positives: fps,
     }
 }
 
@@ -458,6 +511,52 @@ mod tests {
         assert_eq!(r.recall_by_height["0-16"].gt, 1);
         assert_eq!(r.recall_by_height["32-64"].tp, 1);
         assert_eq!(r.recall_by_height["64+"].recall, Some(0.0));
+        // the duplicate car and the person on nothing
+        assert_eq!(
+            r.false_positives,
+            FalsePositives {
+                duplicate: 1,
+                background: 1,
+                ..Default::default()
+            }
+        );
+    }
+
+    #[test]
+    fn false_positives_by_kind_add_up() {
+        let g = vec![
+            gt("car", [0.0, 0.0, 20.0, 20.0], 10.0),
+            gt("truck", [100.0, 0.0, 140.0, 40.0], 8.0),
+        ];
+        let d = vec![
+            det("car", 0.9, [0.0, 0.0, 20.0, 20.0], 10.0),   // TP
+            det("car", 0.8, [1.0, 0.0, 20.0, 20.0], 10.0),   // duplicate
+            det("car", 0.7, [101.0, 0.0, 140.0, 40.0], 8.0), // on the truck: wrong class
+            det("car", 0.7, [10.0, 0.0, 30.0, 20.0], 10.0),  // car at IoU 1/3: mislocalised
+            det("truck", 0.6, [120.0, 20.0, 160.0, 60.0], 8.0), // truck at IoU 1/7: mislocalised
+            det("car", 0.6, [200.0, 0.0, 220.0, 20.0], 1.0), // background
+            det("car", 0.6, [18.0, 0.0, 38.0, 20.0], 1.0),   // car at IoU 1/19 < 0.1: background
+            det("car", 0.4, [300.0, 0.0, 320.0, 20.0], 1.0), // below the threshold: not counted
+        ];
+        let r = evaluate(
+            &[EvalImage {
+                id: "a".into(),
+                gt: &g,
+                detections: &d,
+                dense: None,
+            }],
+            &EvalConfig::default(),
+        );
+        assert_eq!((r.tp, r.fp), (1, 6));
+        let f = r.false_positives;
+        assert_eq!(
+            (f.duplicate, f.wrong_class, f.mislocalised, f.background),
+            (1, 1, 2, 2)
+        );
+        assert_eq!(
+            f.duplicate + f.wrong_class + f.mislocalised + f.background,
+            r.fp
+        );
     }
 
     #[test]

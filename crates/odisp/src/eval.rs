@@ -106,6 +106,11 @@ pub fn print_report(r: &EvalReport) {
             k.fn_
         );
     }
+    let f = &r.false_positives;
+    println!(
+        "False positives: {} duplicate, {} wrong class, {} mislocalised (IoU 0.1-{}), {} background",
+        f.duplicate, f.wrong_class, f.mislocalised, r.iou_threshold, f.background
+    );
     println!();
     let d = &r.disparity;
     println!("Matched objects with disparity      {}", d.matched);
