@@ -8,6 +8,7 @@
 //! * [`nms`]: per-class hard non-maximum suppression.
 //! * [`metrics`]: precision, recall, AP, disparity-error statistics, dense percentile comparison.
 //! * [`refine`]: a detection's dx refined by matching its left box in the right eye.
+//! * [`flip`]: test-time stereo flip, detections of a pair and of its mirror image merged.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
 //! * [`draw`]: pictures of detections (Figure 6 style) with bundled-font labels.
 
@@ -17,6 +18,7 @@ pub mod disparity;
 pub mod dispmap;
 pub mod draw;
 pub mod error;
+pub mod flip;
 pub mod geometry;
 pub mod metrics;
 pub mod nms;

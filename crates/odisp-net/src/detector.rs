@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::detection::Detection;
+use odisp_core::flip;
 use odisp_core::refine::{refine_detections, RefineConfig};
 use odisp_core::stereo::StereoPair;
 use odisp_ssd::input::prepare;
@@ -94,6 +95,10 @@ impl Engine for BurnEngine {
     }
 }
 
+/// Lowest score each pass of the stereo flip keeps (the merged score has its own threshold): a
+/// detection missing from a pass counts 0 there, so this bounds that error at half of it.
+pub const FLIP_PASS_SCORE: f32 = 0.05;
+
 pub struct Detector {
     pub meta: ModelMeta,
     engine: Box<dyn Engine>,
@@ -102,6 +107,9 @@ pub struct Detector {
     /// Refine each detection's dx and dy by matching its left box in the right eye
     /// (`odisp_core::refine`); `None` reports the network's own values.
     pub refine: Option<RefineConfig>,
+    /// Also run the network on the pair's stereo mirror image and merge the two
+    /// (`odisp_core::flip`): twice the inference, better calibrated scores.
+    pub flip: bool,
 }
 
 impl Detector {
@@ -146,6 +154,7 @@ impl Detector {
             engine,
             decode: DecodeConfig::default(),
             refine: Some(RefineConfig::default()),
+            flip: false,
         }
     }
 
@@ -166,6 +175,10 @@ impl Detector {
 
     /// Decode one image's raw outputs into detections in network (preset) pixels.
     pub fn decode_raw(&self, raw: &RawOutputs) -> Vec<Detection> {
+        self.decode_raw_with(raw, &self.decode)
+    }
+
+    fn decode_raw_with(&self, raw: &RawOutputs, cfg: &DecodeConfig) -> Vec<Detection> {
         let maps: Vec<RawMap> = self
             .meta
             .priors
@@ -190,7 +203,7 @@ impl Detector {
             p.eye_width as f32,
             p.eye_height as f32,
             &self.meta.variances,
-            &self.decode,
+            cfg,
         )
     }
 
@@ -200,19 +213,68 @@ impl Detector {
         let t0 = Instant::now();
         let norm = self.meta.normalisation;
         let (input, scale) = prepare(pair, &self.meta.preset, norm.mean, norm.scale);
+        let flipped = self.flip.then(|| {
+            let f = flip::flip_pair(pair);
+            let input = prepare(&f, &self.meta.preset, norm.mean, norm.scale).0;
+            (f, input)
+        });
         let t1 = Instant::now();
-        let raw = self
-            .raw(std::slice::from_ref(&input))
-            .pop()
-            .expect("one image");
+        let mut raw = match &flipped {
+            Some((_, f)) => self.raw(&[input, f.clone()]),
+            None => self.raw(std::slice::from_ref(&input)),
+        };
         let t2 = Instant::now();
-        let mut dets = self.decode_raw(&raw);
-        for d in &mut dets {
-            d.left = scale.box_back(&d.left);
-            d.right = scale.box_back(&d.right);
-            d.dx = scale.dx_back(d.dx);
-            d.dy = scale.dy_back(d.dy);
-        }
+        let back = |mut dets: Vec<Detection>| {
+            for d in &mut dets {
+                d.left = scale.box_back(&d.left);
+                d.right = scale.box_back(&d.right);
+                d.dx = scale.dx_back(d.dx);
+                d.dy = scale.dy_back(d.dy);
+            }
+            dets
+        };
+        let dets = if let Some((fpair, _)) = &flipped {
+            // Each pass keeps its detections down to a low score, so that a detection one pass
+            // scores just under the threshold still counts for its pair in the merge.
+            let pass = DecodeConfig {
+                score_threshold: self.decode.score_threshold.min(FLIP_PASS_SCORE),
+                ..self.decode
+            };
+            let mut b = back(self.decode_raw_with(&raw.pop().expect("two"), &pass));
+            let a = back(self.decode_raw_with(&raw.pop().expect("two"), &pass));
+            // The flipped pass's left boxes map back through its right boxes, which are only as
+            // good as its dx: refine them in the flipped pair first, then merge the network's
+            // own values (the merged detections are refined below like any others).
+            if let Some(cfg) = &self.refine {
+                refine_detections(fpair, &mut b, cfg);
+            }
+            let (w, h) = (pair.width() as f32, pair.height() as f32);
+            let b: Vec<Detection> = b
+                .iter()
+                .map(|d| {
+                    let mut u = flip::unflip(d, w, h);
+                    if let (Some(x), Some(y)) = (u.dx_net.take(), u.dy_net.take()) {
+                        (u.dx, u.dy) = (x, y);
+                        u.right = odisp_core::disparity::right_box_from_disparity(&u.left, x, y)
+                            .clip(w, h);
+                    }
+                    u
+                })
+                .collect();
+            flip::merge_flipped(
+                &a,
+                &b,
+                &flip::MergeConfig {
+                    pair_iou: 0.5,
+                    nms_iou: self.decode.nms_iou,
+                    score_threshold: self.decode.score_threshold,
+                    max_detections: self.decode.max_detections,
+                },
+            )
+        } else {
+            back(self.decode_raw(&raw.pop().expect("one image")))
+        };
+        let mut dets = dets;
         let t3 = Instant::now();
         if let Some(cfg) = &self.refine {
             refine_detections(pair, &mut dets, cfg);

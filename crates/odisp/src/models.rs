@@ -57,6 +57,11 @@ pub struct EngineArgs {
     /// kept as `dx_net`, `dy_net` in --json output
     #[arg(long)]
     pub no_refine: bool,
+    /// Also run the network on the pair's stereo mirror image (both eyes mirrored and swapped)
+    /// and merge the two passes: an object both passes find keeps the mean score, one found by
+    /// one pass only half its score. Twice the inference time
+    #[arg(long)]
+    pub flip: bool,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -71,11 +76,12 @@ impl EngineArgs {
         odisp_net::device::parse_device(&self.device).map_err(anyhow::Error::msg)
     }
 
-    /// Turn dx refinement off when `--no-refine` was given.
+    /// Turn dx refinement off when `--no-refine` was given, the stereo flip on with `--flip`.
     pub fn apply_refine(&self, det: &mut Detector) {
         if self.no_refine {
             det.refine = None;
         }
+        det.flip = self.flip;
     }
 
     pub fn kind(&self, model: Option<&Path>) -> EngineKind {

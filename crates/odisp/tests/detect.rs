@@ -320,3 +320,45 @@ fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
         assert!((a.left.y0 - a.right.y0 - a.dy).abs() < 0.01 || a.right.y0 == 0.0);
     }
 }
+
+#[test]
+fn flip_merges_the_pair_with_its_stereo_mirror_image() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let sample = root.join("samples/synth-000000.png");
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], name: &str| -> DetectionsFile {
+        let json = tmp.path().join(name);
+        let mut args = vec!["detect", s(&sample), "--json", s(&json), "--no-refine"];
+        args.extend_from_slice(extra);
+        let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+            .args(&args)
+            .env("ODISP_HOME", &root)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o).1);
+        DetectionsFile::load(&json).unwrap()
+    };
+    let plain = run(&["--score-threshold", "0.05"], "plain.json");
+    let flip = run(&["--flip", "--score-threshold", "0.3"], "flip.json");
+    let (p, f) = (&plain.images[0].detections, &flip.images[0].detections);
+    assert!(!f.is_empty());
+    assert!(f.iter().all(|d| d.score >= 0.3));
+    // A merged score is the mean of the two passes' (0 where one pass missed the object), so it
+    // never exceeds (1 + the plain pass's score) / 2 for the object.
+    for d in f {
+        let sa = p
+            .iter()
+            .filter(|q| q.class == d.class && q.left.iou(&d.left) >= 0.5)
+            .map(|q| q.score)
+            .fold(0f32, f32::max);
+        assert!(d.score <= (1.0 + sa) / 2.0 + 1e-4, "{d:?} plain {sa}");
+    }
+    // Objects the plain pass is sure of are found by the merge too, at about the same place.
+    for q in p.iter().filter(|q| q.score >= 0.95) {
+        assert!(
+            f.iter()
+                .any(|d| d.class == q.class && d.left.iou(&q.left) >= 0.7),
+            "{q:?} lost"
+        );
+    }
+}
