@@ -245,8 +245,14 @@ impl Detector {
             // The flipped pass's left boxes map back through its right boxes, which are only as
             // good as its dx: refine them in the flipped pair first, then merge the network's
             // own values (the merged detections are refined below like any others).
+            // (those scoring at least half the threshold: below it a detection only matters beside
+            // a confident partner, and refining the many low ones cost 6 ms per frame)
             if let Some(cfg) = &self.refine {
-                refine_detections(fpair, &mut b, cfg);
+                let cfg = RefineConfig {
+                    min_score: cfg.min_score.max(self.decode.score_threshold / 2.0),
+                    ..*cfg
+                };
+                refine_detections(fpair, &mut b, &cfg);
             }
             let (w, h) = (pair.width() as f32, pair.height() as f32);
             let b: Vec<Detection> = b
