@@ -233,6 +233,8 @@ impl Detector {
             }
             dets
         };
+        // time spent refining the flipped pass (reported as refinement, not decoding)
+        let mut flip_refine = Duration::ZERO;
         let dets = if let Some((fpair, _)) = &flipped {
             // Each pass keeps its detections down to a low score, so that a detection one pass
             // scores just under the threshold still counts for its pair in the merge.
@@ -252,7 +254,9 @@ impl Detector {
                     min_score: cfg.min_score.max(self.decode.score_threshold / 2.0),
                     ..*cfg
                 };
+                let t = Instant::now();
                 refine_detections(fpair, &mut b, &cfg);
+                flip_refine = t.elapsed();
             }
             let (w, h) = (pair.width() as f32, pair.height() as f32);
             let b: Vec<Detection> = b
@@ -291,8 +295,8 @@ impl Detector {
             Timing {
                 preprocess: t1 - t0,
                 inference: t2 - t1,
-                decode: t3 - t2,
-                refine: t4 - t3,
+                decode: (t3 - t2).saturating_sub(flip_refine),
+                refine: t4 - t3 + flip_refine,
             },
         )
     }
