@@ -470,6 +470,19 @@ mod tests {
         Detection::from_disparity(class, score, b.into(), dx, 0.0)
     }
 
+    /// One image without a dense map, default thresholds.
+    fn evaluate_one(g: &[GtObject], d: &[Detection]) -> EvalReport {
+        evaluate(
+            &[EvalImage {
+                id: "a".into(),
+                gt: g,
+                detections: d,
+                dense: None,
+            }],
+            &EvalConfig::default(),
+        )
+    }
+
     #[test]
     fn hand_worked_precision_recall_and_disparity() {
         let g = vec![
@@ -484,15 +497,7 @@ mod tests {
             det("car", 0.3, [200.0, 0.0, 210.0, 10.0], 1.0), // below threshold
             det("person", 0.6, [300.0, 0.0, 310.0, 10.0], 1.0), // FP
         ];
-        let r = evaluate(
-            &[EvalImage {
-                id: "a".into(),
-                gt: &g,
-                detections: &d,
-                dense: None,
-            }],
-            &EvalConfig::default(),
-        );
+        let r = evaluate_one(&g, &d);
         assert_eq!((r.tp, r.fp, r.fn_), (2, 2, 1));
         assert_eq!(r.precision, 0.5);
         assert!((r.recall - 2.0 / 3.0).abs() < 1e-12);
@@ -538,15 +543,7 @@ mod tests {
             det("car", 0.6, [18.0, 0.0, 38.0, 20.0], 1.0),   // car at IoU 1/19 < 0.1: background
             det("car", 0.4, [300.0, 0.0, 320.0, 20.0], 1.0), // below the threshold: not counted
         ];
-        let r = evaluate(
-            &[EvalImage {
-                id: "a".into(),
-                gt: &g,
-                detections: &d,
-                dense: None,
-            }],
-            &EvalConfig::default(),
-        );
+        let r = evaluate_one(&g, &d);
         assert_eq!((r.tp, r.fp), (1, 6));
         let f = r.false_positives;
         assert_eq!(
@@ -564,15 +561,7 @@ mod tests {
         let mut g = vec![gt("car", [0.0, 0.0, 10.0, 10.0], 3.0)];
         g[0].difficult = true;
         let d = vec![det("car", 0.9, [0.0, 0.0, 10.0, 10.0], 3.0)];
-        let r = evaluate(
-            &[EvalImage {
-                id: "a".into(),
-                gt: &g,
-                detections: &d,
-                dense: None,
-            }],
-            &EvalConfig::default(),
-        );
+        let r = evaluate_one(&g, &d);
         assert_eq!((r.tp, r.fp, r.fn_), (0, 0, 0));
         assert_eq!(r.per_class["car"].ap, None);
     }

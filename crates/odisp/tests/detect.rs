@@ -288,23 +288,27 @@ fn the_main_command_runs_the_bundled_model_on_the_bundled_samples() {
     assert!(o.status.success(), "{}", text(&o).1);
 }
 
-#[test]
-fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
+/// `odisp detect` with the bundled model on the bundled sample `synth-000000.png` and `extra`
+/// arguments, its --json output read back (written as `name` in `dir`).
+fn detect_sample(dir: &Path, extra: &[&str], name: &str) -> DetectionsFile {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let sample = root.join("samples/synth-000000.png");
+    let json = dir.join(name);
+    let mut args = vec!["detect", s(&sample), "--json", s(&json)];
+    args.extend_from_slice(extra);
+    let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .args(&args)
+        .env("ODISP_HOME", &root)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o).1);
+    DetectionsFile::load(&json).unwrap()
+}
+
+#[test]
+fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
     let tmp = tempfile::tempdir().unwrap();
-    let run = |extra: &[&str], name: &str| -> DetectionsFile {
-        let json = tmp.path().join(name);
-        let mut args = vec!["detect", s(&sample), "--json", s(&json)];
-        args.extend_from_slice(extra);
-        let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
-            .args(&args)
-            .env("ODISP_HOME", &root)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", text(&o).1);
-        DetectionsFile::load(&json).unwrap()
-    };
+    let run = |extra: &[&str], name: &str| detect_sample(tmp.path(), extra, name);
     let refined = run(&[], "refined.json");
     let raw = run(&["--no-refine"], "raw.json");
     let (r, n) = (&refined.images[0].detections, &raw.images[0].detections);
@@ -323,20 +327,11 @@ fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
 
 #[test]
 fn flip_merges_the_pair_with_its_stereo_mirror_image() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let sample = root.join("samples/synth-000000.png");
     let tmp = tempfile::tempdir().unwrap();
-    let run = |extra: &[&str], name: &str| -> DetectionsFile {
-        let json = tmp.path().join(name);
-        let mut args = vec!["detect", s(&sample), "--json", s(&json), "--no-refine"];
+    let run = |extra: &[&str], name: &str| {
+        let mut args = vec!["--no-refine"];
         args.extend_from_slice(extra);
-        let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
-            .args(&args)
-            .env("ODISP_HOME", &root)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", text(&o).1);
-        DetectionsFile::load(&json).unwrap()
+        detect_sample(tmp.path(), &args, name)
     };
     let plain = run(&["--score-threshold", "0.05"], "plain.json");
     let flip = run(&["--flip", "--score-threshold", "0.3"], "flip.json");
