@@ -246,9 +246,9 @@ impl Detector {
             let a = back(self.decode_raw_with(&raw.pop().expect("two"), &pass));
             // The flipped pass's left boxes map back through its right boxes, which are only as
             // good as its dx: refine them in the flipped pair first, then merge the network's
-            // own values (the merged detections are refined below like any others).
-            // (those scoring at least half the threshold: below it a detection only matters beside
-            // a confident partner, and refining the many low ones cost 6 ms per frame)
+            // own values (the merged detections are refined below like any others). Only those
+            // scoring at least half the threshold: a lower one matters only beside a confident
+            // partner, and refining all of them cost 6 ms per frame (bench, od320 INT8).
             if let Some(cfg) = &self.refine {
                 let cfg = RefineConfig {
                     min_score: cfg.min_score.max(self.decode.score_threshold / 2.0),
