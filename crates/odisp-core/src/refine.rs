@@ -4,9 +4,9 @@
 //! box to a few pixels. Given that estimate, the left box's pixels are compared with the right eye
 //! at each whole-pixel offset `d` within `dx ± r` (not below 0), at the row of the network's
 //! rounded `dy`. Each offset is scored by the mean zero-mean normalised cross-correlation (luma) of
-//! the box's 3 x 3 cells, each normalised on its own, so that a high-contrast part of the box (the edge of a nearer
-//! object over one side) does not decide alone; a parabola through the best offset and its two
-//! neighbours gives the sub-pixel `dx`. Then rows `± dy_radius` are scored at that `dx` for the
+//! the box's 3 x 3 cells, each normalised on its own, so that a high-contrast part of the box (the
+//! edge of a nearer object over one side) does not decide alone; a parabola through the best offset
+//! and its two neighbours gives the sub-pixel `dx`. Then rows `± dy_radius` are scored at that `dx` for the
 //! sub-pixel `dy` (and `dx` searched once more where another row wins). Only one box-sized window
 //! per object and a few dozen offsets are compared: no disparity map is computed, and objects the
 //! network did not find are not looked at. Where no offset correlates (a flat, textureless box, a
