@@ -15,6 +15,7 @@ use std::time::Duration;
 untimed runs and prints median and 90th percentile per frame of: preprocessing (resize to the preset,\n\
 normalise), inference (the network), decode + NMS, dx refinement (matching each detection's box in the\n\
 right eye; 0 with --no-refine), and the total; with the backend, thread count,\n\
+whether --flip runs a second pass on the stereo mirror image (inference and refinement then cover both),\n\
 parameter count and model size. With no --model it uses the bundled model when its preset matches,\n\
 else freshly initialised weights of the preset (same cost for preprocessing and inference; decode +\n\
 NMS then sees few candidates, so say so when quoting it).\n\n\
@@ -146,8 +147,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         (None, None) => String::new(),
     };
     println!(
-        "backend {backend}, {threads} threads, {size}, input 640x320 per eye, {} iterations, {n_dets} detections",
-        a.iters
+        "backend {backend}, {threads} threads, {size}, input 640x320 per eye, {} iterations, {n_dets} detections{}",
+        a.iters,
+        if det.flip { ", --flip (two passes)" } else { "" }
     );
     println!("{:<14} {:>10} {:>10}", "stage", "median ms", "p90 ms");
     for (k, (m, p)) in rows {
