@@ -14,7 +14,7 @@
 use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
 use crate::geometry::BBox;
-use crate::nms::nms;
+use crate::nms::per_class_nms;
 use crate::stereo::StereoPair;
 use image::imageops::flip_horizontal;
 
@@ -101,24 +101,22 @@ pub fn merge_flipped(a: &[Detection], b: &[Detection], cfg: &MergeConfig) -> Vec
             });
         }
     }
-    // per-class NMS over the merged list, then the score threshold and the cap
-    let mut classes: Vec<&str> = merged.iter().map(|d| d.class.as_str()).collect();
-    classes.sort_unstable();
-    classes.dedup();
-    let mut out = Vec::new();
-    for c in classes {
-        let idx: Vec<usize> = (0..merged.len())
-            .filter(|&k| merged[k].class == c && merged[k].score >= cfg.score_threshold)
-            .collect();
-        let boxes: Vec<BBox> = idx.iter().map(|&k| merged[k].left).collect();
-        let scores: Vec<f32> = idx.iter().map(|&k| merged[k].score).collect();
-        for k in nms(&boxes, &scores, cfg.nms_iou, usize::MAX) {
-            out.push(merged[idx[k]].clone());
-        }
-    }
-    out.sort_by(|p, q| q.score.total_cmp(&p.score));
-    out.truncate(cfg.max_detections);
-    out
+    // the score threshold, per-class NMS over the merged list, and the cap
+    merged.retain(|d| d.score >= cfg.score_threshold);
+    let mut names: Vec<&str> = merged.iter().map(|d| d.class.as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    let boxes: Vec<BBox> = merged.iter().map(|d| d.left).collect();
+    let scores: Vec<f32> = merged.iter().map(|d| d.score).collect();
+    let classes: Vec<usize> = merged
+        .iter()
+        .map(|d| names.binary_search(&d.class.as_str()).expect("listed"))
+        .collect();
+    let kept = per_class_nms(&boxes, &scores, &classes, cfg.nms_iou, usize::MAX);
+    kept.into_iter()
+        .take(cfg.max_detections)
+        .map(|k| merged[k].clone())
+        .collect()
 }
 
 /// One detection from a pair of the two passes: mean score, score-weighted box and disparity.
