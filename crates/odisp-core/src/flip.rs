@@ -32,8 +32,11 @@ fn mirror(b: &BBox, eye_width: f32) -> BBox {
 
 /// A detection made in [`flip_pair`]'s image, in the original pair's coordinates (eyes
 /// `eye_width` pixels wide): left box from the mirrored right box, `dy` negated. The right box
-/// is taken from the detection's disparity, not from its (clipped) right box, so that the left
-/// box is not cut where the flipped right box left the image; it is clipped afterwards.
+/// is taken from the detection's disparity (refined, where it was), not from its (clipped) right
+/// box, so that the left box is not cut where the flipped right box left the image; it is clipped
+/// afterwards. The result carries the network's own disparity (`dx_net`, `dy_net` where the
+/// detection was refined, else `dx`, `dy`) with no refinement record: the refined value only
+/// places the box, and the merged detection is refined again in the original pair.
 pub fn unflip(d: &Detection, eye_width: f32, eye_height: f32) -> Detection {
     let right = right_box_from_disparity(&d.left, d.dx, d.dy);
     let left = mirror(&right, eye_width).clip(eye_width, eye_height);
@@ -42,15 +45,16 @@ pub fn unflip(d: &Detection, eye_width: f32, eye_height: f32) -> Detection {
     } else {
         mirror(&d.right, eye_width)
     };
+    let (dx, dy) = (d.dx_net.unwrap_or(d.dx), -d.dy_net.unwrap_or(d.dy));
     Detection {
         class: d.class.clone(),
         score: d.score,
         left,
-        right: right_box_from_disparity(&left, d.dx, -d.dy).clip(eye_width, eye_height),
-        dx: d.dx,
-        dy: -d.dy,
-        dx_net: d.dx_net,
-        dy_net: d.dy_net.map(|v| -v),
+        right: right_box_from_disparity(&left, dx, dy).clip(eye_width, eye_height),
+        dx,
+        dy,
+        dx_net: None,
+        dy_net: None,
         distance_m: d.distance_m,
     }
 }
@@ -124,18 +128,14 @@ fn combine(a: &Detection, b: &Detection) -> Detection {
     let (wa, wb) = (a.score, b.score);
     let w = (wa + wb).max(f32::MIN_POSITIVE);
     let mix = |x: f32, y: f32| (x * wa + y * wb) / w;
-    let left = BBox::new(
-        mix(a.left.x0, b.left.x0),
-        mix(a.left.y0, b.left.y0),
-        mix(a.left.x1, b.left.x1),
-        mix(a.left.y1, b.left.y1),
-    );
-    let right = BBox::new(
-        mix(a.right.x0, b.right.x0),
-        mix(a.right.y0, b.right.y0),
-        mix(a.right.x1, b.right.x1),
-        mix(a.right.y1, b.right.y1),
-    );
+    let mix_box = |p: &BBox, q: &BBox| {
+        BBox::new(
+            mix(p.x0, q.x0),
+            mix(p.y0, q.y0),
+            mix(p.x1, q.x1),
+            mix(p.y1, q.y1),
+        )
+    };
     let opt = |x: Option<f32>, y: Option<f32>| match (x, y) {
         (Some(x), Some(y)) => Some(mix(x, y)),
         (x, y) => x.or(y),
@@ -143,8 +143,8 @@ fn combine(a: &Detection, b: &Detection) -> Detection {
     Detection {
         class: a.class.clone(),
         score: (wa + wb) / 2.0,
-        left,
-        right,
+        left: mix_box(&a.left, &b.left),
+        right: mix_box(&a.right, &b.right),
         dx: mix(a.dx, b.dx),
         dy: mix(a.dy, b.dy),
         dx_net: opt(a.dx_net, b.dx_net),
@@ -191,6 +191,19 @@ mod tests {
         assert_eq!(d.left, BBox::new(100.0, 40.0, 140.0, 70.0));
         assert_eq!(d.right, BBox::new(88.0, 39.0, 128.0, 69.0));
         assert_eq!((d.dx, d.dy), (12.0, 1.0));
+        assert_eq!((d.dx_net, d.dy_net), (None, None));
+        // Refined in the flipped pair (network 14, -0.5): the refined disparity places the box,
+        // the network's is what comes back.
+        let refined = Detection {
+            dx_net: Some(14.0),
+            dy_net: Some(-0.5),
+            ..in_flipped
+        };
+        let d = unflip(&refined, 320.0, 160.0);
+        assert_eq!(d.left, BBox::new(100.0, 40.0, 140.0, 70.0));
+        assert_eq!((d.dx, d.dy), (14.0, 0.5));
+        assert_eq!(d.right, BBox::new(86.0, 39.5, 126.0, 69.5));
+        assert_eq!((d.dx_net, d.dy_net), (None, None));
     }
 
     #[test]

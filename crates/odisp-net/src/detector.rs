@@ -259,18 +259,7 @@ impl Detector {
                 flip_refine = t.elapsed();
             }
             let (w, h) = (pair.width() as f32, pair.height() as f32);
-            let b: Vec<Detection> = b
-                .iter()
-                .map(|d| {
-                    let mut u = flip::unflip(d, w, h);
-                    if let (Some(x), Some(y)) = (u.dx_net.take(), u.dy_net.take()) {
-                        (u.dx, u.dy) = (x, y);
-                        u.right = odisp_core::disparity::right_box_from_disparity(&u.left, x, y)
-                            .clip(w, h);
-                    }
-                    u
-                })
-                .collect();
+            let b: Vec<Detection> = b.iter().map(|d| flip::unflip(d, w, h)).collect();
             flip::merge_flipped(
                 &a,
                 &b,
