@@ -70,6 +70,12 @@ pub struct AugmentSettings {
     pub disparity_shift: i32,
     /// How often the disparity shift is applied.
     pub disparity_shift_probability: f64,
+    /// Largest shift (network columns) of one object's right-eye patch, which changes that
+    /// object's disparity alone (from -dx/2 to this); 0 = off. Breaks "size and row give dx"
+    /// within a scene, which the global shift leaves intact.
+    pub object_shift: i32,
+    /// How often each object is shifted.
+    pub object_shift_probability: f64,
     pub photometric: bool,
 }
 
@@ -84,6 +90,8 @@ impl Default for AugmentSettings {
             vertical_offset: 2,
             disparity_shift: 0,
             disparity_shift_probability: 0.0,
+            object_shift: 0,
+            object_shift_probability: 0.0,
             photometric: true,
         }
     }

@@ -7,6 +7,7 @@
 //! * [`loss`]: MultiBox loss with hard-negative mining and the dx, dy terms.
 //! * [`config`]: the TOML training configuration.
 //! * [`train`]: the training loop, validation, checkpoints and resume.
+//! * [`preview`]: one augmented training batch drawn (`odisp train --preview`).
 //! * [`modelfile`]: the `.odisp` model file.
 //! * [`detector`]: inference on stereo pairs.
 //! * [`shift_probe`]: the paper's Figure 13 test that dx follows a moved right-eye patch.
@@ -21,6 +22,7 @@ pub mod model;
 pub mod modelfile;
 pub mod onnx;
 pub mod ort_engine;
+pub mod preview;
 pub mod shift_probe;
 pub mod train;
 

@@ -19,7 +19,7 @@ use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, GtObject};
 use odisp_core::stereo::StereoPair;
-use odisp_data::dataset::{ground_truth, Dataset};
+use odisp_data::dataset::{ground_truth, Dataset, Item as DatasetItem};
 use odisp_ssd::augment::{augment, AugObject, AugSample, AugmentConfig, PhotometricConfig};
 use odisp_ssd::input::push_normalised;
 use odisp_ssd::{match_priors_relative, Prior, Targets, TrainObject};
@@ -93,6 +93,42 @@ pub fn dataset_classes(ds: &Dataset, split: &str) -> Result<Vec<String>> {
     Ok(set.into_iter().collect())
 }
 
+/// One dataset item as a training image: its pair and the objects of `classes` (difficult ones only
+/// with `use_difficult`), with the number of objects of other classes left out.
+pub fn train_sample(
+    item: &DatasetItem,
+    classes: &[String],
+    use_difficult: bool,
+) -> Result<(TrainSample, usize)> {
+    let s = item.load()?;
+    let mut skipped = 0;
+    let mut objects = Vec::new();
+    if let Some(l) = &s.annotation {
+        for o in &l.annotation.objects {
+            let Some(class) = classes.iter().position(|c| *c == o.name) else {
+                skipped += 1;
+                continue;
+            };
+            if o.difficult && !use_difficult {
+                continue;
+            }
+            objects.push(AugObject {
+                class,
+                left: o.left,
+                right: o.right,
+                disparity: o.delta,
+            });
+        }
+    }
+    Ok((
+        TrainSample {
+            pair: s.pair,
+            objects,
+        },
+        skipped,
+    ))
+}
+
 /// Load a split's images and annotations into memory, in parallel.
 pub fn load_train(
     ds: &Dataset,
@@ -105,34 +141,9 @@ pub fn load_train(
     let loaded: Vec<Result<(TrainSample, usize)>> = items
         .par_iter()
         .map(|it| {
-            let s = it.load()?;
+            let r = train_sample(it, classes, use_difficult);
             tick();
-            let mut skipped = 0;
-            let mut objects = Vec::new();
-            if let Some(l) = &s.annotation {
-                for o in &l.annotation.objects {
-                    let Some(class) = classes.iter().position(|c| *c == o.name) else {
-                        skipped += 1;
-                        continue;
-                    };
-                    if o.difficult && !use_difficult {
-                        continue;
-                    }
-                    objects.push(AugObject {
-                        class,
-                        left: o.left,
-                        right: o.right,
-                        disparity: o.delta,
-                    });
-                }
-            }
-            Ok((
-                TrainSample {
-                    pair: s.pair,
-                    objects,
-                },
-                skipped,
-            ))
+            r
         })
         .collect();
     let mut out = Vec::with_capacity(loaded.len());
@@ -235,6 +246,8 @@ pub fn augment_config(cfg: &TrainConfig, eye_w: u32, eye_h: u32) -> AugmentConfi
         max_vertical_offset: a.vertical_offset,
         max_disparity_shift: a.disparity_shift,
         disparity_shift_probability: a.disparity_shift_probability,
+        max_object_shift: a.object_shift,
+        object_shift_probability: a.object_shift_probability,
         photometric: a.photometric.then(PhotometricConfig::default),
     }
 }
@@ -261,6 +274,28 @@ pub fn step_indices(
     &order[k * batch..((k + 1) * batch).min(order.len())]
 }
 
+/// Slot `k` of step `step`'s batch after augmentation, exactly as the network sees it: the random
+/// stream is fixed by (seed, step, k).
+pub fn augmented_sample(
+    sample: &TrainSample,
+    aug: &AugmentConfig,
+    cfg: &TrainConfig,
+    step: usize,
+    k: usize,
+) -> AugSample {
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        cfg.seed
+            .wrapping_mul(1_000_003)
+            .wrapping_add((step * 4096 + k) as u64),
+    );
+    let mut s = AugSample {
+        pair: sample.pair.clone(),
+        objects: sample.objects.clone(),
+    };
+    augment(&mut s, aug, &mut rng);
+    s
+}
+
 /// Augment, normalise and match one batch. Deterministic in (seed, step).
 pub fn make_batch(
     data: &[TrainSample],
@@ -274,16 +309,7 @@ pub fn make_batch(
     let mut input = Vec::new();
     let mut targets = Vec::with_capacity(idx.len());
     for (k, &i) in idx.iter().enumerate() {
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            cfg.seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add((step * 4096 + k) as u64),
-        );
-        let mut s = AugSample {
-            pair: data[i].pair.clone(),
-            objects: data[i].objects.clone(),
-        };
-        augment(&mut s, aug, &mut rng);
+        let s = augmented_sample(&data[i], aug, cfg, step, k);
         push_normalised(&s.pair, 127.0, 128.0, &mut input);
         let objs: Vec<TrainObject> = s
             .objects

@@ -259,3 +259,22 @@ fn diverging_loss_stops_with_the_step_named() {
     let ck = state.checkpoint.unwrap();
     modelfile::load(&out.join(format!("{ck}.odisp")), &Device::flex()).unwrap();
 }
+
+#[test]
+fn preview_draws_one_augmented_batch_and_never_overwrites() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let mut cfg = config();
+    cfg.augment.object_shift = 20;
+    cfg.augment.object_shift_probability = 0.5;
+    let out = dir.path().join("preview");
+    let files = odisp_net::preview::preview(&data, &cfg, 1, &out).unwrap();
+    assert_eq!(files.len(), cfg.batch);
+    for f in &files {
+        let img = image::open(f).unwrap();
+        // od320: 320 x 160 per eye, stacked
+        assert_eq!((img.width(), img.height()), (320, 320), "{}", f.display());
+    }
+    let err = odisp_net::preview::preview(&data, &cfg, 1, &out).unwrap_err();
+    assert!(err.to_string().contains("exists"), "{err}");
+}

@@ -11,6 +11,11 @@
 //!   every disparity (a rig with other convergence). In a fixed street geometry an object's image
 //!   row and size predict its disparity; this shift breaks that monocular shortcut, so only
 //!   comparing the eyes tells the network dx.
+//! * [`object_shift`]: move one object's right-eye patch sideways by whole columns, changing that
+//!   object's disparity alone. Within a scene the objects' sizes and rows still predict their
+//!   disparities relative to each other; this breaks the per-object link, the one the shift probe
+//!   (paper, Figure 13) tests. The hole is filled by mirroring the background beside it, unlike
+//!   the probe's interpolation, so the network cannot learn the probe's own seam.
 //! * [`photometric`]: shared brightness / contrast / saturation, plus a small gain and noise per eye.
 
 use image::{imageops, Rgb, RgbImage};
@@ -151,6 +156,72 @@ pub fn disparity_shift(s: &mut AugSample, k: i32) {
     recompute_disparity(s);
 }
 
+/// Move object `i`'s right-eye patch (its right box, rounded out to whole pixels) `k` columns to
+/// the left (right for negative `k`), so that its disparity grows by `k`. The columns the patch
+/// uncovers are filled, row by row, with the background mirrored about the hole's outer edge.
+/// Refused (returns `false`, nothing changed) when the object has no right box, the patch or its
+/// mirror source would leave the image, or the span swept by the patch (old and new place) touches
+/// another object's right box, whose pixels and label it would corrupt.
+pub fn object_shift(s: &mut AugSample, i: usize, k: i32) -> bool {
+    let (w, h) = (s.pair.width() as i64, s.pair.height() as i64);
+    let Some(r) = s.objects.get(i).and_then(|o| o.right) else {
+        return false;
+    };
+    let k = k as i64;
+    let (x0, x1) = (r.x0.floor() as i64, r.x1.ceil() as i64);
+    let (y0, y1) = (r.y0.floor().max(0.0) as i64, (r.y1.ceil() as i64).min(h));
+    let bw = x1 - x0;
+    if k == 0 || bw <= 0 || y1 <= y0 || x0 - k < 0 || x1 - k > w {
+        return false;
+    }
+    // the uncovered columns and the mirror source beyond their outer edge
+    let (hole0, hole1) = if k > 0 {
+        ((x1 - k).max(x0), x1)
+    } else {
+        (x0, (x0 - k).min(x1))
+    };
+    let n = hole1 - hole0;
+    if (k > 0 && x1 + n > w) || (k < 0 && x0 - n < 0) {
+        return false;
+    }
+    let swept = BBox::new(
+        (x0.min(x0 - k)) as f32,
+        y0 as f32,
+        (x1.max(x1 - k)) as f32,
+        y1 as f32,
+    );
+    let touches = s.objects.iter().enumerate().any(|(j, o)| {
+        j != i
+            && o.right.is_some_and(|q| {
+                q.x0 < swept.x1 && q.x1 > swept.x0 && q.y0 < swept.y1 && q.y1 > swept.y0
+            })
+    });
+    if touches {
+        return false;
+    }
+    let src = s.pair.right.clone();
+    let out = &mut s.pair.right;
+    for y in y0..y1 {
+        let y = y as u32;
+        for x in hole0..hole1 {
+            // mirror about the hole's outer edge: x1 - 1 + (x1 - x) for k > 0, x0 - (x - x0 + 1) else
+            let m = if k > 0 {
+                2 * x1 - 1 - x
+            } else {
+                2 * x0 - 1 - x
+            };
+            out.put_pixel(x as u32, y, *src.get_pixel(m as u32, y));
+        }
+        for x in x0..x1 {
+            out.put_pixel((x - k) as u32, y, *src.get_pixel(x as u32, y));
+        }
+    }
+    let o = &mut s.objects[i];
+    o.right = Some(r.translate(-(k as f32), 0.0));
+    recompute_disparity(s);
+    true
+}
+
 #[derive(Debug, Clone)]
 pub struct PhotometricConfig {
     pub brightness: f32,
@@ -228,6 +299,10 @@ pub struct AugmentConfig {
     /// as a uniform 1..=max shift.
     pub max_disparity_shift: i32,
     pub disparity_shift_probability: f64,
+    /// Largest [`object_shift`] in columns (0 = off); each object is shifted with
+    /// `object_shift_probability` by a uniform amount from `-dx / 2` to this (never 0).
+    pub max_object_shift: i32,
+    pub object_shift_probability: f64,
     pub photometric: Option<PhotometricConfig>,
 }
 
@@ -244,6 +319,8 @@ impl AugmentConfig {
             max_vertical_offset: 2,
             max_disparity_shift: 0,
             disparity_shift_probability: 0.0,
+            max_object_shift: 0,
+            object_shift_probability: 0.0,
             photometric: Some(PhotometricConfig::default()),
         }
     }
@@ -251,7 +328,7 @@ impl AugmentConfig {
 
 /// The whole random pipeline: crop or expand (same window in both eyes, resized to the output
 /// size), photometric (pointwise, so done at the smaller output size), stereo flip, vertical offset,
-/// disparity shift.
+/// disparity shift, object shifts.
 pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
     let (w, h) = (s.pair.width() as f32, s.pair.height() as f32);
     let r: f64 = rng.gen();
@@ -287,5 +364,20 @@ pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
     if cfg.max_disparity_shift > 0 && rng.gen_bool(cfg.disparity_shift_probability) {
         let k = rng.gen_range(1..=cfg.max_disparity_shift);
         disparity_shift(s, k);
+    }
+    if cfg.max_object_shift > 0 && cfg.object_shift_probability > 0.0 {
+        for i in 0..s.objects.len() {
+            if !rng.gen_bool(cfg.object_shift_probability) {
+                continue;
+            }
+            let Some((dx, _)) = s.objects[i].disparity else {
+                continue;
+            };
+            let lo = -((dx / 2.0).floor().max(0.0) as i32);
+            let k = rng.gen_range(lo..=cfg.max_object_shift - 1);
+            // skip 0: draws of lo..=max-1 map 0..max-1 to 1..max
+            let k = if k >= 0 { k + 1 } else { k };
+            object_shift(s, i, k);
+        }
     }
 }

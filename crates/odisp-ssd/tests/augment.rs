@@ -199,11 +199,100 @@ fn disparity_shift_adds_to_dx() {
 }
 
 #[test]
+fn object_shift_changes_one_disparity() {
+    let (mut accepted, mut refused) = (0, 0);
+    let mut shifted = Vec::new();
+    for s0 in samples() {
+        for i in 0..s0.objects.len() {
+            for k in [6, -3] {
+                let mut s = s0.clone();
+                if !object_shift(&mut s, i, k) {
+                    assert_eq!(s.objects, s0.objects);
+                    assert_eq!(s.pair.right, s0.pair.right);
+                    refused += 1;
+                    continue;
+                }
+                accepted += 1;
+                for (j, (o, o0)) in s.objects.iter().zip(&s0.objects).enumerate() {
+                    let (dx, dx0) = (o.disparity.unwrap().0, o0.disparity.unwrap().0);
+                    if j == i {
+                        assert!((dx - dx0 - k as f32).abs() < 1e-3, "dx {dx} vs {dx0} + {k}");
+                    } else {
+                        assert_eq!(o, o0);
+                    }
+                }
+                shifted.push(s);
+            }
+        }
+    }
+    // the moved objects (and every other) still match at their labels
+    check(&shifted, "object shift");
+    assert!(
+        accepted > 5 && refused > 0,
+        "{accepted} accepted, {refused} refused"
+    );
+}
+
+#[test]
+fn object_shift_mirrors_the_background_into_the_hole() {
+    use image::{Rgb, RgbImage};
+    let left = RgbImage::from_pixel(40, 10, Rgb([0, 0, 0]));
+    let mut right = RgbImage::new(40, 10);
+    for (x, _, p) in right.enumerate_pixels_mut() {
+        *p = Rgb([x as u8, 0, 0]);
+    }
+    for y in 2..6 {
+        for x in 20..26 {
+            right.put_pixel(x, y, Rgb([200, x as u8, 0]));
+        }
+    }
+    let obj = |l: BBox, r: BBox| AugObject {
+        class: 0,
+        left: l,
+        right: Some(r),
+        disparity: None,
+    };
+    let mut s = AugSample {
+        pair: odisp_core::stereo::StereoPair::new(left, right).unwrap(),
+        objects: vec![obj(
+            BBox::new(24.0, 2.0, 30.0, 6.0),
+            BBox::new(20.0, 2.0, 26.0, 6.0),
+        )],
+    };
+    recompute_disparity(&mut s);
+    assert!(object_shift(&mut s, 0, 4));
+    assert_eq!(s.objects[0].right, Some(BBox::new(16.0, 2.0, 22.0, 6.0)));
+    assert!((s.objects[0].disparity.unwrap().0 - 8.0).abs() < 1e-4);
+    for x in 16..22 {
+        assert_eq!(s.pair.right.get_pixel(x, 3).0, [200, x as u8 + 4, 0]);
+    }
+    // hole [22, 26): the background right of x = 26 mirrored: 22 <- 29, ..., 25 <- 26
+    for x in 22..26u32 {
+        assert_eq!(s.pair.right.get_pixel(x, 3).0, [(51 - x) as u8, 0, 0]);
+    }
+    // rows outside the box untouched
+    assert_eq!(s.pair.right.get_pixel(17, 7).0, [17, 0, 0]);
+    // a second object inside the swept span refuses the shift and changes nothing
+    s.objects.push(obj(
+        BBox::new(16.0, 4.0, 19.0, 8.0),
+        BBox::new(13.0, 4.0, 16.5, 8.0),
+    ));
+    let before = s.clone();
+    assert!(!object_shift(&mut s, 0, 2));
+    assert_eq!(s.pair.right, before.pair.right);
+    assert_eq!(s.objects, before.objects);
+    // leaving the image is refused too
+    assert!(!object_shift(&mut s, 1, 20));
+}
+
+#[test]
 fn random_pipeline_keeps_labels_true() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let mut cfg = AugmentConfig::training(320, 160);
     cfg.max_disparity_shift = 12;
     cfg.disparity_shift_probability = 0.5;
+    cfg.max_object_shift = 10;
+    cfg.object_shift_probability = 0.5;
     cfg.photometric = Some(PhotometricConfig {
         eye_noise_sigma: 1.0,
         ..PhotometricConfig::default()

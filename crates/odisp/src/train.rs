@@ -11,15 +11,15 @@ use std::sync::Mutex;
 #[derive(clap::Args)]
 #[command(
     after_help = "Trains OD-SSD on a dataset in odisp's layout (docs/FORMAT.md) with burn's CPU backend. Every hyperparameter is in the TOML config (all fields, with defaults: configs/od320.toml); the flags below override single fields. The run folder gets config.toml, log.jsonl (per epoch: train loss, validation precision, recall and mean |dx error|), steps.jsonl, state.json + ckpt-STEP.odisp/.optim + last.odisp (every checkpoint_steps steps; `--resume` continues from them, the same batches in the same order), epoch-NNN.odisp, best.odisp (best validation score) and curve.png. A loss that becomes NaN or infinite stops the run with the step named; the last good checkpoint stays.\n\n\
-Examples:\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp train --data data/train --config configs/od320.toml --out runs/od320 --resume\n  odisp train --data data/train --config configs/od320-cycle2.toml --out runs/od320-cycle2 --init runs/od320/last.odisp"
+Examples:\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp train --data data/train --config configs/od320.toml --preview preview/\n  odisp train --data data/train --config configs/od320.toml --out runs/od320 --resume\n  odisp train --data data/train --config configs/od320-cycle2.toml --out runs/od320-cycle2 --init runs/od320/last.odisp"
 )]
 pub struct Args {
     /// Dataset folder (VOC layout with ImageSets/Main/{train,val}.txt, or a flat folder with --train-split all)
     #[arg(long)]
     pub data: PathBuf,
     /// Run folder for checkpoints, logs and the curve
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "preview")]
+    pub out: Option<PathBuf>,
     /// TOML configuration; fields not given keep their defaults
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -60,6 +60,13 @@ pub struct Args {
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Do not train: draw the batch of step --preview-step after augmentation (boxes and dx as
+    /// the network is taught them) as PNGs into this folder, and exit
+    #[arg(long, value_name = "DIR")]
+    pub preview: Option<PathBuf>,
+    /// The step whose batch --preview draws
+    #[arg(long, default_value_t = 0, requires = "preview")]
+    pub preview_step: usize,
     /// Device to train on: cpu (burn's flex backend), or in builds with the feature of that name
     /// cuda[:N], wgpu, tch[:cuda:N]
     #[arg(long, default_value = "cpu")]
@@ -141,10 +148,21 @@ pub fn config(a: &Args) -> Result<TrainConfig> {
 pub fn run(a: Args) -> Result<ExitCode> {
     crate::threads::init(a.threads)?;
     let cfg = config(&a)?;
+    if let Some(dir) = &a.preview {
+        let files = odisp_net::preview::preview(&a.data, &cfg, a.preview_step, dir)?;
+        println!(
+            "drew {} augmented images of step {} into {}",
+            files.len(),
+            a.preview_step,
+            dir.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let out = a.out.clone().expect("clap requires --out without --preview");
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let run = TrainRun {
         data_dir: a.data.clone(),
-        out: a.out.clone(),
+        out: out.clone(),
         cfg,
         resume: a.resume,
         command,
@@ -156,14 +174,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
         pb: Mutex::new(ProgressBar::hidden()),
     };
     let state = train(&run, &bars)?;
-    let curve = a.out.join("curve.png");
-    odisp_net::curve::draw(&a.out, &curve)?;
+    let curve = out.join("curve.png");
+    odisp_net::curve::draw(&out, &curve)?;
     println!(
         "trained {} steps ({:.0} s); best epoch {}; models in {} (best.odisp, last.odisp); curve {}",
         state.step,
         state.seconds,
         state.best_epoch.map_or("-".into(), |e| e.to_string()),
-        a.out.display(),
+        out.display(),
         curve.display()
     );
     Ok(ExitCode::SUCCESS)
