@@ -190,12 +190,11 @@ pub fn object_shift(s: &mut AugSample, i: usize, k: i32) -> bool {
         (x1.max(x1 - k)) as f32,
         y1 as f32,
     );
-    let touches = s.objects.iter().enumerate().any(|(j, o)| {
-        j != i
-            && o.right.is_some_and(|q| {
-                q.x0 < swept.x1 && q.x1 > swept.x0 && q.y0 < swept.y1 && q.y1 > swept.y0
-            })
-    });
+    let touches = s
+        .objects
+        .iter()
+        .enumerate()
+        .any(|(j, o)| j != i && o.right.is_some_and(|q| q.intersection(&swept) > 0.0));
     if touches {
         return false;
     }

@@ -158,7 +158,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    let out = a.out.clone().expect("clap requires --out without --preview");
+    let out = a
+        .out
+        .clone()
+        .expect("clap requires --out without --preview");
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let run = TrainRun {
         data_dir: a.data.clone(),
