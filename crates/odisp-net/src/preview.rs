@@ -42,16 +42,16 @@ pub fn preview(
     let steps_per_epoch = items.len().div_ceil(cfg.batch);
     let order = epoch_order(items.len(), cfg.seed, step / steps_per_epoch);
     let idx = step_indices(&order, step, steps_per_epoch, cfg.batch);
+    let paths: Vec<PathBuf> = (0..idx.len())
+        .map(|k| out.join(format!("step-{step:06}-{k:02}.png")))
+        .collect();
+    // refuse before writing anything, so that a refusal leaves no partial batch behind
+    if let Some(p) = paths.iter().find(|p| p.exists()) {
+        bail!("{} exists; choose an empty --preview folder", p.display());
+    }
     std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
     let mut written = Vec::new();
-    for (k, &i) in idx.iter().enumerate() {
-        let path = out.join(format!("step-{step:06}-{k:02}.png"));
-        if path.exists() {
-            bail!(
-                "{} exists; choose an empty --preview folder",
-                path.display()
-            );
-        }
+    for ((k, &i), path) in idx.iter().enumerate().zip(paths) {
         let (sample, _) = train_sample(items[i], &cfg.classes, cfg.use_difficult)?;
         let s = augmented_sample(&sample, &aug, &cfg, step, k);
         let name = |c: usize| cfg.classes[c].clone();
