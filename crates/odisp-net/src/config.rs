@@ -43,6 +43,12 @@ pub struct TrainConfig {
     /// dx target unit in network-input pixels (0 = relative to the prior's width, SSD-style;
     /// see `odisp_ssd::encode`). Stored in the model file's `variances.dx_unit`.
     pub dx_unit: f32,
+    /// IoU-aware class targets: a positive prior's class target is `clamp((IoU - quality_low) /
+    /// (quality_high - quality_low), 0, 1)` with the IoU of the box it predicts (background gets
+    /// the rest), instead of 1; the score then says how well the box is placed.
+    pub quality_target: bool,
+    pub quality_low: f32,
+    pub quality_high: f32,
     /// Train on objects marked difficult too.
     pub use_difficult: bool,
     pub augment: AugmentSettings,
@@ -121,6 +127,9 @@ impl Default for TrainConfig {
             neg_pos_ratio: 3.0,
             dx_weight: 1.0,
             dx_unit: 0.0,
+            quality_target: false,
+            quality_low: 0.25,
+            quality_high: 0.75,
             use_difficult: false,
             augment: AugmentSettings::default(),
             val_score_threshold: 0.5,
@@ -177,6 +186,15 @@ impl TrainConfig {
                 self.dx_unit
             ));
         }
+        if !(0.0 <= self.quality_low
+            && self.quality_low < self.quality_high
+            && self.quality_high <= 1.0)
+        {
+            return Err(format!(
+                "quality_low {} / quality_high {}: need 0 <= quality_low < quality_high <= 1",
+                self.quality_low, self.quality_high
+            ));
+        }
         if self.checkpoint_steps == 0 || self.checkpoint_every == 0 {
             return Err("checkpoint_steps and checkpoint_every must be at least 1".into());
         }
@@ -189,6 +207,15 @@ impl TrainConfig {
             dx_unit: self.dx_unit,
             ..odisp_ssd::Variances::default()
         }
+    }
+
+    /// The IoU-aware class targets of this configuration, if on.
+    pub fn quality(&self) -> Option<crate::loss::Quality> {
+        self.quality_target.then(|| crate::loss::Quality {
+            low: self.quality_low,
+            high: self.quality_high,
+            variances: self.variances(),
+        })
     }
 
     /// Learning rate at `step` of `total`.

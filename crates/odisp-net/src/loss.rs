@@ -3,10 +3,17 @@
 //! (`dx`, `dy` only where the object has a right box), both normalised by the number of positives.
 //! A batch with no positives is normalised by 1 and still learns background from a few mined
 //! negatives per image, so it never divides by zero.
+//!
+//! With [`Quality`] set, a positive prior's class target is soft: the matched class gets
+//! `clamp((IoU - low) / (high - low), 0, 1)` and background the rest, where IoU is that of the
+//! box the network predicts at this step against the object (off the graph). The score then
+//! estimates how well the box is placed, so a small box that misses its object by a pixel or two
+//! scores low instead of as high as a well-placed one; with `low + high = 1` a score of 0.5 means
+//! an expected IoU of 0.5, the evaluation's match criterion.
 
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Tensor, TensorData};
-use odisp_ssd::Targets;
+use odisp_ssd::{encoded_iou, Targets, Variances};
 
 use crate::model::HeadOutput;
 
@@ -20,6 +27,23 @@ pub struct LossConfig {
     pub dx_weight: f32,
     /// Weight of the dy term.
     pub dy_weight: f32,
+    /// IoU-aware class targets for positives (`None` = one-hot, SSD's original).
+    pub quality: Option<Quality>,
+}
+
+/// Soft class targets from the predicted box's IoU: `clamp((iou - low) / (high - low), 0, 1)`.
+#[derive(Debug, Clone)]
+pub struct Quality {
+    pub low: f32,
+    pub high: f32,
+    /// The encoding the regression outputs use (to decode them into boxes).
+    pub variances: Variances,
+}
+
+impl Quality {
+    pub fn target(&self, iou: f32) -> f32 {
+        ((iou - self.low) / (self.high - self.low)).clamp(0.0, 1.0)
+    }
 }
 
 impl Default for LossConfig {
@@ -29,6 +53,7 @@ impl Default for LossConfig {
             min_negatives: 8,
             dx_weight: 1.0,
             dy_weight: 1.0,
+            quality: None,
         }
     }
 }
@@ -37,6 +62,8 @@ pub struct Loss {
     /// The scalar to back-propagate.
     pub total: Tensor<1>,
     pub positives: usize,
+    /// Mean IoU of the positives' predicted boxes (only computed with [`Quality`] targets).
+    pub positive_iou: Option<f32>,
 }
 
 /// Per-prior scores `[N, P, classes]` and regressions `[N, P, 6]` from the raw NCHW head outputs,
@@ -126,6 +153,14 @@ pub fn multibox_loss(
         .try_to_vec::<f32>()
         .expect("f32 background loss");
     let mask = mine_negatives(&bg, targets, cfg);
+    let pred: Option<Vec<f32>> = cfg.quality.as_ref().map(|_| {
+        loc.clone()
+            .detach()
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 regressions")
+    });
+    let mut iou_sum = 0f64;
 
     let mut onehot = vec![0f32; n * p * classes];
     let mut weights = vec![0f32; n * p * 6];
@@ -135,9 +170,19 @@ pub fn multibox_loss(
         assert_eq!(t.labels.len(), p, "targets cover every prior");
         for i in 0..p {
             let k = b * p + i;
-            onehot[k * classes + t.labels[i] as usize] = 1.0;
-            if t.labels[i] > 0 {
+            let label = t.labels[i] as usize;
+            onehot[k * classes + label] = 1.0;
+            if label > 0 {
                 positives += 1;
+                if let (Some(q), Some(pred)) = (&cfg.quality, &pred) {
+                    let mut a = [0f32; 6];
+                    a.copy_from_slice(&pred[k * 6..k * 6 + 6]);
+                    let iou = encoded_iou(&a, &t.regression[i], &q.variances);
+                    iou_sum += iou as f64;
+                    let soft = q.target(iou);
+                    onehot[k * classes + label] = soft;
+                    onehot[k * classes] = 1.0 - soft;
+                }
                 weights[k * 6..k * 6 + 4].fill(1.0);
                 if t.has_disparity[i] {
                     weights[k * 6 + 4] = cfg.dx_weight;
@@ -159,6 +204,10 @@ pub fn multibox_loss(
     Loss {
         total: conf_loss + loc_loss,
         positives,
+        positive_iou: cfg
+            .quality
+            .as_ref()
+            .map(|_| (iou_sum / positives.max(1) as f64) as f32),
     }
 }
 
@@ -217,5 +266,63 @@ mod tests {
         for (a, b) in v.iter().zip(want) {
             assert!((a - b).abs() < 1e-6, "{v:?}");
         }
+    }
+
+    /// One image, one map of 1x1 cells with one anchor, two classes + background: prior 0 is a
+    /// positive of class 1, prior 1 a negative (mined: ratio 1).
+    fn two_prior_loss(pred_cx: f32, quality: Option<Quality>) -> (f32, Option<f32>) {
+        let dev = Device::flex();
+        // conf [1, 3, 1, 2]: logits per prior (bg, class 1, class 2)
+        let logits = [0.2f32, 1.0, -0.5, /* prior 1 */ 2.0, 0.1, 0.3];
+        let mut conf = vec![0f32; 6];
+        let mut loc = vec![0f32; 12];
+        for prior in 0..2 {
+            for c in 0..3 {
+                conf[c * 2 + prior] = logits[prior * 3 + c];
+            }
+        }
+        loc[0] = pred_cx; // prior 0, t_cx
+        let outs = [HeadOutput {
+            conf: Tensor::<4>::from_data(TensorData::new(conf, [1, 3, 1, 2]), &dev),
+            loc: Tensor::<4>::from_data(TensorData::new(loc, [1, 6, 1, 2]), &dev),
+        }];
+        let mut targets = t(vec![1, 0]);
+        targets.has_disparity = vec![false; 2];
+        let cfg = LossConfig {
+            neg_pos_ratio: 1.0,
+            quality,
+            ..LossConfig::default()
+        };
+        let l = multibox_loss(&outs, &[targets], 1, &cfg, &dev);
+        (l.total.into_scalar(), l.positive_iou)
+    }
+
+    fn log_softmax_of(x: [f32; 3]) -> [f32; 3] {
+        let m = x.iter().cloned().fold(f32::MIN, f32::max);
+        let z: f32 = x.iter().map(|v| (v - m).exp()).sum::<f32>().ln() + m;
+        [x[0] - z, x[1] - z, x[2] - z]
+    }
+
+    #[test]
+    fn quality_targets_soften_the_class_target_of_a_misplaced_box() {
+        let q = || Quality {
+            low: 0.25,
+            high: 0.75,
+            variances: Variances::default(),
+        };
+        let p0 = log_softmax_of([0.2, 1.0, -0.5]);
+        let p1 = log_softmax_of([2.0, 0.1, 0.3]);
+        // t_cx = 5: the box is half a prior width off, IoU 1/3, smooth-L1 5 - 0.5 = 4.5
+        let soft = (1.0f32 / 3.0 - 0.25) / 0.5;
+        let want = -(soft * p0[1] + (1.0 - soft) * p0[0]) - p1[0] + 4.5;
+        let (got, iou) = two_prior_loss(5.0, Some(q()));
+        assert!((got - want).abs() < 1e-4, "{got} vs {want}");
+        assert!((iou.unwrap() - 1.0 / 3.0).abs() < 1e-5);
+        // one-hot (no quality): the full class-1 target whatever the box
+        let (plain, iou) = two_prior_loss(5.0, None);
+        assert!((plain - (-p0[1] - p1[0] + 4.5)).abs() < 1e-4 && iou.is_none());
+        // a perfectly placed box keeps the one-hot target
+        let (exact, iou) = two_prior_loss(0.0, Some(q()));
+        assert!((exact - (-p0[1] - p1[0])).abs() < 1e-4 && iou == Some(1.0));
     }
 }

@@ -650,6 +650,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let loss_cfg = LossConfig {
         neg_pos_ratio: cfg.neg_pos_ratio,
         dx_weight: cfg.dx_weight,
+        quality: cfg.quality(),
         ..LossConfig::default()
     };
     progress.stage("training", total_steps as u64);
@@ -657,6 +658,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let (h2, w) = (2 * preset.eye_height as usize, preset.eye_width as usize);
     let mut epoch_loss = (0.0f64, 0usize);
     let mut recent = std::collections::VecDeque::new();
+    let mut recent_iou = std::collections::VecDeque::new();
     let t_run = Instant::now();
     let seconds_before = state.seconds;
     // A checkpoint is the pair ckpt-STEP.odisp + ckpt-STEP.optim, made current by the atomic rewrite
@@ -714,12 +716,27 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         }
         let avg: f32 = recent.iter().sum::<f32>() / recent.len() as f32;
         progress.set_position(state.step as u64);
-        progress.message(format!("loss {avg:.3} lr {lr:.1e} pos {}", loss.positives));
+        if let Some(iou) = loss.positive_iou {
+            recent_iou.push_back(iou);
+            if recent_iou.len() > 20 {
+                recent_iou.pop_front();
+            }
+        }
+        let avg_iou = (!recent_iou.is_empty())
+            .then(|| recent_iou.iter().sum::<f32>() / recent_iou.len() as f32);
+        progress.message(match avg_iou {
+            Some(iou) => format!(
+                "loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}",
+                loss.positives
+            ),
+            None => format!("loss {avg:.3} lr {lr:.1e} pos {}", loss.positives),
+        });
         if state.step % 10 == 0 || state.step == end_step {
-            write_json_line(
-                &run.out.join("steps.jsonl"),
-                &serde_json::json!({"step": state.step, "loss": avg, "lr": lr}),
-            )?;
+            let mut line = serde_json::json!({"step": state.step, "loss": avg, "lr": lr});
+            if let Some(iou) = avg_iou {
+                line["positive_iou"] = serde_json::json!(iou);
+            }
+            write_json_line(&run.out.join("steps.jsonl"), &line)?;
         }
         let epoch_done = state.step % steps_per_epoch == 0;
         if state.step % cfg.checkpoint_steps == 0 || epoch_done || state.step == end_step {

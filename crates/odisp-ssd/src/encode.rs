@@ -80,6 +80,21 @@ pub fn decode(p: &Prior, t: &[f32; 6], v: &Variances) -> (BBox, f32, f32) {
     )
 }
 
+/// IoU of two boxes encoded against the same prior (a prediction and its target), computed from
+/// the encodings alone: in units of the prior's width and height both boxes keep their IoU (a
+/// per-axis scale changes every area by the same factor), so the prior itself is not needed.
+pub fn encoded_iou(a: &[f32; 6], b: &[f32; 6], v: &Variances) -> f32 {
+    let unit = Prior {
+        cx: 0.0,
+        cy: 0.0,
+        w: 1.0,
+        h: 1.0,
+    };
+    let (ba, _, _) = decode(&unit, a, v);
+    let (bb, _, _) = decode(&unit, b, v);
+    ba.iou(&bb)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -148,5 +163,33 @@ mod tests {
         let old: Variances =
             serde_json::from_str(r#"{"center":0.1,"size":0.2,"dx":0.2,"dy":0.1}"#).unwrap();
         assert_eq!(old, Variances::default());
+    }
+
+    #[test]
+    fn encoded_iou_equals_the_iou_of_the_decoded_boxes() {
+        let v = Variances::default();
+        let p = Prior {
+            cx: 100.0,
+            cy: 50.0,
+            w: 20.0,
+            h: 10.0,
+        };
+        let truth = BBox::new(90.0, 44.0, 112.0, 58.0);
+        for pred in [
+            BBox::new(90.0, 44.0, 112.0, 58.0),
+            BBox::new(92.0, 45.0, 113.0, 57.0),
+            BBox::new(80.0, 40.0, 100.0, 50.0),
+            BBox::new(200.0, 40.0, 220.0, 50.0),
+        ] {
+            let ta = encode(&p, &pred, 3.0, 0.0, &v);
+            let tb = encode(&p, &truth, 5.0, 0.0, &v);
+            let want = pred.iou(&truth);
+            let got = encoded_iou(&ta, &tb, &v);
+            assert!((got - want).abs() < 1e-4, "{got} vs {want}");
+        }
+        // hand-worked: the same box shifted by half its width overlaps by 1/3
+        let a = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let b = [5.0, 0.0, 0.0, 0.0, 0.0, 0.0]; // 5 * 0.1 = half a prior width
+        assert!((encoded_iou(&a, &b, &v) - 1.0 / 3.0).abs() < 1e-5);
     }
 }

@@ -20,7 +20,7 @@ pub mod priors;
 pub mod raw;
 
 pub use decode::{decode_detections, DecodeConfig};
-pub use encode::Variances;
+pub use encode::{encoded_iou, Variances};
 pub use matching::{match_priors, match_priors_relative, Targets, TrainObject, DEFAULT_IGNORE_CAP};
 pub use preset::Preset;
 pub use priors::{Prior, PriorConfig};
