@@ -246,6 +246,28 @@ mod tests {
     }
 
     #[test]
+    fn quality_targets_need_an_increasing_iou_range() {
+        let on = TrainConfig {
+            quality_target: true,
+            ..TrainConfig::default()
+        };
+        assert!(on.validate().is_ok());
+        let q = on.quality().expect("on");
+        assert_eq!(
+            (q.target(0.25), q.target(0.5), q.target(0.9)),
+            (0.0, 0.5, 1.0)
+        );
+        assert!(TrainConfig::default().quality().is_none());
+        let bad = TrainConfig {
+            quality_low: 0.6,
+            quality_high: 0.5,
+            ..on
+        };
+        let e = bad.validate().unwrap_err();
+        assert!(e.contains("quality_low 0.6"), "{e}");
+    }
+
+    #[test]
     fn schedule_warms_up_then_decays() {
         let c = TrainConfig {
             warmup_steps: 10,
