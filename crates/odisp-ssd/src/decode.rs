@@ -1,5 +1,12 @@
 //! From per-prior class probabilities and regressions to detections: decode each prior, keep the
 //! classes above the score threshold, per-class hard NMS (IoU 0.45, 200 candidates), cap the total.
+//!
+//! Box voting (`vote_iou > 0`): after NMS each kept detection's left box, dx and dy become the
+//! score-weighted mean over the same class's decoded priors that overlap its box by IoU >=
+//! `vote_iou` and score at least `vote_floor` (itself included). Several priors usually predict one
+//! object; their mean is less noisy than the single best, which matters most for small boxes,
+//! where a pixel decides IoU 0.5. The voters do not depend on the score threshold (a fixed
+//! floor), so a detection is the same whatever threshold it is reported at.
 
 use crate::encode::{decode as decode_one, Variances};
 use crate::priors::Prior;
@@ -14,6 +21,10 @@ pub struct DecodeConfig {
     pub nms_iou: f32,
     pub candidates: usize,
     pub max_detections: usize,
+    /// Box voting's overlap (0 = off; default 0.5, chosen on the validation split).
+    pub vote_iou: f32,
+    /// Smallest score of a voter.
+    pub vote_floor: f32,
 }
 
 impl Default for DecodeConfig {
@@ -23,6 +34,8 @@ impl Default for DecodeConfig {
             nms_iou: 0.45,
             candidates: 200,
             max_detections: 100,
+            vote_iou: 0.5,
+            vote_floor: 0.1,
         }
     }
 }
@@ -61,17 +74,39 @@ pub fn decode_detections(
             .collect();
         let boxes: Vec<BBox> = decoded.iter().map(|d| d.0.clip(eye_w, eye_h)).collect();
         let scores: Vec<f32> = idx.iter().map(|&i| probs[i * nc + c + 1]).collect();
+        let voters: Vec<(BBox, f32, f32, f32)> = if cfg.vote_iou > 0.0 {
+            (0..priors.len())
+                .filter(|&i| probs[i * nc + c + 1] >= cfg.vote_floor)
+                .map(|i| {
+                    let t: [f32; 6] = regression[i * 6..i * 6 + 6].try_into().expect("six values");
+                    let (b, dx, dy) = decode_one(&priors[i], &t, v);
+                    (b.clip(eye_w, eye_h), dx, dy, probs[i * nc + c + 1])
+                })
+                .filter(|v| v.0.is_valid())
+                .collect()
+        } else {
+            Vec::new()
+        };
         for k in nms(&boxes, &scores, cfg.nms_iou, cfg.candidates) {
-            let (_, dx, dy) = decoded[k];
+            let (_, mut dx, mut dy) = decoded[k];
             if !boxes[k].is_valid() {
                 continue;
             }
-            let right = right_box_from_disparity(&boxes[k], dx, dy).clip(eye_w, eye_h);
+            let mut left = boxes[k];
+            if cfg.vote_iou > 0.0 {
+                (left, dx, dy) = vote(
+                    (boxes[k], dx, dy, scores[k]),
+                    &voters,
+                    cfg.vote_iou,
+                    cfg.vote_floor,
+                );
+            }
+            let right = right_box_from_disparity(&left, dx, dy).clip(eye_w, eye_h);
             out.push(Detection {
                 class: name.clone(),
                 score: scores[k],
-                left: boxes[k],
-                right: if right.is_valid() { right } else { boxes[k] },
+                left,
+                right: if right.is_valid() { right } else { left },
                 dx,
                 dy,
                 dx_net: None,
@@ -83,6 +118,46 @@ pub fn decode_detections(
     out.sort_by(|a, b| b.score.total_cmp(&a.score));
     out.truncate(cfg.max_detections);
     out
+}
+
+/// The score-weighted mean box, dx and dy of `kept` and the `voters` overlapping it by IoU >=
+/// `iou` (`kept` counts once: a voter equal to it with a score above `floor` is itself).
+fn vote(
+    kept: (BBox, f32, f32, f32),
+    voters: &[(BBox, f32, f32, f32)],
+    iou: f32,
+    floor: f32,
+) -> (BBox, f32, f32) {
+    let (kb, kdx, kdy, ks) = kept;
+    // the kept box is among the voters when its score reaches the floor; add it otherwise
+    let mut acc = if ks >= floor {
+        [0f64; 7]
+    } else {
+        let s = ks as f64;
+        [
+            s * kb.x0 as f64,
+            s * kb.y0 as f64,
+            s * kb.x1 as f64,
+            s * kb.y1 as f64,
+            s * kdx as f64,
+            s * kdy as f64,
+            s,
+        ]
+    };
+    for (b, dx, dy, s) in voters {
+        if b.iou(&kb) >= iou {
+            let s = *s as f64;
+            for (a, x) in acc.iter_mut().zip([b.x0, b.y0, b.x1, b.y1, *dx, *dy]) {
+                *a += s * x as f64;
+            }
+            acc[6] += s;
+        }
+    }
+    if acc[6] <= 0.0 {
+        return (kb, kdx, kdy);
+    }
+    let m = |i: usize| (acc[i] / acc[6]) as f32;
+    (BBox::new(m(0), m(1), m(2), m(3)), m(4), m(5))
 }
 
 #[cfg(test)]
@@ -130,5 +205,83 @@ mod tests {
         assert!((d[0].score - 0.9).abs() < 1e-6);
         assert!((d[0].left.x0 - 100.0).abs() < 1e-3 && (d[0].dx - 14.0).abs() < 1e-3);
         assert!((d[0].right.x0 - 86.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn box_voting_averages_the_overlapping_priors_by_score() {
+        let kept = (BBox::new(10.0, 10.0, 20.0, 20.0), 5.0, 0.0, 0.8);
+        let voters = [
+            kept,
+            (BBox::new(12.0, 10.0, 22.0, 20.0), 7.0, 1.0, 0.4), // IoU 0.67: votes
+            (BBox::new(18.0, 10.0, 28.0, 20.0), 9.0, 0.0, 0.9), // IoU 0.11: does not
+        ];
+        let (b, dx, dy) = vote(kept, &voters, 0.5, 0.1);
+        // (0.8 * 10 + 0.4 * 12) / 1.2 = 10.667; dx (0.8 * 5 + 0.4 * 7) / 1.2 = 5.667
+        assert!(
+            (b.x0 - 10.6667).abs() < 1e-3 && (b.x1 - 20.6667).abs() < 1e-3,
+            "{b:?}"
+        );
+        assert!((b.y0 - 10.0).abs() < 1e-5 && (dx - 5.6667).abs() < 1e-3);
+        assert!((dy - 0.3333).abs() < 1e-3);
+        // a kept box under the floor is not among the voters: it still counts once
+        let low = (BBox::new(10.0, 10.0, 20.0, 20.0), 5.0, 0.0, 0.05);
+        let (b, dx, _) = vote(low, &voters[1..], 0.5, 0.1);
+        let want = (0.05 * 10.0 + 0.4 * 12.0) / 0.45;
+        assert!((b.x0 - want).abs() < 1e-3 && dx > 5.0, "{b:?}");
+        // nothing overlapping: unchanged
+        let (b, dx, _) = vote(kept, &voters[2..], 0.5, 0.1);
+        assert_eq!((b, dx), (kept.0, 5.0));
+    }
+
+    #[test]
+    fn decoding_with_votes_does_not_depend_on_the_score_threshold() {
+        let priors = PriorConfig::for_preset(&Preset::od320()).priors();
+        let v = Variances::default();
+        let names = vec!["car".to_string()];
+        let nc = 2;
+        let mut probs = vec![0f32; priors.len() * nc];
+        let mut reg = vec![0f32; priors.len() * 6];
+        for i in 0..priors.len() {
+            probs[i * nc] = 1.0;
+        }
+        let gt = BBox::new(100.0, 60.0, 160.0, 100.0);
+        let near: Vec<usize> = (0..priors.len())
+            .filter(|&i| priors[i].to_box().iou(&gt) > 0.3)
+            .take(4)
+            .collect();
+        assert_eq!(near.len(), 4);
+        // four priors on the car, boxes off by -3, -1, +1, +3 px in x, scores 0.9 .. 0.3
+        for (k, &i) in near.iter().enumerate() {
+            let s = 0.9 - 0.2 * k as f32;
+            probs[i * nc] = 1.0 - s;
+            probs[i * nc + 1] = s;
+            let off = [-3.0, 1.0, -1.0, 3.0][k];
+            let b = gt.translate(off, 0.0);
+            reg[i * 6..i * 6 + 6].copy_from_slice(&encode(&priors[i], &b, 14.0 + off, 0.0, &v));
+        }
+        let run = |threshold: f32, vote_iou: f32| {
+            let cfg = DecodeConfig {
+                score_threshold: threshold,
+                vote_iou,
+                ..DecodeConfig::default()
+            };
+            decode_detections(&priors, &probs, &reg, &names, 320.0, 160.0, &v, &cfg)
+        };
+        let plain = run(0.5, 0.0);
+        assert_eq!(plain.len(), 1);
+        assert!((plain[0].left.x0 - 97.0).abs() < 1e-3); // the best prior's box, 3 px off
+        let voted = run(0.5, 0.5);
+        // (0.9 * -3 + 0.7 * 1 + 0.5 * -1 + 0.3 * 3) / 2.4 = -0.667 px
+        assert_eq!(voted.len(), 1);
+        assert!(
+            (voted[0].left.x0 - (100.0 - 0.6667)).abs() < 1e-2,
+            "{:?}",
+            voted[0]
+        );
+        assert!((voted[0].dx - (14.0 - 0.6667)).abs() < 1e-2);
+        assert_eq!(voted[0].score, plain[0].score);
+        // a threshold low enough to report every prior gives the same top detection
+        let low = run(0.05, 0.5);
+        assert_eq!(low[0].left, voted[0].left);
     }
 }

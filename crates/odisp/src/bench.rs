@@ -92,7 +92,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     };
     // (detector_on has applied --no-refine already; the bundled and fresh-weights paths have not.)
     let mut det = det;
-    a.engine.apply_refine(&mut det);
+    a.engine.apply_refine(&mut det)?;
     let sample = generate(&SynthConfig::default(), 7);
     let pair = sample.pair;
     for _ in 0..a.warmup {

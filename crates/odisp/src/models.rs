@@ -62,6 +62,11 @@ pub struct EngineArgs {
     /// one pass only half its score. Twice the inference time
     #[arg(long)]
     pub flip: bool,
+    /// Box voting: after NMS, each detection's left box, dx and dy become the score-weighted mean
+    /// over its class's priors that overlap it by at least this IoU and score at least 0.1 (the
+    /// network usually predicts one object from several priors). 0 = off [default: 0.5]
+    #[arg(long, value_name = "IOU")]
+    pub box_vote: Option<f32>,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -76,12 +81,20 @@ impl EngineArgs {
         odisp_net::device::parse_device(&self.device).map_err(anyhow::Error::msg)
     }
 
-    /// Turn dx refinement off when `--no-refine` was given, the stereo flip on with `--flip`.
-    pub fn apply_refine(&self, det: &mut Detector) {
+    /// Turn dx refinement off when `--no-refine` was given, the stereo flip on with `--flip`,
+    /// box voting on or off with `--box-vote`.
+    pub fn apply_refine(&self, det: &mut Detector) -> Result<()> {
         if self.no_refine {
             det.refine = None;
         }
         det.flip = self.flip;
+        if let Some(iou) = self.box_vote {
+            if !(0.0..=1.0).contains(&iou) {
+                anyhow::bail!("--box-vote {iou}: expected an IoU in [0, 1] (0 = off)");
+            }
+            det.decode.vote_iou = iou;
+        }
+        Ok(())
     }
 
     pub fn kind(&self, model: Option<&Path>) -> EngineKind {
@@ -108,7 +121,7 @@ pub fn detector_on(
             bail!("--engine burn runs .odisp model files; for an ONNX file use --engine ort");
         }
         let mut det = detector(model, preset, engine.device()?)?;
-        engine.apply_refine(&mut det);
+        engine.apply_refine(&mut det)?;
         return Ok(det);
     }
     let path = match model {
@@ -132,7 +145,7 @@ pub fn detector_on(
     .map_err(anyhow::Error::msg)?;
     check_preset(&path, &det.meta, preset)?;
     let mut det = det;
-    engine.apply_refine(&mut det);
+    engine.apply_refine(&mut det)?;
     Ok(det)
 }
 
