@@ -1,12 +1,14 @@
 //! From per-prior class probabilities and regressions to detections: decode each prior, keep the
 //! classes above the score threshold, per-class hard NMS (IoU 0.45, 200 candidates), cap the total.
 //!
-//! Box voting (`vote_iou > 0`): after NMS each kept detection's left box, dx and dy become the
-//! score-weighted mean over the same class's decoded priors that overlap its box by IoU >=
-//! `vote_iou` and score at least `vote_floor` (itself included). Several priors usually predict one
-//! object; their mean is less noisy than the single best, which matters most for small boxes,
-//! where a pixel decides IoU 0.5. The voters do not depend on the score threshold (a fixed
-//! floor), so a detection is the same whatever threshold it is reported at.
+//! Box voting (`vote_iou > 0`): after NMS each kept detection's left box becomes the
+//! score-weighted mean over the same class's decoded priors that overlap it by IoU >= `vote_iou`
+//! and score at least `vote_floor` (itself included). Several priors usually predict one object;
+//! their mean is less noisy than the single best, which matters most for small boxes, where a
+//! pixel decides IoU 0.5. dx and dy stay the kept prior's own: a low-scoring voter's dx may never
+//! have been trained (priors beside an object that the matcher left out), and averaging dx that
+//! way cost the two-image overfit test 0.03 -> 0.76 px. The voters do not depend on the score
+//! threshold (a fixed floor), so a detection is the same whatever threshold it is reported at.
 
 use crate::encode::{decode as decode_one, Variances};
 use crate::priors::Prior;
@@ -74,13 +76,15 @@ pub fn decode_detections(
             .collect();
         let boxes: Vec<BBox> = decoded.iter().map(|d| d.0.clip(eye_w, eye_h)).collect();
         let scores: Vec<f32> = idx.iter().map(|&i| probs[i * nc + c + 1]).collect();
-        let voters: Vec<(BBox, f32, f32, f32)> = if cfg.vote_iou > 0.0 {
+        let voters: Vec<(BBox, f32)> = if cfg.vote_iou > 0.0 {
             (0..priors.len())
                 .filter(|&i| probs[i * nc + c + 1] >= cfg.vote_floor)
                 .map(|i| {
                     let t: [f32; 6] = regression[i * 6..i * 6 + 6].try_into().expect("six values");
-                    let (b, dx, dy) = decode_one(&priors[i], &t, v);
-                    (b.clip(eye_w, eye_h), dx, dy, probs[i * nc + c + 1])
+                    (
+                        decode_one(&priors[i], &t, v).0.clip(eye_w, eye_h),
+                        probs[i * nc + c + 1],
+                    )
                 })
                 .filter(|v| v.0.is_valid())
                 .collect()
@@ -88,19 +92,15 @@ pub fn decode_detections(
             Vec::new()
         };
         for k in nms(&boxes, &scores, cfg.nms_iou, cfg.candidates) {
-            let (_, mut dx, mut dy) = decoded[k];
+            let (_, dx, dy) = decoded[k];
             if !boxes[k].is_valid() {
                 continue;
             }
-            let mut left = boxes[k];
-            if cfg.vote_iou > 0.0 {
-                (left, dx, dy) = vote(
-                    (boxes[k], dx, dy, scores[k]),
-                    &voters,
-                    cfg.vote_iou,
-                    cfg.vote_floor,
-                );
-            }
+            let left = if cfg.vote_iou > 0.0 {
+                vote((boxes[k], scores[k]), &voters, cfg.vote_iou, cfg.vote_floor)
+            } else {
+                boxes[k]
+            };
             let right = right_box_from_disparity(&left, dx, dy).clip(eye_w, eye_h);
             out.push(Detection {
                 class: name.clone(),
@@ -120,44 +120,36 @@ pub fn decode_detections(
     out
 }
 
-/// The score-weighted mean box, dx and dy of `kept` and the `voters` overlapping it by IoU >=
-/// `iou` (`kept` counts once: a voter equal to it with a score above `floor` is itself).
-fn vote(
-    kept: (BBox, f32, f32, f32),
-    voters: &[(BBox, f32, f32, f32)],
-    iou: f32,
-    floor: f32,
-) -> (BBox, f32, f32) {
-    let (kb, kdx, kdy, ks) = kept;
+/// The score-weighted mean of `kept` and the `voters` overlapping it by IoU >= `iou` (`kept`
+/// counts once: a voter equal to it with a score above `floor` is itself).
+fn vote(kept: (BBox, f32), voters: &[(BBox, f32)], iou: f32, floor: f32) -> BBox {
+    let (kb, ks) = kept;
     // the kept box is among the voters when its score reaches the floor; add it otherwise
-    let mut acc = if ks >= floor {
-        [0f64; 7]
-    } else {
+    let mut acc = [0f64; 5];
+    if ks < floor {
         let s = ks as f64;
-        [
+        acc = [
             s * kb.x0 as f64,
             s * kb.y0 as f64,
             s * kb.x1 as f64,
             s * kb.y1 as f64,
-            s * kdx as f64,
-            s * kdy as f64,
             s,
-        ]
-    };
-    for (b, dx, dy, s) in voters {
+        ];
+    }
+    for (b, s) in voters {
         if b.iou(&kb) >= iou {
             let s = *s as f64;
-            for (a, x) in acc.iter_mut().zip([b.x0, b.y0, b.x1, b.y1, *dx, *dy]) {
+            for (a, x) in acc.iter_mut().zip([b.x0, b.y0, b.x1, b.y1]) {
                 *a += s * x as f64;
             }
-            acc[6] += s;
+            acc[4] += s;
         }
     }
-    if acc[6] <= 0.0 {
-        return (kb, kdx, kdy);
+    if acc[4] <= 0.0 {
+        return kb;
     }
-    let m = |i: usize| (acc[i] / acc[6]) as f32;
-    (BBox::new(m(0), m(1), m(2), m(3)), m(4), m(5))
+    let m = |i: usize| (acc[i] / acc[4]) as f32;
+    BBox::new(m(0), m(1), m(2), m(3))
 }
 
 #[cfg(test)]
@@ -209,28 +201,26 @@ mod tests {
 
     #[test]
     fn box_voting_averages_the_overlapping_priors_by_score() {
-        let kept = (BBox::new(10.0, 10.0, 20.0, 20.0), 5.0, 0.0, 0.8);
+        let kept = (BBox::new(10.0, 10.0, 20.0, 20.0), 0.8);
         let voters = [
             kept,
-            (BBox::new(12.0, 10.0, 22.0, 20.0), 7.0, 1.0, 0.4), // IoU 0.67: votes
-            (BBox::new(18.0, 10.0, 28.0, 20.0), 9.0, 0.0, 0.9), // IoU 0.11: does not
+            (BBox::new(12.0, 10.0, 22.0, 20.0), 0.4), // IoU 0.67: votes
+            (BBox::new(18.0, 10.0, 28.0, 20.0), 0.9), // IoU 0.11: does not
         ];
-        let (b, dx, dy) = vote(kept, &voters, 0.5, 0.1);
-        // (0.8 * 10 + 0.4 * 12) / 1.2 = 10.667; dx (0.8 * 5 + 0.4 * 7) / 1.2 = 5.667
+        let b = vote(kept, &voters, 0.5, 0.1);
+        // (0.8 * 10 + 0.4 * 12) / 1.2 = 10.667
         assert!(
             (b.x0 - 10.6667).abs() < 1e-3 && (b.x1 - 20.6667).abs() < 1e-3,
             "{b:?}"
         );
-        assert!((b.y0 - 10.0).abs() < 1e-5 && (dx - 5.6667).abs() < 1e-3);
-        assert!((dy - 0.3333).abs() < 1e-3);
+        assert!((b.y0 - 10.0).abs() < 1e-5 && (b.y1 - 20.0).abs() < 1e-5);
         // a kept box under the floor is not among the voters: it still counts once
-        let low = (BBox::new(10.0, 10.0, 20.0, 20.0), 5.0, 0.0, 0.05);
-        let (b, dx, _) = vote(low, &voters[1..], 0.5, 0.1);
+        let low = (BBox::new(10.0, 10.0, 20.0, 20.0), 0.05);
+        let b = vote(low, &voters[1..], 0.5, 0.1);
         let want = (0.05 * 10.0 + 0.4 * 12.0) / 0.45;
-        assert!((b.x0 - want).abs() < 1e-3 && dx > 5.0, "{b:?}");
+        assert!((b.x0 - want).abs() < 1e-3, "{b:?}");
         // nothing overlapping: unchanged
-        let (b, dx, _) = vote(kept, &voters[2..], 0.5, 0.1);
-        assert_eq!((b, dx), (kept.0, 5.0));
+        assert_eq!(vote(kept, &voters[2..], 0.5, 0.1), kept.0);
     }
 
     #[test]
@@ -278,7 +268,9 @@ mod tests {
             "{:?}",
             voted[0]
         );
-        assert!((voted[0].dx - (14.0 - 0.6667)).abs() < 1e-2);
+        // dx stays the kept prior's own (14 - 3); the right box follows the voted left box
+        assert!((voted[0].dx - 11.0).abs() < 1e-3);
+        assert!((voted[0].right.x0 - (voted[0].left.x0 - 11.0)).abs() < 1e-3);
         assert_eq!(voted[0].score, plain[0].score);
         // a threshold low enough to report every prior gives the same top detection
         let low = run(0.05, 0.5);

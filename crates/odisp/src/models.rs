@@ -62,9 +62,10 @@ pub struct EngineArgs {
     /// one pass only half its score. Twice the inference time
     #[arg(long)]
     pub flip: bool,
-    /// Box voting: after NMS, each detection's left box, dx and dy become the score-weighted mean
-    /// over its class's priors that overlap it by at least this IoU and score at least 0.1 (the
-    /// network usually predicts one object from several priors). 0 = off [default: 0.5]
+    /// Box voting: after NMS, each detection's left box becomes the score-weighted mean over its
+    /// class's priors that overlap it by at least this IoU and score at least 0.1 (the network
+    /// usually predicts one object from several priors); dx and dy stay the best prior's.
+    /// 0 = off [default: 0.5]
     #[arg(long, value_name = "IOU")]
     pub box_vote: Option<f32>,
 }
