@@ -159,24 +159,35 @@ mod tests {
     use crate::preset::Preset;
     use crate::priors::PriorConfig;
 
+    /// Probabilities saying background everywhere and zero regressions, for `nc` outputs per prior.
+    fn all_background(priors: &[Prior], nc: usize) -> (Vec<f32>, Vec<f32>) {
+        let mut probs = vec![0f32; priors.len() * nc];
+        for i in 0..priors.len() {
+            probs[i * nc] = 1.0;
+        }
+        (probs, vec![0f32; priors.len() * 6])
+    }
+
+    /// The first `n` priors overlapping `gt` by more than `min_iou` (asserts there are `n`).
+    fn priors_near(priors: &[Prior], gt: &BBox, min_iou: f32, n: usize) -> Vec<usize> {
+        let near: Vec<usize> = (0..priors.len())
+            .filter(|&i| priors[i].to_box().iou(gt) > min_iou)
+            .take(n)
+            .collect();
+        assert_eq!(near.len(), n);
+        near
+    }
+
     #[test]
     fn decodes_encoded_targets_and_suppresses_duplicates() {
         let priors = PriorConfig::for_preset(&Preset::od320()).priors();
         let v = Variances::default();
         let names = vec!["car".to_string(), "pedestrian".to_string()];
         let nc = 3;
-        let mut probs = vec![0f32; priors.len() * nc];
-        let mut reg = vec![0f32; priors.len() * 6];
-        for i in 0..priors.len() {
-            probs[i * nc] = 1.0;
-        }
+        let (mut probs, mut reg) = all_background(&priors, nc);
         let gt = BBox::new(100.0, 60.0, 160.0, 100.0);
         // three priors all pointing at the same car, different scores
-        let near: Vec<usize> = (0..priors.len())
-            .filter(|&i| priors[i].to_box().iou(&gt) > 0.15)
-            .take(3)
-            .collect();
-        assert_eq!(near.len(), 3);
+        let near = priors_near(&priors, &gt, 0.15, 3);
         for (k, &i) in near.iter().enumerate() {
             probs[i * nc] = 0.1;
             probs[i * nc + 1] = 0.9 - 0.1 * k as f32;
@@ -229,17 +240,9 @@ mod tests {
         let v = Variances::default();
         let names = vec!["car".to_string()];
         let nc = 2;
-        let mut probs = vec![0f32; priors.len() * nc];
-        let mut reg = vec![0f32; priors.len() * 6];
-        for i in 0..priors.len() {
-            probs[i * nc] = 1.0;
-        }
+        let (mut probs, mut reg) = all_background(&priors, nc);
         let gt = BBox::new(100.0, 60.0, 160.0, 100.0);
-        let near: Vec<usize> = (0..priors.len())
-            .filter(|&i| priors[i].to_box().iou(&gt) > 0.3)
-            .take(4)
-            .collect();
-        assert_eq!(near.len(), 4);
+        let near = priors_near(&priors, &gt, 0.3, 4);
         // four priors on the car, boxes off by -3, -1, +1, +3 px in x, scores 0.9 .. 0.3
         for (k, &i) in near.iter().enumerate() {
             let s = 0.9 - 0.2 * k as f32;

@@ -99,15 +99,20 @@ pub fn encoded_iou(a: &[f32; 6], b: &[f32; 6], v: &Variances) -> f32 {
 mod tests {
     use super::*;
 
-    #[test]
-    fn round_trip() {
-        let v = Variances::default();
-        let p = Prior {
+    /// A 20 x 10 prior centred at (100, 50).
+    fn prior_20x10() -> Prior {
+        Prior {
             cx: 100.0,
             cy: 50.0,
             w: 20.0,
             h: 10.0,
-        };
+        }
+    }
+
+    #[test]
+    fn round_trip() {
+        let v = Variances::default();
+        let p = prior_20x10();
         for (b, dx, dy) in [
             (BBox::new(80.0, 40.0, 130.0, 70.0), 12.5, -1.0),
             (BBox::new(99.0, 49.0, 101.0, 51.0), 0.3, 0.0),
@@ -168,12 +173,7 @@ mod tests {
     #[test]
     fn encoded_iou_equals_the_iou_of_the_decoded_boxes() {
         let v = Variances::default();
-        let p = Prior {
-            cx: 100.0,
-            cy: 50.0,
-            w: 20.0,
-            h: 10.0,
-        };
+        let p = prior_20x10();
         let truth = BBox::new(90.0, 44.0, 112.0, 58.0);
         for pred in [
             BBox::new(90.0, 44.0, 112.0, 58.0),
