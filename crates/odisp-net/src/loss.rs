@@ -175,8 +175,7 @@ pub fn multibox_loss(
             if label > 0 {
                 positives += 1;
                 if let (Some(q), Some(pred)) = (&cfg.quality, &pred) {
-                    let mut a = [0f32; 6];
-                    a.copy_from_slice(&pred[k * 6..k * 6 + 6]);
+                    let a: [f32; 6] = pred[k * 6..k * 6 + 6].try_into().expect("six values");
                     let iou = encoded_iou(&a, &t.regression[i], &q.variances);
                     iou_sum += iou as f64;
                     let soft = q.target(iou);

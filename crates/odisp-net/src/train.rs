@@ -659,6 +659,14 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let mut epoch_loss = (0.0f64, 0usize);
     let mut recent = std::collections::VecDeque::new();
     let mut recent_iou = std::collections::VecDeque::new();
+    // mean of the last 20 values pushed (the progress bar's and steps.jsonl's smoothing)
+    let window_mean = |w: &mut std::collections::VecDeque<f32>, v: f32| {
+        w.push_back(v);
+        if w.len() > 20 {
+            w.pop_front();
+        }
+        w.iter().sum::<f32>() / w.len() as f32
+    };
     let t_run = Instant::now();
     let seconds_before = state.seconds;
     // A checkpoint is the pair ckpt-STEP.odisp + ckpt-STEP.optim, made current by the atomic rewrite
@@ -710,20 +718,11 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         state.seconds = seconds_before + t_run.elapsed().as_secs_f64();
         epoch_loss.0 += value as f64;
         epoch_loss.1 += 1;
-        recent.push_back(value);
-        if recent.len() > 20 {
-            recent.pop_front();
-        }
-        let avg: f32 = recent.iter().sum::<f32>() / recent.len() as f32;
+        let avg = window_mean(&mut recent, value);
         progress.set_position(state.step as u64);
-        if let Some(iou) = loss.positive_iou {
-            recent_iou.push_back(iou);
-            if recent_iou.len() > 20 {
-                recent_iou.pop_front();
-            }
-        }
-        let avg_iou = (!recent_iou.is_empty())
-            .then(|| recent_iou.iter().sum::<f32>() / recent_iou.len() as f32);
+        let avg_iou = loss
+            .positive_iou
+            .map(|iou| window_mean(&mut recent_iou, iou));
         progress.message(match avg_iou {
             Some(iou) => format!(
                 "loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}",
