@@ -7,7 +7,7 @@ use odisp_core::dispmap::DispMap;
 use odisp_core::metrics::{evaluate, DisparityReport, EvalConfig, EvalImage, EvalReport, GtObject};
 use odisp_core::stereo::StereoPair;
 use odisp_data::dataset::{ground_truth, Dataset};
-use odisp_net::shift_probe::{run_probe, ProbeShift};
+use odisp_net::shift_probe::{run_probe, ProbeImage, ProbeShift};
 use odisp_net::Detector;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -383,7 +383,11 @@ fn shift_probe(det: &Detector, a: &Args, ks: &[f32]) -> Result<Vec<ProbeShift>> 
             .load_annotation()?
             .map(|l| ground_truth(&l.annotation))
             .unwrap_or_default();
-        images.push((pair, gt));
+        images.push(ProbeImage {
+            name: it.id.clone(),
+            pair,
+            gt,
+        });
     }
     let pb = bar(images.len() as u64, "shift probe");
     let r = run_probe(det, &images, ks, &|| pb.inc(1));
@@ -395,17 +399,39 @@ fn print_probe(p: &[ProbeShift]) {
     println!();
     println!("Shift probe (right-eye patch moved k px further; how far predicted dx followed):");
     println!(
-        "  {:>5} {:>8} {:>8} {:>14} {:>18}",
-        "k", "objects", "skipped", "mean change", "mean |change - k|"
+        "  {:>5} {:>8} {:>8} {:>12} {:>18} {:>8} {:>12}",
+        "k", "objects", "skipped", "mean change", "mean |change - k|", "median", "within 2 px"
     );
     for s in p {
         println!(
-            "  {:>5} {:>8} {:>8} {:>14} {:>18}",
+            "  {:>5} {:>8} {:>8} {:>12} {:>18} {:>8} {:>12}",
             s.k,
             s.objects,
             s.skipped,
             px(s.mean_change),
-            px(s.mean_abs_deviation)
+            px(s.mean_abs_deviation),
+            px(s.median_abs_deviation),
+            pct(s.within_2px)
         );
+    }
+    if let Some(s) = p.last().filter(|s| !s.worst.is_empty()) {
+        println!(
+            "  followed worst at k = {} (--json lists them for every k):",
+            s.k
+        );
+        for o in s.worst.iter().take(5) {
+            println!(
+                "    {} {} {:.0}x{:.0} px at ({:.0}, {:.0}): dx {:.1} -> {:.1}, off by {:.1} px",
+                o.image,
+                o.class,
+                o.left.width(),
+                o.left.height(),
+                o.left.x0,
+                o.left.y0,
+                o.dx_before,
+                o.dx_after,
+                o.deviation
+            );
+        }
     }
 }
