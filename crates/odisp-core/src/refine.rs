@@ -19,6 +19,26 @@
 //! disparity. Validation split, od320-v4 detections, fraction 0.5 / 1 / 1.5 / unlimited (0 to
 //! dx + 110): within 3 px 96.5 / 97.3 / 97.0 / 94.9 %, shift probe k = 40: 2.59 / 2.82 / 2.78 /
 //! 4.35 px, k = 60: 5.92 / 5.13 / 5.06 / 5.34 px: a wider search finds more false matches.
+//!
+//! Two guards against such false matches, and one against the network's underestimates (session
+//! 10; validation split of `odisp synth --seed 2`, od320-v10, box voting, all objects / shift probe
+//! k = 20 / 40 / 60):
+//! * the offset is chosen on its correlation minus `distance_penalty * |d - dx| / r`, so a match at
+//!   the far end of the search must correlate `distance_penalty` better than one at the network's
+//!   estimate. The probe showed why: a small box moved 60 px, the network followed (dx 62), and a
+//!   smooth stretch of the right eye at d = 0 correlated 0.79 against 0.64 at the true 63.
+//!   Penalty 0 / 0.2 / 0.4: mean |dx error| 1.01 / 0.88 / 0.76 px, probe 0.72 / 1.08 / 3.10, 0.59 /
+//!   1.03 / 2.39, 0.52 / 0.96 / 2.38 px (a first build, which took the penalised best offset itself
+//!   rather than climbing to its correlation peak: it pinned many sub-pixel fits to +-0.5).
+//! * the wide search: where the best correlation within the radius is under `wide_below`, the
+//!   estimate did not verify, and offsets beyond the radius up to `wide_max_fraction` of the width
+//!   are scored too; a match there is taken only if it correlates at least `wide_accept` and
+//!   `wide_margin` better. Its cases: the network followed part of the way (dx 3.5 -> 12 for a
+//!   true 63; best correlation in the radius 0.39, at 63: 0.63). With penalty 0.4, below / accept /
+//!   margin 0.5 / 0.6 / 0: dx 1.00 px, probe 0.92 / 0.97 / 1.80; 0.5 / 0.6 / 0.3: 0.85 px, 0.80 /
+//!   0.73 / 1.80; 0.5 / 0.7 / 0.2: 0.84 px, 0.85 / 0.88 / 1.85 (the first build). With the climb,
+//!   penalty 0.2 / 0.4 and the wide search 0.5 / 0.6 / 0.3: 1.05 / 0.85 px, probe 0.93 / 0.83 /
+//!   1.81, 0.77 / 0.67 / 1.76 px: the defaults are the latter.
 
 use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
@@ -30,6 +50,7 @@ use serde::{Deserialize, Serialize};
 
 /// How far around the network's `dx` to search, and how many pixels of a box to compare.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct RefineConfig {
     /// Radius per pixel of estimated disparity.
     pub radius_fraction: f32,
@@ -53,6 +74,21 @@ pub struct RefineConfig {
     /// Detections scoring below this are left as the network made them (`odisp eval` keeps
     /// low-scoring detections for AP, whose disparities it does not score).
     pub min_score: f32,
+    /// The best offset is chosen on `correlation - distance_penalty * |d - dx| / radius`: a match
+    /// at the edge of the search must correlate this much better than one at the network's
+    /// estimate (0: the highest correlation anywhere in the radius wins).
+    pub distance_penalty: f32,
+    /// The wide search: where the best correlation within the radius is below this, the network's
+    /// estimate did not verify, and the offsets beyond the radius up to `wide_max_fraction` of the
+    /// image width are tried as well (0 = never).
+    pub wide_below: f32,
+    /// How far the wide search reaches, as a fraction of the image width.
+    pub wide_max_fraction: f32,
+    /// A match the wide search finds replaces the one within the radius only if it correlates at
+    /// least this well, and by `wide_margin` better than that one.
+    pub wide_accept: f32,
+    /// See `wide_accept`.
+    pub wide_margin: f32,
 }
 
 impl Default for RefineConfig {
@@ -68,6 +104,11 @@ impl Default for RefineConfig {
             dy_radius: 2,
             min_correlation: 0.0,
             min_score: 0.0,
+            distance_penalty: 0.4,
+            wide_below: 0.5,
+            wide_max_fraction: 0.25,
+            wide_accept: 0.6,
+            wide_margin: 0.3,
         }
     }
 }
@@ -245,14 +286,32 @@ fn match_score(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Optio
 }
 
 /// The sub-pixel peak of `scores` (one per offset in `offsets`, consecutive whole pixels): the
-/// best offset moved by the vertex of the parabola through it and its two neighbours (within half
-/// a pixel). `None` where no offset scored.
-fn peak(offsets: &[i64], scores: &[Option<f64>]) -> Option<(f64, f64, usize)> {
-    let (best, score) = scores
+/// offset of highest `rank(offset, score)`, then up its own correlation peak (while a neighbour
+/// scores higher: the rank picks a peak, it does not move one), moved by the vertex of the parabola
+/// through its score and its two neighbours' (within half a pixel). Returns the offset, its score
+/// and its index; `None` where no offset scored.
+fn peak(
+    offsets: &[i64],
+    scores: &[Option<f64>],
+    rank: impl Fn(i64, f64) -> f64,
+) -> Option<(f64, f64, usize)> {
+    let (mut best, mut score) = scores
         .iter()
         .enumerate()
         .filter_map(|(i, s)| s.map(|s| (i, s)))
-        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        .max_by(|a, b| rank(offsets[a.0], a.1).total_cmp(&rank(offsets[b.0], b.1)))?;
+    loop {
+        let higher = [best.checked_sub(1), Some(best + 1)]
+            .into_iter()
+            .flatten()
+            .filter_map(|i| scores.get(i).copied().flatten().map(|s| (i, s)))
+            .filter(|&(_, s)| s > score)
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        match higher {
+            Some((i, s)) => (best, score) = (i, s),
+            None => break,
+        }
+    }
     let mut v = offsets[best] as f64;
     if best > 0 && best + 1 < offsets.len() {
         if let (Some(a), Some(c)) = (scores[best - 1], scores[best + 1]) {
@@ -306,15 +365,36 @@ pub fn refine_disparity(
         1
     };
     let grid = Grid::new((x0, y0, x1, y1), step, g);
-    let along_x = |row: i64| -> Option<(f64, f64, usize)> {
+    let pen = cfg.distance_penalty as f64 / r.max(1) as f64;
+    let along_x = |dxs: &[i64], row: i64| -> Option<(f64, f64, usize)> {
         let scores: Vec<Option<f64>> = dxs
             .iter()
             .map(|&d| match_score(left, right, &grid, d, row))
             .collect();
-        peak(&dxs, &scores)
+        peak(dxs, &scores, |d, s| s - pen * (d as f64 - dx as f64).abs())
     };
     let row = dy.round() as i64;
-    let (mut fx, mut score, bi) = along_x(row)?;
+    let mut best = along_x(&dxs, row);
+    let mut dxs = dxs;
+    // The wide search: where nothing within the radius correlates well, look further along the row.
+    let near = best.map_or(f64::NEG_INFINITY, |b| b.1);
+    if near < cfg.wide_below as f64 {
+        let lo = *dxs.last().expect("at least 3 offsets") + 1;
+        let hi = (cfg.wide_max_fraction * w as f32).round() as i64;
+        if hi >= lo + 2 {
+            let wide: Vec<i64> = (lo..=hi).collect();
+            let scores: Vec<Option<f64>> = wide
+                .iter()
+                .map(|&d| match_score(left, right, &grid, d, row))
+                .collect();
+            if let Some(far) = peak(&wide, &scores, |_, s| s) {
+                if far.1 >= cfg.wide_accept as f64 && far.1 > near + cfg.wide_margin as f64 {
+                    (best, dxs) = (Some(far), wide);
+                }
+            }
+        }
+    }
+    let (mut fx, mut score, bi) = best?;
     let mut fy = dy as f64;
     if cfg.dy_radius > 0 {
         let dys: Vec<i64> = (row - cfg.dy_radius as i64..=row + cfg.dy_radius as i64).collect();
@@ -322,10 +402,10 @@ pub fn refine_disparity(
             .iter()
             .map(|&v| match_score(left, right, &grid, dxs[bi], v))
             .collect();
-        if let Some((vy, _, yi)) = peak(&dys, &scores) {
+        if let Some((vy, _, yi)) = peak(&dys, &scores, |_, s| s) {
             fy = vy;
             if dys[yi] != row {
-                if let Some((vx, s, _)) = along_x(dys[yi]) {
+                if let Some((vx, s, _)) = along_x(&dxs, dys[yi]) {
                     (fx, score) = (vx, s);
                 }
             }
@@ -447,18 +527,85 @@ mod tests {
     }
 
     #[test]
-    fn an_estimate_beyond_the_radius_is_not_rescued() {
+    fn an_estimate_beyond_the_radius_is_rescued_only_by_the_wide_search() {
         // Truth 30, estimate 10: radius 10 + 4 = 14 reaches 24 only.
         let p = pair(30.0);
         let l = Luma::from_rgb(&p.left);
         let r = Luma::from_rgb(&p.right);
         let b = BBox::new(60.0, 20.0, 140.0, 70.0);
-        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).map(|r| r.dx);
+        let narrow = RefineConfig {
+            wide_below: 0.0,
+            ..RefineConfig::default()
+        };
+        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &narrow).map(|r| r.dx);
         assert!(got.is_none_or(|d| (0.0..=24.0 + 0.5).contains(&d)));
         assert_eq!(RefineConfig::default().radius(10.0), 14);
         assert_eq!(RefineConfig::default().radius(0.0), 4);
         assert_eq!(RefineConfig::default().radius(100.0), 96);
         assert_eq!(RefineConfig::default().radius(40.0), 44);
+        // Nothing in 0..=24 correlates 0.5, so the default looks on up to 200 / 4 = 50 and finds 30.
+        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).expect("match");
+        assert!((got.dx - 30.0).abs() < 0.25, "{got:?}");
+        assert!(got.correlation > 0.9, "{got:?}");
+        // Not beyond the quarter width: truth 60 stays out of reach.
+        let far = pair(60.0);
+        let (l, r) = (Luma::from_rgb(&far.left), Luma::from_rgb(&far.right));
+        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).map(|r| r.dx);
+        assert!(got.is_none_or(|d| d <= 50.5), "{got:?}");
+    }
+
+    #[test]
+    fn the_rank_picks_a_peak_and_the_fit_climbs_to_its_top() {
+        let offsets: Vec<i64> = (0..6).collect();
+        let scores = [Some(0.1), Some(0.5), Some(0.9), Some(0.8), None, Some(0.95)];
+        // A rank favouring offset 0 strongly picks offset 0, on the slope of the peak 0.1 -> 0.9,
+        // not the 0.95 beyond the gap; the fit climbs to 0.9, its vertex between offsets 2 and 3.
+        let (v, s, i) = peak(&offsets, &scores, |d, s| s - 1.0 * d as f64).expect("a peak");
+        assert_eq!((i, s), (2, 0.9));
+        assert!((v - 2.3).abs() < 1e-9, "{v}");
+        // Without the rank the highest score wins (no neighbours on one side: no fit).
+        assert_eq!(peak(&offsets, &scores, |_, s| s), Some((5.0, 0.95, 5)));
+        assert_eq!(peak(&offsets, &[None; 6], |_, s| s), None);
+    }
+
+    #[test]
+    fn a_match_far_from_the_estimate_must_correlate_better() {
+        // A 30-px object (left x 200..230, y 20..70) at disparity 50, its right-eye copy slightly
+        // noisy; an exact decoy copy at disparity 4. Estimate 48: radius 52 covers both.
+        let (w, h) = (400u32, 80u32);
+        let inside = |x: f32, y: u32| (200.0..230.0).contains(&x) && (20..70).contains(&y);
+        let left = RgbImage::from_fn(w, h, |x, y| {
+            let v = if inside(x as f32, y) {
+                tex(1, x as f32, y)
+            } else {
+                tex(2, x as f32, y)
+            };
+            let g = v.round() as u8;
+            Rgb([g, g, g])
+        });
+        let right = RgbImage::from_fn(w, h, |x, y| {
+            let (t, d) = (x as f32 + 50.0, x as f32 + 4.0);
+            let v = if inside(t, y) {
+                0.75 * tex(1, t, y) + 0.25 * tex(5, t, y)
+            } else if inside(d, y) {
+                tex(1, d, y)
+            } else {
+                tex(2, x as f32 + 3.0, y)
+            };
+            let g = v.round() as u8;
+            Rgb([g, g, g])
+        });
+        let (l, r) = (Luma::from_rgb(&left), Luma::from_rgb(&right));
+        let b = BBox::new(200.0, 20.0, 230.0, 70.0);
+        let plain = RefineConfig {
+            distance_penalty: 0.0,
+            ..RefineConfig::default()
+        };
+        let got = refine_disparity(&l, &r, &b, 48.0, 0.0, &plain).expect("match");
+        assert!((got.dx - 4.0).abs() < 0.25, "highest correlation: {got:?}");
+        let got = refine_disparity(&l, &r, &b, 48.0, 0.0, &RefineConfig::default()).expect("match");
+        assert!((got.dx - 50.0).abs() < 0.25, "penalised: {got:?}");
+        assert!(got.correlation < 0.99, "the noisy copy: {got:?}");
     }
 
     #[test]

@@ -26,7 +26,9 @@ and draws them into ./odisp-detect/.\n\n\
 The network gives each object's class, left box and (dx, dy). Its dx is then refined by matching the\n\
 left box's pixels in the right eye at whole-pixel offsets within dx +- (dx + 4) px (at most 96, never\n\
 below 0), and its dy within +- 2 rows (mean normalised cross-correlation of the box's 3 x 3 cells, sub-pixel\n\
-parabola); where nothing correlates the network's values stay. --no-refine reports the network's\n\
+parabola). A match far from the network's dx must correlate better (--refine-penalty); where nothing\n\
+in that range correlates 0.5, offsets up to a quarter of the width are tried too (--refine-wide);\n\
+where nothing correlates the network's values stay. --no-refine reports the network's\n\
 values alone; --json keeps them as dx_net, dy_net.\n\n\
 Boxes, dx and dy are in the input's own per-eye pixels. Distance Z = f * B / dx needs --focal and\n\
 --baseline (f in pixels at the input's width) or --calib: odisp's calibration JSON (written by\n\

@@ -53,8 +53,9 @@ pub struct EngineArgs {
     pub device: String,
     /// Report the network's own dx and dy. By default each detection's dx is refined by matching
     /// its left box in the right eye at whole-pixel offsets within dx ± (dx + 4) px (at most 96,
-    /// never below 0), then dy within ± 2 rows, each with a sub-pixel parabola fit; the network's values are
-    /// kept as `dx_net`, `dy_net` in --json output
+    /// never below 0; further where nothing there matches, see --refine-wide), then dy within ± 2
+    /// rows, each with a sub-pixel parabola fit; the network's values are kept as `dx_net`,
+    /// `dy_net` in --json output
     #[arg(long)]
     pub no_refine: bool,
     /// Also run the network on the pair's stereo mirror image (both eyes mirrored and swapped)
@@ -68,6 +69,18 @@ pub struct EngineArgs {
     /// 0 = off [default: 0.5]
     #[arg(long, value_name = "IOU")]
     pub box_vote: Option<f32>,
+    /// Refinement: choose the offset of highest correlation minus P times its distance from the
+    /// network's dx over the search radius, so that a match at the edge of the search must
+    /// correlate P better than one at the network's estimate (0: highest correlation wins)
+    /// [default: 0.4]
+    #[arg(long, value_name = "P")]
+    pub refine_penalty: Option<f32>,
+    /// Refinement's wide search: where the box correlates less than CORR at every offset within
+    /// the radius (the network's dx did not verify), the offsets beyond it up to a quarter of the
+    /// image width are tried too, and a match there correlating at least 0.6, and 0.3 better, is
+    /// taken (0 = off) [default: 0.5]
+    #[arg(long, value_name = "CORR")]
+    pub refine_wide: Option<f32>,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -95,6 +108,23 @@ impl EngineArgs {
             }
             det.decode.vote_iou = iou;
         }
+        if let Some(p) = self.refine_penalty {
+            if !(0.0..=2.0).contains(&p) {
+                anyhow::bail!("--refine-penalty {p}: expected a correlation margin in [0, 2]");
+            }
+            if let Some(r) = det.refine.as_mut() {
+                r.distance_penalty = p;
+            }
+        }
+        if let Some(c) = self.refine_wide {
+            if !(0.0..=1.0).contains(&c) {
+                anyhow::bail!("--refine-wide {c}: expected a correlation in [0, 1] (0 = off)");
+            }
+            if let Some(r) = det.refine.as_mut() {
+                r.wide_below = c;
+            }
+        }
+
         Ok(())
     }
 
