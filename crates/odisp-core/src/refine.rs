@@ -365,13 +365,16 @@ pub fn refine_disparity(
         1
     };
     let grid = Grid::new((x0, y0, x1, y1), step, g);
+    let scores_at = |dxs: &[i64], row: i64| -> Vec<Option<f64>> {
+        dxs.iter()
+            .map(|&d| match_score(left, right, &grid, d, row))
+            .collect()
+    };
     let pen = cfg.distance_penalty as f64 / r.max(1) as f64;
     let along_x = |dxs: &[i64], row: i64| -> Option<(f64, f64, usize)> {
-        let scores: Vec<Option<f64>> = dxs
-            .iter()
-            .map(|&d| match_score(left, right, &grid, d, row))
-            .collect();
-        peak(dxs, &scores, |d, s| s - pen * (d as f64 - dx as f64).abs())
+        peak(dxs, &scores_at(dxs, row), |d, s| {
+            s - pen * (d as f64 - dx as f64).abs()
+        })
     };
     let row = dy.round() as i64;
     let mut best = along_x(&dxs, row);
@@ -383,11 +386,7 @@ pub fn refine_disparity(
         let hi = (cfg.wide_max_fraction * w as f32).round() as i64;
         if hi >= lo + 2 {
             let wide: Vec<i64> = (lo..=hi).collect();
-            let scores: Vec<Option<f64>> = wide
-                .iter()
-                .map(|&d| match_score(left, right, &grid, d, row))
-                .collect();
-            if let Some(far) = peak(&wide, &scores, |_, s| s) {
+            if let Some(far) = peak(&wide, &scores_at(&wide, row), |_, s| s) {
                 if far.1 >= cfg.wide_accept as f64 && far.1 > near + cfg.wide_margin as f64 {
                     (best, dxs) = (Some(far), wide);
                 }

@@ -1,7 +1,10 @@
 //! Diagnose one shift-probe object: `probe_one MODEL STACKED.png RX0 RY0 RX1 RY1 K OUT.png`
-//! (right box in right-eye pixels). Shifts the right-eye patch by K, saves the shifted stacked
-//! pair, and prints the detections near the box: network dx and the refined dx at several
-//! search settings.
+//! (its right box in right-eye pixels, as `odisp eval --shift-probe --json` lists the worst
+//! objects' left boxes; the right box is in the annotation). Moves the right-eye patch K pixels
+//! left as the probe does, saves the shifted stacked pair to OUT.png, and prints for the original
+//! and the shifted pair the detections near the box: the network's dx and the refined dx (with its
+//! correlation) with the default refinement, without the distance penalty and the wide search
+//! (session 9's), and searching every offset up to 160 px.
 use burn::tensor::Device;
 use odisp_core::refine::{refine_disparity, Luma, RefineConfig};
 use odisp_core::stereo::StereoPair;
@@ -13,6 +16,10 @@ use std::path::Path;
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();
+    if a.len() != 9 {
+        eprintln!("usage: probe_one MODEL STACKED.png RX0 RY0 RX1 RY1 K OUT.png");
+        std::process::exit(2);
+    }
     let dev = Device::flex();
     let m = modelfile::load(Path::new(&a[1]), &dev).unwrap();
     let mut det = Detector::new(m, dev);
@@ -27,17 +34,15 @@ fn main() {
         let (dets, _) = det.detect(p);
         let l = Luma::from_rgb(&p.left);
         let r = Luma::from_rgb(&p.right);
-        for d in dets
-            .iter()
-            .filter(|d| d.left.intersection(&rb.translate(0.0, 0.0)) >= 0.0)
-        {
+        for d in &dets {
             let lb = d.left;
             if (lb.y0 - rb.y0).abs() > 20.0 || (lb.x0 - rb.x0).abs() > 200.0 {
                 continue;
             }
             let base = RefineConfig::default();
-            let penalised = RefineConfig {
-                distance_penalty: 0.2,
+            let plain = RefineConfig {
+                distance_penalty: 0.0,
+                wide_below: 0.0,
                 ..base
             };
             let unlimited = RefineConfig {
@@ -52,8 +57,8 @@ fn main() {
                     .unwrap_or("-".into())
             };
             println!(
-                "{name}: {} {:.2} left [{:.0} {:.0} {:.0} {:.0}] net dx {:.1} | default {} | penalty 0.2 {} | unlimited {}",
-                d.class, d.score, lb.x0, lb.y0, lb.x1, lb.y1, d.dx, show(&base), show(&penalised), show(&unlimited)
+                "{name}: {} {:.2} left [{:.0} {:.0} {:.0} {:.0}] net dx {:.1} | default {} | no penalty, no wide search {} | unlimited {}",
+                d.class, d.score, lb.x0, lb.y0, lb.x1, lb.y1, d.dx, show(&base), show(&plain), show(&unlimited)
             );
         }
     }
