@@ -365,20 +365,19 @@ pub fn refine_disparity(
         1
     };
     let grid = Grid::new((x0, y0, x1, y1), step, g);
-    let scores_at = |dxs: &[i64], row: i64| -> Vec<Option<f64>> {
-        dxs.iter()
-            .map(|&d| match_score(left, right, &grid, d, row))
-            .collect()
-    };
+    // The distance penalty ranks offsets within the radius; beyond it (the wide search) the
+    // highest correlation wins, on every row searched.
     let pen = cfg.distance_penalty as f64 / r.max(1) as f64;
-    let along_x = |dxs: &[i64], row: i64| -> Option<(f64, f64, usize)> {
-        peak(dxs, &scores_at(dxs, row), |d, s| {
-            s - pen * (d as f64 - dx as f64).abs()
-        })
+    let along_x = |dxs: &[i64], row: i64, pen: f64| -> Option<(f64, f64, usize)> {
+        let scores: Vec<Option<f64>> = dxs
+            .iter()
+            .map(|&d| match_score(left, right, &grid, d, row))
+            .collect();
+        peak(dxs, &scores, |d, s| s - pen * (d as f64 - dx as f64).abs())
     };
     let row = dy.round() as i64;
-    let mut best = along_x(&dxs, row);
-    let mut dxs = dxs;
+    let mut best = along_x(&dxs, row, pen);
+    let (mut dxs, mut pen) = (dxs, pen);
     // The wide search: where nothing within the radius correlates well, look further along the row.
     let near = best.map_or(f64::NEG_INFINITY, |b| b.1);
     if near < cfg.wide_below as f64 {
@@ -386,9 +385,9 @@ pub fn refine_disparity(
         let hi = (cfg.wide_max_fraction * w as f32).round() as i64;
         if hi >= lo + 2 {
             let wide: Vec<i64> = (lo..=hi).collect();
-            if let Some(far) = peak(&wide, &scores_at(&wide, row), |_, s| s) {
+            if let Some(far) = along_x(&wide, row, 0.0) {
                 if far.1 >= cfg.wide_accept as f64 && far.1 > near + cfg.wide_margin as f64 {
-                    (best, dxs) = (Some(far), wide);
+                    (best, dxs, pen) = (Some(far), wide, 0.0);
                 }
             }
         }
@@ -404,7 +403,7 @@ pub fn refine_disparity(
         if let Some((vy, _, yi)) = peak(&dys, &scores, |_, s| s) {
             fy = vy;
             if dys[yi] != row {
-                if let Some((vx, s, _)) = along_x(&dxs, dys[yi]) {
+                if let Some((vx, s, _)) = along_x(&dxs, dys[yi], pen) {
                     (fx, score) = (vx, s);
                 }
             }
