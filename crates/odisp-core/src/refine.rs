@@ -89,6 +89,10 @@ pub struct RefineConfig {
     pub wide_accept: f32,
     /// See `wide_accept`.
     pub wide_margin: f32,
+    /// Boxes narrower or shorter than this (pixels) get no wide search: over so few pixels some
+    /// offset far along the row correlates well by chance (the shift probe's tiny cars matched
+    /// 100-150 px away).
+    pub wide_min_side: usize,
 }
 
 impl Default for RefineConfig {
@@ -109,6 +113,7 @@ impl Default for RefineConfig {
             wide_max_fraction: 0.25,
             wide_accept: 0.6,
             wide_margin: 0.3,
+            wide_min_side: 12,
         }
     }
 }
@@ -380,7 +385,7 @@ pub fn refine_disparity(
     let (mut dxs, mut pen) = (dxs, pen);
     // The wide search: where nothing within the radius correlates well, look further along the row.
     let near = best.map_or(f64::NEG_INFINITY, |b| b.1);
-    if near < cfg.wide_below as f64 {
+    if near < cfg.wide_below as f64 && side >= cfg.wide_min_side {
         let lo = *dxs.last().expect("at least 3 offsets") + 1;
         let hi = (cfg.wide_max_fraction * w as f32).round() as i64;
         if hi >= lo + 2 {
@@ -423,6 +428,19 @@ pub fn refine_disparity(
 /// `dx` and `dy` become the matched values, the network's are kept in `dx_net` and `dy_net`, and
 /// the right box is the left box moved by the new `(dx, dy)`.
 pub fn refine_detections(pair: &StereoPair, dets: &mut [Detection], cfg: &RefineConfig) {
+    refine_detections_with(pair, dets, &[], cfg);
+}
+
+/// [`refine_detections`] with other estimates of each detection's dx (`alternatives[i]` for
+/// `dets[i]`; missing or empty: none), e.g. from a second network pass: the search runs from the
+/// detection's own dx and from each alternative, and the match that correlates best wins (the
+/// detection's own on a tie). `dx_net` is then the estimate the winning search started from.
+pub fn refine_detections_with(
+    pair: &StereoPair,
+    dets: &mut [Detection],
+    alternatives: &[Vec<f32>],
+    cfg: &RefineConfig,
+) {
     if !dets.iter().any(|d| d.score >= cfg.min_score) {
         return;
     }
@@ -431,12 +449,23 @@ pub fn refine_detections(pair: &StereoPair, dets: &mut [Detection], cfg: &Refine
     let (w, h) = (pair.width() as f32, pair.height() as f32);
     // Each detection is matched on its own: spread them over the worker threads.
     dets.par_iter_mut()
-        .filter(|d| d.score >= cfg.min_score)
-        .for_each(|det| {
-            let Some(r) = refine_disparity(&left, &right, &det.left, det.dx, det.dy, cfg) else {
+        .enumerate()
+        .filter(|(_, d)| d.score >= cfg.min_score)
+        .for_each(|(i, det)| {
+            let seeds =
+                std::iter::once(det.dx).chain(alternatives.get(i).into_iter().flatten().copied());
+            let mut best: Option<(f32, Refined)> = None;
+            for seed in seeds {
+                if let Some(r) = refine_disparity(&left, &right, &det.left, seed, det.dy, cfg) {
+                    if best.is_none_or(|(_, b)| r.correlation > b.correlation) {
+                        best = Some((seed, r));
+                    }
+                }
+            }
+            let Some((seed, r)) = best else {
                 return;
             };
-            det.dx_net = Some(det.dx);
+            det.dx_net = Some(seed);
             det.dy_net = Some(det.dy);
             det.dx = r.dx;
             det.dy = r.dy;
@@ -550,6 +579,43 @@ mod tests {
         let (l, r) = (Luma::from_rgb(&far.left), Luma::from_rgb(&far.right));
         let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default()).map(|r| r.dx);
         assert!(got.is_none_or(|d| d <= 50.5), "{got:?}");
+    }
+
+    #[test]
+    fn an_alternative_estimate_is_taken_where_it_matches_better() {
+        // Truth 30, own estimate 10, wide search off: the own search cannot reach 30.
+        let p = pair(30.0);
+        let narrow = RefineConfig {
+            wide_below: 0.0,
+            ..RefineConfig::default()
+        };
+        let mut alone = vec![det(10.0)];
+        refine_detections(&p, &mut alone, &narrow);
+        assert!(alone[0].dx < 24.5, "{:?}", alone[0]);
+        // A second estimate of 27 (the other pass's) finds it, and is named as the start.
+        let mut dets = vec![det(10.0), det(28.0)];
+        refine_detections_with(&p, &mut dets, &[vec![27.0], vec![70.0]], &narrow);
+        assert!((dets[0].dx - 30.0).abs() < 0.25, "{:?}", dets[0]);
+        assert_eq!(dets[0].dx_net, Some(27.0));
+        // An alternative that matches worse leaves the detection's own result.
+        assert!((dets[1].dx - 30.0).abs() < 0.25, "{:?}", dets[1]);
+        assert_eq!(dets[1].dx_net, Some(28.0));
+    }
+
+    #[test]
+    fn tiny_boxes_get_no_wide_search() {
+        // A 10 x 10 px part of the object, truth 30, estimate 10 (radius reaches 24).
+        let p = pair(30.0);
+        let (l, r) = (Luma::from_rgb(&p.left), Luma::from_rgb(&p.right));
+        let b = BBox::new(90.0, 40.0, 100.0, 50.0);
+        let anywhere = RefineConfig {
+            wide_min_side: 0,
+            ..RefineConfig::default()
+        };
+        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &anywhere).expect("match");
+        assert!((got.dx - 30.0).abs() < 0.25, "{got:?}");
+        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default());
+        assert!(got.is_none_or(|g| g.dx < 24.5), "{got:?}");
     }
 
     #[test]

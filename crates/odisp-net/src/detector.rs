@@ -7,7 +7,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::detection::Detection;
 use odisp_core::flip;
-use odisp_core::refine::{refine_detections, RefineConfig};
+use odisp_core::refine::{refine_detections, refine_detections_with, RefineConfig};
 use odisp_core::stereo::StereoPair;
 use odisp_ssd::input::prepare;
 use odisp_ssd::raw::{heads_to_priors, RawMap};
@@ -42,6 +42,21 @@ pub trait Engine: Send + Sync {
     fn describe(&self) -> String;
     /// Forward prepared inputs (each `[3, 2H, W]`, see `odisp_ssd::input`).
     fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs>;
+    /// Forward prepared inputs of another eye size than the preset's (each `[3, 2 * eye_h,
+    /// eye_w]`), for the zoomed pass; `None` where the engine runs one fixed size (an exported
+    /// ONNX graph).
+    fn raw_at(
+        &self,
+        _inputs: &[Vec<f32>],
+        _eye_w: usize,
+        _eye_h: usize,
+    ) -> Option<Vec<RawOutputs>> {
+        None
+    }
+    /// Whether [`Engine::raw_at`] runs other sizes.
+    fn any_size(&self) -> bool {
+        false
+    }
     /// The burn network, when this engine is burn.
     fn burn_net(&self) -> Option<&OdSsd> {
         None
@@ -62,7 +77,12 @@ impl Engine for BurnEngine {
     }
 
     fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {
-        let (w, h2) = (self.eye_width, 2 * self.eye_height);
+        self.raw_at(inputs, self.eye_width, self.eye_height)
+            .expect("burn runs any size")
+    }
+
+    fn raw_at(&self, inputs: &[Vec<f32>], eye_w: usize, eye_h: usize) -> Option<Vec<RawOutputs>> {
+        let (w, h2) = (eye_w, 2 * eye_h);
         let n = inputs.len();
         let mut flat = Vec::with_capacity(n * 3 * h2 * w);
         for x in inputs {
@@ -87,7 +107,11 @@ impl Engine for BurnEngine {
                 ));
             }
         }
-        per_image
+        Some(per_image)
+    }
+
+    fn any_size(&self) -> bool {
+        true
     }
 
     fn burn_net(&self) -> Option<&OdSsd> {
@@ -98,6 +122,9 @@ impl Engine for BurnEngine {
 /// Lowest score each pass of the stereo flip keeps (the merged score has its own threshold): a
 /// detection missing from a pass counts 0 there, so this bounds that error at half of it.
 pub const FLIP_PASS_SCORE: f32 = 0.05;
+
+/// Lowest score of a detection that lends its dx to the other pass's (see [`Zoom`]).
+pub const ZOOM_ALT_SCORE: f32 = 0.05;
 
 pub struct Detector {
     pub meta: ModelMeta,
@@ -110,6 +137,37 @@ pub struct Detector {
     /// Also run the network on the pair's stereo mirror image and merge the two
     /// (`odisp_core::flip`): twice the inference, better calibrated scores.
     pub flip: bool,
+    /// A second pass at a larger input size for small objects (see [`Zoom`]).
+    zoom: Option<ZoomPass>,
+}
+
+/// Multi-scale inference: the same network also runs over the pair at `factor` times the preset's
+/// eye size (a 640x320 pair into od320 at factor 2: the pair's own pixels, no resizing), with
+/// priors of the same pixel sizes on the larger maps, so that an object the first pass sees 16-32
+/// px tall is seen 32-64 px tall. The zoomed pass's detections within its height range join the
+/// first pass's, and per-class NMS runs over the union. Each merged detection's dx is refined from
+/// its own estimate and from its best counterpart's in the other pass (same class, IoU >= 0.5,
+/// scoring down to [`ZOOM_ALT_SCORE`]), whichever matches better: at factor 2 the zoomed pass sees
+/// disparities twice as large in its own pixels, beyond what training showed the network (the
+/// shift probe's k = 60 px is 60 of its pixels), where the first pass still follows them.
+/// `factor * factor` times the inference of the first pass; burn engine only (an exported ONNX
+/// graph has one input size).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Zoom {
+    pub factor: u32,
+    /// The zoomed pass keeps detections at least `min_height` and shorter than `max_height` (each
+    /// a fraction of the eye height) ...
+    pub min_height: f32,
+    pub max_height: f32,
+    /// ... and the first pass those at least `first_min_height`.
+    pub first_min_height: f32,
+}
+
+struct ZoomPass {
+    zoom: Zoom,
+    preset: odisp_ssd::Preset,
+    maps: Vec<(u32, u32)>,
+    priors: Vec<Prior>,
 }
 
 impl Detector {
@@ -155,7 +213,72 @@ impl Detector {
             decode: DecodeConfig::default(),
             refine: Some(RefineConfig::default()),
             flip: false,
+            zoom: None,
         }
+    }
+
+    /// Turn the zoomed pass on (or off with `None`). Errors when the engine runs one input size
+    /// only, or the factor is not 2 to 4.
+    pub fn set_zoom(&mut self, zoom: Option<Zoom>) -> Result<(), String> {
+        let Some(z) = zoom else {
+            self.zoom = None;
+            return Ok(());
+        };
+        if !(2..=4).contains(&z.factor) {
+            return Err(format!("zoom factor {}: expected 2, 3 or 4", z.factor));
+        }
+        let fraction = |v: f32| (0.0..=1.0).contains(&v);
+        if !(fraction(z.min_height) && fraction(z.max_height) && fraction(z.first_min_height))
+            || z.max_height <= z.min_height
+        {
+            return Err(format!(
+                "zoom heights {} to {} (first pass from {}): expected fractions of the eye height in [0, 1], the zoomed pass's range not empty",
+                z.min_height, z.max_height, z.first_min_height
+            ));
+        }
+        if !self.engine.any_size() {
+            return Err(format!(
+                "the zoomed pass needs an engine that runs other input sizes than the model's; {} runs one (use --engine burn with the .odisp model)",
+                self.engine.describe()
+            ));
+        }
+        let p = &self.meta.preset;
+        let preset = odisp_ssd::Preset {
+            eye_width: p.eye_width * z.factor,
+            eye_height: p.eye_height * z.factor,
+            ..p.clone()
+        };
+        // The network has as many heads as the preset has maps; at a larger input each is
+        // larger, halving (rounded up) from the fold's map as at the preset's size.
+        let n = self.meta.priors.maps.len();
+        let mut maps = Vec::with_capacity(n);
+        let (mut r, mut c) = (
+            preset.eye_height.div_ceil(preset.fold_stride),
+            preset.eye_width.div_ceil(preset.fold_stride),
+        );
+        for _ in 0..n {
+            maps.push((r, c));
+            r = r.div_ceil(2);
+            c = c.div_ceil(2);
+        }
+        let cfg = odisp_ssd::PriorConfig {
+            eye_width: preset.eye_width,
+            eye_height: preset.eye_height,
+            maps: maps.clone(),
+            ..self.meta.priors.clone()
+        };
+        self.zoom = Some(ZoomPass {
+            zoom: z,
+            preset,
+            maps,
+            priors: cfg.priors(),
+        });
+        Ok(())
+    }
+
+    /// The zoomed pass's settings, when it is on.
+    pub fn zoom(&self) -> Option<Zoom> {
+        self.zoom.as_ref().map(|z| z.zoom)
     }
 
     /// The burn network (BatchNorm folded), when the engine is burn.
@@ -179,10 +302,27 @@ impl Detector {
     }
 
     fn decode_raw_with(&self, raw: &RawOutputs, cfg: &DecodeConfig) -> Vec<Detection> {
-        let maps: Vec<RawMap> = self
-            .meta
-            .priors
-            .maps
+        let p = &self.meta.preset;
+        self.decode_on(
+            raw,
+            &self.meta.priors.maps,
+            &self.priors,
+            (p.eye_width as f32, p.eye_height as f32),
+            cfg,
+        )
+    }
+
+    /// Decode raw outputs laid out on `maps` with `priors`, for an input of `eye` (w, h) pixels.
+    fn decode_on(
+        &self,
+        raw: &RawOutputs,
+        maps: &[(u32, u32)],
+        priors: &[Prior],
+        eye: (f32, f32),
+        cfg: &DecodeConfig,
+    ) -> Vec<Detection> {
+        assert_eq!(raw.len(), maps.len(), "one raw output per map");
+        let maps: Vec<RawMap> = maps
             .iter()
             .zip(raw)
             .map(|(&(r, c), (conf, loc))| RawMap {
@@ -194,14 +334,13 @@ impl Detector {
             .collect();
         let nc = self.meta.classes.len() + 1;
         let (probs, reg) = heads_to_priors(&maps, self.meta.anchors, nc);
-        let p = &self.meta.preset;
         decode_detections(
-            &self.priors,
+            priors,
             &probs,
             &reg,
             &self.meta.classes,
-            p.eye_width as f32,
-            p.eye_height as f32,
+            eye.0,
+            eye.1,
             &self.meta.variances,
             cfg,
         )
@@ -271,22 +410,261 @@ impl Detector {
                 },
             )
         } else {
-            back(self.decode_raw(&raw.pop().expect("one image")))
+            // With the zoomed pass on, the first pass is decoded down to a low score: those
+            // under the threshold only lend their dx to the zoomed pass's detections below.
+            let cfg = DecodeConfig {
+                score_threshold: if self.zoom.is_some() {
+                    self.decode.score_threshold.min(ZOOM_ALT_SCORE)
+                } else {
+                    self.decode.score_threshold
+                },
+                ..self.decode
+            };
+            back(self.decode_raw_with(&raw.pop().expect("one image"), &cfg))
         };
         let mut dets = dets;
+        // other estimates of each detection's dx, for the refinement to try (the zoomed pass's)
+        let mut alternatives: Vec<Vec<f32>> = Vec::new();
+        // the zoomed pass: its own preprocessing and inference, added to those stages' times
+        let mut zoom_time = (Duration::ZERO, Duration::ZERO);
+        if let Some(z) = &self.zoom {
+            let tz0 = Instant::now();
+            let (zin, zscale) = prepare(pair, &z.preset, norm.mean, norm.scale);
+            let tz1 = Instant::now();
+            let mut zraw = self
+                .engine
+                .raw_at(
+                    std::slice::from_ref(&zin),
+                    z.preset.eye_width as usize,
+                    z.preset.eye_height as usize,
+                )
+                .expect("set_zoom checked that the engine runs other sizes");
+            let tz2 = Instant::now();
+            zoom_time = (tz1 - tz0, tz2 - tz1);
+            let eye = (z.preset.eye_width as f32, z.preset.eye_height as f32);
+            let low = DecodeConfig {
+                score_threshold: self.decode.score_threshold.min(ZOOM_ALT_SCORE),
+                ..self.decode
+            };
+            let zoom_pool: Vec<Detection> = self
+                .decode_on(
+                    &zraw.pop().expect("one image"),
+                    &z.maps,
+                    &z.priors,
+                    eye,
+                    &low,
+                )
+                .into_iter()
+                .map(|mut d| {
+                    d.left = zscale.box_back(&d.left);
+                    d.right = zscale.box_back(&d.right);
+                    d.dx = zscale.dx_back(d.dx);
+                    d.dy = zscale.dy_back(d.dy);
+                    d
+                })
+                .collect();
+            let first_pool = dets;
+            let eye_h = pair.height() as f32;
+            let thr = self.decode.score_threshold;
+            let first: Vec<Detection> = first_pool
+                .iter()
+                .filter(|d| d.score >= thr && d.left.height() >= z.zoom.first_min_height * eye_h)
+                .cloned()
+                .collect();
+            let zoomed: Vec<Detection> = zoom_pool
+                .iter()
+                .filter(|d| {
+                    let h = d.left.height();
+                    d.score >= thr
+                        && h >= z.zoom.min_height * eye_h
+                        && h < z.zoom.max_height * eye_h
+                })
+                .cloned()
+                .collect();
+            let merged = merge_passes(
+                first,
+                zoomed,
+                self.decode.nms_iou,
+                self.decode.max_detections,
+            );
+            // Each detection's best-scoring counterpart in the other pass (same class, IoU >= 0.5,
+            // any score down to ZOOM_ALT_SCORE) lends its dx as a second start for the
+            // refinement: the zoomed pass sees small objects better, but disparities twice as
+            // large in its own pixels as the first pass, beyond what training showed it.
+            alternatives = merged
+                .iter()
+                .map(|(d, from_zoom)| {
+                    let pool = if *from_zoom { &first_pool } else { &zoom_pool };
+                    pool.iter()
+                        .filter(|o| o.class == d.class && o.left.iou(&d.left) >= 0.5)
+                        .max_by(|a, b| a.score.total_cmp(&b.score))
+                        .map(|o| o.dx)
+                        .filter(|dx| (dx - d.dx).abs() >= 1.0)
+                        .into_iter()
+                        .collect()
+                })
+                .collect();
+            dets = merged.into_iter().map(|(d, _)| d).collect();
+        }
         let t3 = Instant::now();
         if let Some(cfg) = &self.refine {
-            refine_detections(pair, &mut dets, cfg);
+            refine_detections_with(pair, &mut dets, &alternatives, cfg);
         }
         let t4 = Instant::now();
         (
             dets,
             Timing {
-                preprocess: t1 - t0,
-                inference: t2 - t1,
-                decode: (t3 - t2).saturating_sub(flip_refine),
+                preprocess: t1 - t0 + zoom_time.0,
+                inference: t2 - t1 + zoom_time.1,
+                decode: (t3 - t2)
+                    .saturating_sub(flip_refine)
+                    .saturating_sub(zoom_time.0 + zoom_time.1),
                 refine: t4 - t3 + flip_refine,
             },
         )
+    }
+}
+
+/// Union of two passes' detections, per-class hard NMS at `nms_iou` over it (the higher score
+/// survives an overlap), best first, at most `max` kept; each says whether it came from `b`.
+fn merge_passes(
+    a: Vec<Detection>,
+    b: Vec<Detection>,
+    nms_iou: f32,
+    max: usize,
+) -> Vec<(Detection, bool)> {
+    let na = a.len();
+    let all: Vec<Detection> = a.into_iter().chain(b).collect();
+    let mut names: Vec<&str> = all.iter().map(|d| d.class.as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    let classes: Vec<usize> = all
+        .iter()
+        .map(|d| names.binary_search(&d.class.as_str()).expect("listed"))
+        .collect();
+    let boxes: Vec<_> = all.iter().map(|d| d.left).collect();
+    let scores: Vec<f32> = all.iter().map(|d| d.score).collect();
+    let keep = odisp_core::nms::per_class_nms(&boxes, &scores, &classes, nms_iou, usize::MAX);
+    keep.into_iter()
+        .take(max)
+        .map(|i| (all[i].clone(), i >= na))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::modelfile::ModelMeta;
+    use odisp_core::BBox;
+    use odisp_ssd::Preset;
+
+    fn detector() -> Detector {
+        let meta = ModelMeta::new(Preset::od320(), vec!["car".into(), "pedestrian".into()]);
+        let device = Device::flex();
+        let net = OdSsd::new(&meta.net_config(), &device);
+        Detector::new(Model { meta, net }, device)
+    }
+
+    #[test]
+    fn the_zoomed_pass_lays_its_priors_on_the_maps_the_network_makes_at_that_size() {
+        let mut det = detector();
+        det.set_zoom(Some(Zoom {
+            factor: 2,
+            max_height: 0.2,
+            min_height: 0.0,
+            first_min_height: 0.0,
+        }))
+        .unwrap();
+        let z = det.zoom.as_ref().unwrap();
+        assert_eq!((z.preset.eye_width, z.preset.eye_height), (640, 320));
+        // what the network really outputs for a 640x320 pair: one raw output per head, sized
+        // rows x cols x anchors x (classes + 1)
+        let input = vec![0f32; 3 * 640 * 640];
+        let raw = det.engine.raw_at(&[input], 640, 320).unwrap().remove(0);
+        assert_eq!(raw.len(), z.maps.len());
+        for ((conf, loc), &(r, c)) in raw.iter().zip(&z.maps) {
+            assert_eq!(conf.len(), (r * c) as usize * 6 * 3, "map {r}x{c}");
+            assert_eq!(loc.len(), (r * c) as usize * 6 * 6, "map {r}x{c}");
+        }
+        assert_eq!(z.maps[0], (40, 80));
+        // the same prior sizes in pixels as the first pass, on twice the cells
+        let cells: u32 = z.maps.iter().map(|(r, c)| r * c).sum();
+        assert_eq!(z.priors.len(), 6 * cells as usize);
+        assert_eq!(
+            z.maps,
+            vec![(40, 80), (20, 40), (10, 20), (5, 10), (3, 5), (2, 3)]
+        );
+        assert_eq!(z.priors[0].w, det.priors[0].w);
+        assert_eq!((z.priors[6].cx, z.priors[0].cx), (12.0, 4.0));
+        // and the zoomed pass decodes on them without a size mismatch
+        let dets = det.decode_on(&raw, &z.maps, &z.priors, (640.0, 320.0), &det.decode);
+        assert!(dets
+            .iter()
+            .all(|d| d.left.x1 <= 640.0 && d.left.y1 <= 320.0));
+    }
+
+    #[test]
+    fn set_zoom_names_what_it_cannot_do() {
+        let mut det = detector();
+        let z = |factor, max_height| Zoom {
+            factor,
+            max_height,
+            min_height: 0.0,
+            first_min_height: 0.0,
+        };
+        assert!(det
+            .set_zoom(Some(z(1, 0.2)))
+            .unwrap_err()
+            .contains("2, 3 or 4"));
+        assert!(det
+            .set_zoom(Some(z(2, 0.0)))
+            .unwrap_err()
+            .contains("fraction"));
+        assert!(det.set_zoom(Some(z(2, 0.2))).is_ok());
+        assert!(det.zoom().is_some());
+        det.set_zoom(None).unwrap();
+        assert!(det.zoom().is_none());
+    }
+
+    #[test]
+    fn merging_two_passes_keeps_the_better_of_an_overlap_per_class() {
+        let d = |class: &str, score: f32, x0: f32| {
+            let left = BBox {
+                x0,
+                y0: 10.0,
+                x1: x0 + 20.0,
+                y1: 30.0,
+            };
+            Detection::from_disparity(class, score, left, 5.0, 0.0)
+        };
+        let first = vec![d("car", 0.9, 0.0), d("car", 0.6, 100.0)];
+        let zoomed = vec![
+            d("car", 0.7, 2.0),        // the first pass's car again: suppressed
+            d("car", 0.8, 101.0),      // better than the first pass's second car: replaces it
+            d("pedestrian", 0.5, 0.0), // another class at the same place: kept
+            d("car", 0.55, 300.0),     // only the zoomed pass saw it: kept
+        ];
+        let m = merge_passes(first, zoomed, 0.45, 100);
+        let got: Vec<(&str, f32, bool)> = m
+            .iter()
+            .map(|(d, z)| (d.class.as_str(), d.score, *z))
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                ("car", 0.9, false),
+                ("car", 0.8, true),
+                ("car", 0.55, true),
+                ("pedestrian", 0.5, true)
+            ]
+        );
+        assert_eq!(m[1].0.left.x0, 101.0);
+        let capped = merge_passes(
+            vec![d("car", 0.9, 0.0)],
+            vec![d("car", 0.8, 200.0)],
+            0.45,
+            1,
+        );
+        assert_eq!(capped.len(), 1);
     }
 }

@@ -81,6 +81,22 @@ pub struct EngineArgs {
     /// taken (0 = off) [default: 0.5]
     #[arg(long, value_name = "CORR")]
     pub refine_wide: Option<f32>,
+    /// Multi-scale: also run the network at F times the model's input size (2: a 640x320 pair
+    /// into od320 at its own pixels), so that small objects are seen F times larger; the zoomed
+    /// pass's detections in --zoom-heights join the first pass's (per-class NMS over both), and
+    /// each detection's dx is refined from both passes' estimates. F x F times the first pass's
+    /// inference; burn engine only
+    #[arg(long, value_name = "F")]
+    pub zoom: Option<u32>,
+    /// With --zoom: heights as fractions of the eye height, MIN,MAX[,FIRST]: the zoomed pass keeps
+    /// detections at least MIN and shorter than MAX tall, the first pass those at least FIRST
+    #[arg(
+        long,
+        value_name = "MIN,MAX[,FIRST]",
+        default_value = "0,0.2,0.05",
+        requires = "zoom"
+    )]
+    pub zoom_heights: String,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -124,6 +140,32 @@ impl EngineArgs {
                 r.wide_below = c;
             }
         }
+        let zoom = match self.zoom {
+            None => None,
+            Some(factor) => {
+                let v: Vec<f32> = self
+                    .zoom_heights
+                    .split(',')
+                    .map(|t| t.trim().parse::<f32>())
+                    .collect::<Result<_, _>>()
+                    .ok()
+                    .filter(|v: &Vec<f32>| v.len() == 2 || v.len() == 3)
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "--zoom-heights {}: expected MIN,MAX or MIN,MAX,FIRST, fractions of the eye height such as 0,0.2,0.05",
+                            self.zoom_heights
+                        )
+                    })?;
+                Some(odisp_net::detector::Zoom {
+                    factor,
+                    min_height: v[0],
+                    max_height: v[1],
+                    first_min_height: v.get(2).copied().unwrap_or(0.0),
+                })
+            }
+        };
+        det.set_zoom(zoom)
+            .map_err(|e| anyhow::anyhow!("--zoom: {e}"))?;
 
         Ok(())
     }

@@ -357,3 +357,51 @@ fn flip_merges_the_pair_with_its_stereo_mirror_image() {
         );
     }
 }
+
+#[test]
+fn zoom_adds_small_objects_from_a_larger_pass_and_keeps_the_first_pass_large_ones() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], name: &str| detect_sample(tmp.path(), extra, name);
+    let plain = run(&[], "plain.json");
+    let zoom = run(
+        &["--zoom", "2", "--zoom-heights", "0,0.2,0.05"],
+        "zoom.json",
+    );
+    let eye_h = plain.images[0].eye_height as f32;
+    let (p, z) = (&plain.images[0].detections, &zoom.images[0].detections);
+    assert!(
+        !p.is_empty() && z.len() > p.len(),
+        "plain {p:?}\nzoom {z:?}"
+    );
+    // Every first-pass detection at least 0.05 of the eye height tall is kept, or replaced by a
+    // better-scoring one of its class over it (NMS over both passes).
+    for q in p.iter().filter(|q| q.left.height() >= 0.05 * eye_h) {
+        assert!(
+            z.iter().any(|d| d.class == q.class
+                && d.left.iou(&q.left) > 0.45
+                && d.score >= q.score - 1e-6),
+            "{q:?} lost"
+        );
+    }
+    // What the zoomed pass adds is shorter than 0.2 of the eye height.
+    for d in z {
+        let first = p
+            .iter()
+            .any(|q| q.class == d.class && q.left.iou(&d.left) > 0.99);
+        assert!(first || d.left.height() < 0.2 * eye_h, "{d:?}");
+    }
+    // clear errors on bad settings
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let (sample, model) = (
+        root.join("samples/synth-000000.png"),
+        root.join("models/od320.odisp"),
+    );
+    let bad = |extra: &[&str], needle: &str| {
+        let mut args = vec!["detect", s(&sample), "--model", s(&model), "--zoom"];
+        args.extend_from_slice(extra);
+        assert_error(&odisp(&args), needle);
+    };
+    bad(&["1"], "2, 3 or 4");
+    bad(&["2", "--zoom-heights", "0.3,0.2"], "range not empty");
+    bad(&["2", "--zoom-heights", "0,x"], "MIN,MAX");
+}

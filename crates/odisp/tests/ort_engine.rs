@@ -122,4 +122,19 @@ fn ort_engine_detects_what_burn_detects() {
         onnx.to_str().unwrap(),
     ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--engine ort"));
+    // an exported graph has one input size: no zoomed pass
+    let o = odisp(&[
+        "detect",
+        sample,
+        "--model",
+        onnx.to_str().unwrap(),
+        "--zoom",
+        "2",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--zoom") && err.contains("--engine burn"),
+        "{err}"
+    );
 }
