@@ -89,9 +89,13 @@ pub struct RefineConfig {
     pub wide_accept: f32,
     /// See `wide_accept`.
     pub wide_margin: f32,
-    /// Boxes narrower or shorter than this (pixels) get no wide search: over so few pixels some
-    /// offset far along the row correlates well by chance (the shift probe's tiny cars matched
-    /// 100-150 px away).
+    /// Boxes narrower or shorter than this (pixels) get no wide search (0: every box may). Over a
+    /// few pixels some offset far along the row can correlate well by chance (with `--zoom 2` the
+    /// shift probe's tiny cars matched 100-150 px away), but the wide search also finds tiny boxes
+    /// that did move: 12 on the seed-2 validation split moved the one-pass dx error 0.93 -> 0.83
+    /// px and the probe at k = 60 not at all (1.81 px), and `--zoom 2`'s probe 2.29 -> 2.09 px, yet
+    /// on the test split the one-pass probe at k = 60 went 1.88 -> 2.13 px (dx unchanged): off by
+    /// default.
     pub wide_min_side: usize,
 }
 
@@ -113,7 +117,7 @@ impl Default for RefineConfig {
             wide_max_fraction: 0.25,
             wide_accept: 0.6,
             wide_margin: 0.3,
-            wide_min_side: 12,
+            wide_min_side: 0,
         }
     }
 }
@@ -603,7 +607,7 @@ mod tests {
     }
 
     #[test]
-    fn tiny_boxes_get_no_wide_search() {
+    fn boxes_under_wide_min_side_get_no_wide_search() {
         // A 10 x 10 px part of the object, truth 30, estimate 10 (radius reaches 24).
         let p = pair(30.0);
         let (l, r) = (Luma::from_rgb(&p.left), Luma::from_rgb(&p.right));
@@ -614,7 +618,11 @@ mod tests {
         };
         let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &anywhere).expect("match");
         assert!((got.dx - 30.0).abs() < 0.25, "{got:?}");
-        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &RefineConfig::default());
+        let twelve = RefineConfig {
+            wide_min_side: 12,
+            ..RefineConfig::default()
+        };
+        let got = refine_disparity(&l, &r, &b, 10.0, 0.0, &twelve);
         assert!(got.is_none_or(|g| g.dx < 24.5), "{got:?}");
     }
 

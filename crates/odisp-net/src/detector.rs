@@ -276,6 +276,30 @@ impl Detector {
         Ok(())
     }
 
+    /// The engine and the passes and stages that are on, in words, for reports.
+    pub fn settings(&self) -> String {
+        let mut s = self.engine.describe();
+        s += &match self.decode.vote_iou {
+            v if v > 0.0 => format!(", box voting {v}"),
+            _ => ", no box voting".into(),
+        };
+        s += if self.refine.is_some() {
+            ", dx refined"
+        } else {
+            ", network dx"
+        };
+        if self.flip {
+            s += ", stereo flip";
+        }
+        if let Some(z) = self.zoom() {
+            s += &format!(
+                ", zoom {} (zoomed pass {}-{}, first pass from {} of the eye height)",
+                z.factor, z.min_height, z.max_height, z.first_min_height
+            );
+        }
+        s
+    }
+
     /// The zoomed pass's settings, when it is on.
     pub fn zoom(&self) -> Option<Zoom> {
         self.zoom.as_ref().map(|z| z.zoom)

@@ -321,6 +321,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             (by_id, "the model's detections".to_string(), Some(det))
         }
     };
+    let settings = det.as_ref().map(Detector::settings);
     let (r, network, notes) = eval_dets(&a, &by_id, &source)?;
     for n in &notes {
         eprintln!("note: {n}");
@@ -335,6 +336,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.json {
         let mut v = serde_json::to_value(&r)?;
         v["dx_refined"] = serde_json::Value::Bool(network.is_some());
+        if let Some(s) = &settings {
+            v["detector"] = serde_json::Value::String(s.clone());
+        }
         if let Some(n) = &network {
             v["network_disparity"] = serde_json::to_value(n)?;
         }
@@ -343,6 +347,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
+        if let Some(s) = &settings {
+            println!("Detector                            {s}");
+        }
         print_report(&r);
         if let Some(n) = &network {
             print_network(n);
