@@ -90,10 +90,12 @@ pub struct EngineArgs {
     pub zoom: Option<u32>,
     /// With --zoom: heights as fractions of the eye height, MIN,MAX[,FIRST]: the zoomed pass keeps
     /// detections at least MIN and shorter than MAX tall, the first pass those at least FIRST
+    /// (default 0). The default zooms on 16-64 px at 320 rows; 0,0.2,0.05 also takes the tiny
+    /// objects from the zoomed pass (more recall under 16 px, a worse shift probe: models/README.md)
     #[arg(
         long,
         value_name = "MIN,MAX[,FIRST]",
-        default_value = "0,0.2,0.05",
+        default_value = "0.05,0.2,0",
         requires = "zoom"
     )]
     pub zoom_heights: String,
@@ -152,7 +154,7 @@ impl EngineArgs {
                     .filter(|v: &Vec<f32>| v.len() == 2 || v.len() == 3)
                     .ok_or_else(|| {
                         anyhow::anyhow!(
-                            "--zoom-heights {}: expected MIN,MAX or MIN,MAX,FIRST, fractions of the eye height such as 0,0.2,0.05",
+                            "--zoom-heights {}: expected MIN,MAX or MIN,MAX,FIRST, fractions of the eye height such as 0.05,0.2,0",
                             self.zoom_heights
                         )
                     })?;
