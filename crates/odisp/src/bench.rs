@@ -147,9 +147,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
         (None, None) => String::new(),
     };
     println!(
-        "backend {backend}, {threads} threads, {size}, input 640x320 per eye, {} iterations, {n_dets} detections{}",
+        "backend {backend}, {threads} threads, {size}, input 640x320 per eye, {} iterations, {n_dets} detections{}{}",
         a.iters,
-        if det.flip { ", --flip (two passes)" } else { "" }
+        if det.flip { ", --flip (two passes)" } else { "" },
+        match det.zoom() {
+            Some(z) => format!(", --zoom {} (a second pass at {}x the input)", z.factor, z.factor),
+            None => String::new(),
+        }
     );
     println!("{:<14} {:>10} {:>10}", "stage", "median ms", "p90 ms");
     for (k, (m, p)) in rows {
