@@ -14,7 +14,7 @@
 use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
 use crate::geometry::BBox;
-use crate::nms::per_class_nms;
+use crate::nms::nms_detections;
 use crate::stereo::StereoPair;
 use image::imageops::flip_horizontal;
 
@@ -107,18 +107,8 @@ pub fn merge_flipped(a: &[Detection], b: &[Detection], cfg: &MergeConfig) -> Vec
     }
     // the score threshold, per-class NMS over the merged list, and the cap
     merged.retain(|d| d.score >= cfg.score_threshold);
-    let mut names: Vec<&str> = merged.iter().map(|d| d.class.as_str()).collect();
-    names.sort_unstable();
-    names.dedup();
-    let boxes: Vec<BBox> = merged.iter().map(|d| d.left).collect();
-    let scores: Vec<f32> = merged.iter().map(|d| d.score).collect();
-    let classes: Vec<usize> = merged
-        .iter()
-        .map(|d| names.binary_search(&d.class.as_str()).expect("listed"))
-        .collect();
-    let kept = per_class_nms(&boxes, &scores, &classes, cfg.nms_iou, usize::MAX);
-    kept.into_iter()
-        .take(cfg.max_detections)
+    nms_detections(&merged, cfg.nms_iou, cfg.max_detections)
+        .into_iter()
         .map(|k| merged[k].clone())
         .collect()
 }

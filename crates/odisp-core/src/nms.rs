@@ -1,5 +1,6 @@
 //! Hard non-maximum suppression, per class, as SSD uses it.
 
+use crate::detection::Detection;
 use crate::geometry::BBox;
 
 /// Indices of the boxes kept by greedy hard NMS, best score first.
@@ -51,9 +52,43 @@ pub fn per_class_nms(
     kept
 }
 
+/// Per-class NMS over detections, classes told apart by name: indices of those kept, best first,
+/// at most `max` (for merging the detections of two passes).
+pub fn nms_detections(dets: &[Detection], iou_threshold: f32, max: usize) -> Vec<usize> {
+    let mut names: Vec<&str> = dets.iter().map(|d| d.class.as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    let classes: Vec<usize> = dets
+        .iter()
+        .map(|d| names.binary_search(&d.class.as_str()).expect("listed"))
+        .collect();
+    let boxes: Vec<BBox> = dets.iter().map(|d| d.left).collect();
+    let scores: Vec<f32> = dets.iter().map(|d| d.score).collect();
+    let mut kept = per_class_nms(&boxes, &scores, &classes, iou_threshold, usize::MAX);
+    kept.truncate(max);
+    kept
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn detections_are_suppressed_within_their_class_by_name_and_capped() {
+        let d = |class: &str, score: f32, x0: f32| {
+            let left = BBox::new(x0, 0.0, x0 + 10.0, 10.0);
+            Detection::from_disparity(class, score, left, 2.0, 0.0)
+        };
+        let dets = [
+            d("van", 0.6, 1.0),
+            d("car", 0.9, 0.0),
+            d("car", 0.8, 1.0),
+            d("car", 0.7, 50.0),
+        ];
+        assert_eq!(nms_detections(&dets, 0.45, 10), vec![1, 3, 0]);
+        assert_eq!(nms_detections(&dets, 0.45, 2), vec![1, 3]);
+        assert!(nms_detections(&[], 0.45, 10).is_empty());
+    }
 
     #[test]
     fn suppresses_overlaps_keeps_separate() {

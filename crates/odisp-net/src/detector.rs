@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::detection::Detection;
 use odisp_core::flip;
 use odisp_core::refine::{refine_detections, refine_detections_with, RefineConfig};
-use odisp_core::stereo::StereoPair;
+use odisp_core::stereo::{Scale, StereoPair};
 use odisp_ssd::input::prepare;
 use odisp_ssd::raw::{heads_to_priors, RawMap};
 use odisp_ssd::{decode_detections, DecodeConfig, Prior};
@@ -387,15 +387,7 @@ impl Detector {
             None => self.raw(std::slice::from_ref(&input)),
         };
         let t2 = Instant::now();
-        let back = |mut dets: Vec<Detection>| {
-            for d in &mut dets {
-                d.left = scale.box_back(&d.left);
-                d.right = scale.box_back(&d.right);
-                d.dx = scale.dx_back(d.dx);
-                d.dy = scale.dy_back(d.dy);
-            }
-            dets
-        };
+        let back = |dets: Vec<Detection>| to_pair_pixels(dets, &scale);
         // time spent refining the flipped pass (reported as refinement, not decoding)
         let mut flip_refine = Duration::ZERO;
         let dets = if let Some((fpair, _)) = &flipped {
@@ -470,23 +462,16 @@ impl Detector {
                 score_threshold: self.decode.score_threshold.min(ZOOM_ALT_SCORE),
                 ..self.decode
             };
-            let zoom_pool: Vec<Detection> = self
-                .decode_on(
+            let zoom_pool = to_pair_pixels(
+                self.decode_on(
                     &zraw.pop().expect("one image"),
                     &z.maps,
                     &z.priors,
                     eye,
                     &low,
-                )
-                .into_iter()
-                .map(|mut d| {
-                    d.left = zscale.box_back(&d.left);
-                    d.right = zscale.box_back(&d.right);
-                    d.dx = zscale.dx_back(d.dx);
-                    d.dy = zscale.dy_back(d.dy);
-                    d
-                })
-                .collect();
+                ),
+                &zscale,
+            );
             let first_pool = dets;
             let eye_h = pair.height() as f32;
             let thr = self.decode.score_threshold;
@@ -549,6 +534,17 @@ impl Detector {
     }
 }
 
+/// Detections in network pixels mapped back to the pair's own through the input's `scale`.
+fn to_pair_pixels(mut dets: Vec<Detection>, scale: &Scale) -> Vec<Detection> {
+    for d in &mut dets {
+        d.left = scale.box_back(&d.left);
+        d.right = scale.box_back(&d.right);
+        d.dx = scale.dx_back(d.dx);
+        d.dy = scale.dy_back(d.dy);
+    }
+    dets
+}
+
 /// Union of two passes' detections, per-class hard NMS at `nms_iou` over it (the higher score
 /// survives an overlap), best first, at most `max` kept; each says whether it came from `b`.
 fn merge_passes(
@@ -559,18 +555,8 @@ fn merge_passes(
 ) -> Vec<(Detection, bool)> {
     let na = a.len();
     let all: Vec<Detection> = a.into_iter().chain(b).collect();
-    let mut names: Vec<&str> = all.iter().map(|d| d.class.as_str()).collect();
-    names.sort_unstable();
-    names.dedup();
-    let classes: Vec<usize> = all
-        .iter()
-        .map(|d| names.binary_search(&d.class.as_str()).expect("listed"))
-        .collect();
-    let boxes: Vec<_> = all.iter().map(|d| d.left).collect();
-    let scores: Vec<f32> = all.iter().map(|d| d.score).collect();
-    let keep = odisp_core::nms::per_class_nms(&boxes, &scores, &classes, nms_iou, usize::MAX);
-    keep.into_iter()
-        .take(max)
+    odisp_core::nms::nms_detections(&all, nms_iou, max)
+        .into_iter()
         .map(|i| (all[i].clone(), i >= na))
         .collect()
 }
