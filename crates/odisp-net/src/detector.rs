@@ -300,6 +300,20 @@ impl Detector {
         s
     }
 
+    /// How each pass decodes: down to [`ZOOM_ALT_SCORE`] where the zoomed pass's detections and
+    /// the first pass's lend each other their dx for the refinement, else at the threshold.
+    fn pool_decode(&self) -> DecodeConfig {
+        let lend = self.zoom.is_some() && self.refine.is_some();
+        DecodeConfig {
+            score_threshold: if lend {
+                self.decode.score_threshold.min(ZOOM_ALT_SCORE)
+            } else {
+                self.decode.score_threshold
+            },
+            ..self.decode
+        }
+    }
+
     /// The zoomed pass's settings, when it is on.
     pub fn zoom(&self) -> Option<Zoom> {
         self.zoom.as_ref().map(|z| z.zoom)
@@ -426,17 +440,9 @@ impl Detector {
                 },
             )
         } else {
-            // With the zoomed pass on, the first pass is decoded down to a low score: those
-            // under the threshold only lend their dx to the zoomed pass's detections below.
-            let cfg = DecodeConfig {
-                score_threshold: if self.zoom.is_some() {
-                    self.decode.score_threshold.min(ZOOM_ALT_SCORE)
-                } else {
-                    self.decode.score_threshold
-                },
-                ..self.decode
-            };
-            back(self.decode_raw_with(&raw.pop().expect("one image"), &cfg))
+            // With the zoomed pass and refinement on, the first pass is decoded down to a low
+            // score: those under the threshold only lend their dx to the zoomed pass's below.
+            back(self.decode_raw_with(&raw.pop().expect("one image"), &self.pool_decode()))
         };
         let mut dets = dets;
         // other estimates of each detection's dx, for the refinement to try (the zoomed pass's)
@@ -458,10 +464,7 @@ impl Detector {
             let tz2 = Instant::now();
             zoom_time = (tz1 - tz0, tz2 - tz1);
             let eye = (z.preset.eye_width as f32, z.preset.eye_height as f32);
-            let low = DecodeConfig {
-                score_threshold: self.decode.score_threshold.min(ZOOM_ALT_SCORE),
-                ..self.decode
-            };
+            let low = self.pool_decode();
             let zoom_pool = to_pair_pixels(
                 self.decode_on(
                     &zraw.pop().expect("one image"),
