@@ -250,17 +250,7 @@ impl Detector {
         };
         // The network has as many heads as the preset has maps; at a larger input each is
         // larger, halving (rounded up) from the fold's map as at the preset's size.
-        let n = self.meta.priors.maps.len();
-        let mut maps = Vec::with_capacity(n);
-        let (mut r, mut c) = (
-            preset.eye_height.div_ceil(preset.fold_stride),
-            preset.eye_width.div_ceil(preset.fold_stride),
-        );
-        for _ in 0..n {
-            maps.push((r, c));
-            r = r.div_ceil(2);
-            c = c.div_ceil(2);
-        }
+        let maps = preset.feature_maps_of(self.meta.priors.maps.len());
         let cfg = odisp_ssd::PriorConfig {
             eye_width: preset.eye_width,
             eye_height: preset.eye_height,

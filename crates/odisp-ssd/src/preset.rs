@@ -44,19 +44,28 @@ impl Preset {
     /// down to a map one cell high.
     pub fn feature_maps(&self) -> Vec<(u32, u32)> {
         let mut maps = Vec::new();
-        let (mut h, mut w) = (
+        for m in self.halvings() {
+            maps.push(m);
+            if m.0 == 1 {
+                break;
+            }
+        }
+        maps
+    }
+
+    /// The first `n` folded map sizes at this preset's eye size: a network built for another
+    /// size (with `n` heads) run on this one, e.g. od320 on 640x320 eyes (`--zoom 2`).
+    pub fn feature_maps_of(&self, n: usize) -> Vec<(u32, u32)> {
+        self.halvings().take(n).collect()
+    }
+
+    /// The fold's map (`eye / fold_stride`, rounded up) and each extra's, halving it rounded up.
+    fn halvings(&self) -> impl Iterator<Item = (u32, u32)> {
+        let first = (
             self.eye_height.div_ceil(self.fold_stride),
             self.eye_width.div_ceil(self.fold_stride),
         );
-        loop {
-            maps.push((h, w));
-            if h == 1 {
-                break;
-            }
-            h = h.div_ceil(2);
-            w = w.div_ceil(2);
-        }
-        maps
+        std::iter::successors(Some(first), |&(h, w)| Some((h.div_ceil(2), w.div_ceil(2))))
     }
 }
 
@@ -74,6 +83,16 @@ mod tests {
         assert_eq!(
             Preset::od320().feature_maps(),
             vec![(20, 40), (10, 20), (5, 10), (3, 5), (2, 3), (1, 2)]
+        );
+        // od320's six heads on 640x320 eyes
+        let zoomed = Preset {
+            eye_width: 640,
+            eye_height: 320,
+            ..Preset::od320()
+        };
+        assert_eq!(
+            zoomed.feature_maps_of(6),
+            vec![(40, 80), (20, 40), (10, 20), (5, 10), (3, 5), (2, 3)]
         );
     }
 }
