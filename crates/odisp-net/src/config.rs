@@ -209,6 +209,28 @@ impl TrainConfig {
         }
     }
 
+    /// The loss settings of this configuration.
+    pub fn loss(&self) -> crate::loss::LossConfig {
+        crate::loss::LossConfig {
+            neg_pos_ratio: self.neg_pos_ratio,
+            dx_weight: self.dx_weight,
+            quality: self.quality(),
+            ..crate::loss::LossConfig::default()
+        }
+    }
+
+    /// The optimiser of this configuration: AdamW with its weight decay, and gradient-norm
+    /// clipping where `grad_clip > 0`.
+    pub fn optimizer(&self) -> burn::optim::ModuleOptimizer {
+        let mut adamw = burn::optim::AdamWConfig::new().with_weight_decay(self.weight_decay);
+        if self.grad_clip > 0.0 {
+            adamw = adamw.with_grad_clipping(Some(
+                burn::grad_clipping::GradientClippingConfig::Norm(self.grad_clip),
+            ));
+        }
+        adamw.init()
+    }
+
     /// The IoU-aware class targets of this configuration, if on.
     pub fn quality(&self) -> Option<crate::loss::Quality> {
         self.quality_target.then(|| crate::loss::Quality {

@@ -12,6 +12,7 @@
 //! * [`detector`]: inference on stereo pairs.
 //! * [`shift_probe`]: the paper's Figure 13 test that dx follows a moved right-eye patch.
 
+pub mod batchnorm;
 pub mod config;
 pub mod curve;
 pub mod detector;
@@ -25,6 +26,7 @@ pub mod ort_engine;
 pub mod preview;
 pub mod shift_probe;
 pub mod train;
+pub mod train_bench;
 
 pub use detector::{Detector, Engine, Timing};
 pub use modelfile::{Model, ModelMeta};

@@ -80,7 +80,7 @@ impl ConvBn {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut y = self.conv.forward(x);
         if let Some(bn) = &self.bn {
-            y = bn.forward(y);
+            y = crate::batchnorm::forward(bn, y);
         }
         if self.relu {
             relu(y)

@@ -14,8 +14,7 @@ use std::sync::mpsc::{sync_channel, Receiver};
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context, Result};
-use burn::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, GtObject};
 use odisp_core::stereo::StereoPair;
@@ -30,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
 use crate::detector::Detector;
-use crate::loss::{multibox_loss, LossConfig};
+use crate::loss::multibox_loss;
 use crate::model::OdSsd;
 use crate::modelfile::{self, ModelMeta};
 
@@ -553,15 +552,13 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let total_steps = steps_per_epoch * cfg.epochs;
 
     let device = run.device.clone().autodiff();
+    // The fresh weights follow the run's seed, so two runs of one config start alike.
+    device.seed(cfg.seed);
     let mut net = OdSsd::new(&meta.net_config(), &device);
     if cfg.background_prior > 0.0 {
         net = net.with_background_prior(cfg.background_prior);
     }
-    let mut adamw = AdamWConfig::new().with_weight_decay(cfg.weight_decay);
-    if cfg.grad_clip > 0.0 {
-        adamw = adamw.with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.grad_clip)));
-    }
-    let mut optim: ModuleOptimizer = adamw.init();
+    let mut optim: ModuleOptimizer = cfg.optimizer();
     if let Some(init) = &run.init {
         let m =
             modelfile::load(init, &device).with_context(|| format!("--init {}", init.display()))?;
@@ -647,12 +644,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         end_step,
         steps_per_epoch,
     );
-    let loss_cfg = LossConfig {
-        neg_pos_ratio: cfg.neg_pos_ratio,
-        dx_weight: cfg.dx_weight,
-        quality: cfg.quality(),
-        ..LossConfig::default()
-    };
+    let loss_cfg = cfg.loss();
     progress.stage("training", total_steps as u64);
     progress.set_position(state.step as u64);
     let (h2, w) = (2 * preset.eye_height as usize, preset.eye_width as usize);

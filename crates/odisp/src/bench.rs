@@ -42,9 +42,22 @@ pub struct Args {
     /// Print JSON
     #[arg(long)]
     pub json: bool,
+    /// Time a training step instead of detection: upload, forward, loss (with hard-negative
+    /// mining), backward and the AdamW update, on batches of synthetic pairs augmented and
+    /// matched as `odisp train` does (the recipe of --config, default configs/od320.toml's
+    /// defaults); reports images/s
+    #[arg(long)]
+    pub train: bool,
+    /// With --train: images per batch
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    /// With --train: training configuration whose recipe (augmentation, matching, loss,
+    /// optimiser) is timed
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
-fn stats(mut v: Vec<Duration>) -> (f64, f64) {
+pub fn stats(mut v: Vec<Duration>) -> (f64, f64) {
     v.sort();
     let q = |p: f64| {
         let i = ((v.len() - 1) as f64 * p).round() as usize;
@@ -57,6 +70,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     crate::threads::init(a.threads)?;
     if a.iters == 0 {
         bail!("--iters must be at least 1");
+    }
+    if a.train {
+        return crate::bench_train::run(&a);
     }
     let device = a.engine.device()?;
     let (det, source) = match (&a.model, &a.preset) {

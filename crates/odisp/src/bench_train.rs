@@ -1,0 +1,173 @@
+//! `odisp bench --train`: where a training step's time goes, stage by stage, and images/s.
+
+use anyhow::{bail, Context, Result};
+use odisp_data::synth::{generate, SynthConfig};
+use odisp_net::config::TrainConfig;
+use odisp_net::model::OdSsd;
+use odisp_net::train::{augment_config, make_batch, Batch, TrainSample};
+use odisp_net::train_bench::{timed_step, StepTimes};
+use odisp_net::{modelfile, ModelMeta};
+use odisp_ssd::augment::AugObject;
+use odisp_ssd::Preset;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use crate::bench::{stats, Args};
+
+/// Synthetic training images (the generator's default 640x320 eyes), objects of `classes` only.
+fn synthetic_samples(n: usize, classes: &[String]) -> Vec<TrainSample> {
+    let cfg = SynthConfig::default();
+    (0..n)
+        .map(|i| {
+            let s = generate(&cfg, 1000 + i);
+            let objects = s
+                .annotation
+                .objects
+                .iter()
+                .filter_map(|o| {
+                    Some(AugObject {
+                        class: classes.iter().position(|c| *c == o.name)?,
+                        left: o.left,
+                        right: o.right,
+                        disparity: o.delta,
+                    })
+                })
+                .collect();
+            TrainSample {
+                pair: s.pair,
+                objects,
+            }
+        })
+        .collect()
+}
+
+fn prepared_batches(
+    cfg: &TrainConfig,
+    preset: &Preset,
+    meta: &ModelMeta,
+    count: usize,
+) -> Vec<Batch> {
+    let data = synthetic_samples(cfg.batch * 2, &cfg.classes);
+    let aug = augment_config(cfg, preset.eye_width, preset.eye_height);
+    let priors = meta.priors.priors();
+    (0..count)
+        .map(|step| {
+            let idx: Vec<usize> = (0..cfg.batch)
+                .map(|k| (step * cfg.batch + k) % data.len())
+                .collect();
+            make_batch(&data, &idx, &aug, &priors, cfg, step)
+        })
+        .collect()
+}
+
+pub fn run(a: &Args) -> Result<ExitCode> {
+    if a.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let mut cfg = match &a.config {
+        Some(p) => TrainConfig::load(p).map_err(anyhow::Error::msg)?,
+        None => TrainConfig::default(),
+    };
+    cfg.batch = a.batch;
+    let device = a.engine.device()?.autodiff();
+    // Fresh weights drawn from the config's seed: the same losses run after run.
+    device.seed(cfg.seed);
+    let (mut net, meta, source) = match &a.model {
+        Some(m) => {
+            let model = modelfile::load(m, &device).with_context(|| m.display().to_string())?;
+            if !model.meta.batchnorm {
+                bail!("--model {}: an inference model (BatchNorm folded) cannot be trained; use a training checkpoint", m.display());
+            }
+            (model.net, model.meta, m.display().to_string())
+        }
+        None => {
+            let name = a.preset.clone().unwrap_or_else(|| cfg.preset.clone());
+            let Some(preset) = Preset::by_name(&name) else {
+                bail!("--preset `{name}`: expected od320 or od640");
+            };
+            let classes = if cfg.classes.is_empty() {
+                ["car", "cyclist", "pedestrian", "truck"]
+                    .map(String::from)
+                    .to_vec()
+            } else {
+                cfg.classes.clone()
+            };
+            let mut meta = ModelMeta::new(preset, classes);
+            meta.variances = cfg.variances();
+            let net = OdSsd::new(&meta.net_config(), &device);
+            (net, meta, "freshly initialised weights".to_string())
+        }
+    };
+    cfg.classes = meta.classes.clone();
+    cfg.preset = meta.preset.name.clone();
+    let preset = meta.preset.clone();
+    let stacked = (2 * preset.eye_height as usize, preset.eye_width as usize);
+    let t_prep = Instant::now();
+    let n_batches = (a.warmup + a.iters).min(8).max(1);
+    let batches = prepared_batches(&cfg, &preset, &meta, n_batches);
+    let prep = t_prep.elapsed() / n_batches as u32;
+    let loss_cfg = cfg.loss();
+    let mut optim = cfg.optimizer();
+    let mut times: Vec<StepTimes> = Vec::new();
+    for i in 0..a.warmup + a.iters {
+        let b = &batches[i % batches.len()];
+        let (n, t) = timed_step(
+            net,
+            &mut optim,
+            b,
+            stacked,
+            meta.anchors,
+            &loss_cfg,
+            cfg.lr,
+            &device,
+        );
+        net = n;
+        if i >= a.warmup {
+            times.push(t);
+        }
+    }
+    let col = |f: fn(&StepTimes) -> Duration| stats(times.iter().map(f).collect());
+    let rows = [
+        ("upload", col(|t| t.upload)),
+        ("forward", col(|t| t.forward)),
+        ("loss", col(|t| t.loss)),
+        ("backward", col(|t| t.backward)),
+        ("optimizer", col(|t| t.optimizer)),
+        ("step", col(|t| t.total())),
+    ];
+    let step_ms = rows[5].1 .0;
+    let images_per_s = cfg.batch as f64 / (step_ms / 1e3);
+    let threads = rayon::current_num_threads();
+    let backend = format!("{:?}", device);
+    let losses: Vec<f32> = times.iter().map(|t| t.loss_value).collect();
+    if a.json {
+        let mut v = serde_json::json!({
+            "mode": "train", "preset": preset.name, "model": source, "backend": backend,
+            "threads": threads, "batch": cfg.batch, "iters": a.iters,
+            "images_per_s": images_per_s, "batch_preparation_ms": prep.as_secs_f64() * 1e3,
+            "losses": losses,
+        });
+        for (k, (m, p)) in rows {
+            v[k] = serde_json::json!({"median_ms": m, "p90_ms": p});
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "training step, preset {} ({}x{} per eye), batch {}, model {source}",
+        preset.name, preset.eye_width, preset.eye_height, cfg.batch
+    );
+    println!(
+        "backend {backend}, {threads} threads, {} timed steps after {} warm-up",
+        a.iters, a.warmup
+    );
+    println!("{:<14} {:>10} {:>10}", "stage", "median ms", "p90 ms");
+    for (k, (m, p)) in rows {
+        println!("{k:<14} {m:>10.1} {p:>10.1}");
+    }
+    println!(
+        "{images_per_s:.2} images/s; batch preparation (augment, normalise, match; on the loader thread in `odisp train`) {:.1} ms per batch",
+        prep.as_secs_f64() * 1e3
+    );
+    Ok(ExitCode::SUCCESS)
+}
