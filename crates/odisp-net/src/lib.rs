@@ -23,6 +23,7 @@ pub mod model;
 pub mod modelfile;
 pub mod onnx;
 pub mod ort_engine;
+pub mod pointwise;
 pub mod preview;
 pub mod shift_probe;
 pub mod train;

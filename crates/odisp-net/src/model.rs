@@ -78,7 +78,7 @@ impl ConvBn {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let mut y = self.conv.forward(x);
+        let mut y = crate::pointwise::forward(&self.conv, x);
         if let Some(bn) = &self.bn {
             y = crate::batchnorm::forward(bn, y);
         }
@@ -200,8 +200,8 @@ impl Head {
         }
     }
     pub fn forward(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
-        let c = self.conf.forward(self.conf_dw.forward(x.clone()));
-        let l = self.loc.forward(self.loc_dw.forward(x));
+        let c = crate::pointwise::forward(&self.conf, self.conf_dw.forward(x.clone()));
+        let l = crate::pointwise::forward(&self.loc, self.loc_dw.forward(x));
         (c, l)
     }
     fn fuse_batchnorm(self) -> Self {
