@@ -44,7 +44,7 @@ fn convbn(acc: &mut Acc, tag: &str, m: &ConvBn, x: Tensor<4>) -> Tensor<4> {
         acc,
         &format!("conv {kind} {tag} [{}x{}x{}]->{}", d[1], d[2], d[3], w[0]),
         x,
-        &|x| m.conv.forward(x),
+        &|x| odisp_net::pointwise::forward(&m.conv, x),
     );
     let y = match &m.bn {
         Some(bn) => timed(acc, "batchnorm (all)", y, &|x| {

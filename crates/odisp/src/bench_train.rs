@@ -41,23 +41,27 @@ fn synthetic_samples(n: usize, classes: &[String]) -> Vec<TrainSample> {
         .collect()
 }
 
+/// `count` batches as `odisp train`'s loader makes them, and the mean time to make one (augment,
+/// normalise, match; the synthetic images are rendered before the clock starts).
 fn prepared_batches(
     cfg: &TrainConfig,
     preset: &Preset,
     meta: &ModelMeta,
     count: usize,
-) -> Vec<Batch> {
+) -> (Vec<Batch>, Duration) {
     let data = synthetic_samples(cfg.batch * 2, &cfg.classes);
     let aug = augment_config(cfg, preset.eye_width, preset.eye_height);
     let priors = meta.priors.priors();
-    (0..count)
+    let t0 = Instant::now();
+    let batches = (0..count)
         .map(|step| {
             let idx: Vec<usize> = (0..cfg.batch)
                 .map(|k| (step * cfg.batch + k) % data.len())
                 .collect();
             make_batch(&data, &idx, &aug, &priors, cfg, step)
         })
-        .collect()
+        .collect();
+    (batches, t0.elapsed() / count as u32)
 }
 
 pub fn run(a: &Args) -> Result<ExitCode> {
@@ -102,10 +106,8 @@ pub fn run(a: &Args) -> Result<ExitCode> {
     cfg.preset = meta.preset.name.clone();
     let preset = meta.preset.clone();
     let stacked = (2 * preset.eye_height as usize, preset.eye_width as usize);
-    let t_prep = Instant::now();
-    let n_batches = (a.warmup + a.iters).min(8).max(1);
-    let batches = prepared_batches(&cfg, &preset, &meta, n_batches);
-    let prep = t_prep.elapsed() / n_batches as u32;
+    let n_batches = (a.warmup + a.iters).clamp(1, 8);
+    let (batches, prep) = prepared_batches(&cfg, &preset, &meta, n_batches);
     let loss_cfg = cfg.loss();
     let mut optim = cfg.optimizer();
     let mut times: Vec<StepTimes> = Vec::new();
