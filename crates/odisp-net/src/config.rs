@@ -198,6 +198,41 @@ impl TrainConfig {
         if self.checkpoint_steps == 0 || self.checkpoint_every == 0 {
             return Err("checkpoint_steps and checkpoint_every must be at least 1".into());
         }
+        self.validate_ranges()
+    }
+
+    /// Every numeric field inside its range (NaN and infinities refused): the first field out
+    /// of range, its value and the range allowed.
+    fn validate_ranges(&self) -> Result<(), String> {
+        let a = &self.augment;
+        let fraction = [
+            ("weight_decay", self.weight_decay as f64),
+            ("iou_threshold", self.iou_threshold as f64),
+            ("val_score_threshold", self.val_score_threshold as f64),
+            ("augment.flip", a.flip),
+            ("augment.crop", a.crop),
+            ("augment.expand", a.expand),
+            ("augment.disparity_shift_probability", a.disparity_shift_probability),
+            ("augment.object_shift_probability", a.object_shift_probability),
+        ];
+        for (name, v) in fraction {
+            in_range(name, v, 0.0, 1.0)?;
+        }
+        in_range("grad_clip", self.grad_clip as f64, 0.0, 1e6)?;
+        in_range("neg_pos_ratio", self.neg_pos_ratio as f64, 0.0, 1000.0)?;
+        in_range("dx_weight", self.dx_weight as f64, 0.0, 1000.0)?;
+        in_range("augment.max_expand", a.max_expand as f64, 1.0, 4.0)?;
+        in_range("augment.min_crop", a.min_crop as f64, 0.05, 1.0)?;
+        in_range("augment.vertical_offset", a.vertical_offset as f64, 0.0, 64.0)?;
+        in_range("augment.disparity_shift", a.disparity_shift as f64, 0.0, 640.0)?;
+        in_range("augment.object_shift", a.object_shift as f64, 0.0, 640.0)?;
+        in_range("batch", self.batch as f64, 1.0, 1024.0)?;
+        if self.iou_threshold <= 0.0 {
+            return Err(format!(
+                "iou_threshold {}: expected an IoU in (0, 1]",
+                self.iou_threshold
+            ));
+        }
         Ok(())
     }
 
@@ -248,6 +283,15 @@ impl TrainConfig {
         let span = total.saturating_sub(self.warmup_steps).max(1) as f64;
         let t = ((step - self.warmup_steps) as f64 / span).min(1.0);
         self.min_lr + 0.5 * (self.lr - self.min_lr) * (1.0 + (std::f64::consts::PI * t).cos())
+    }
+}
+
+/// `name = v` must lie in `[lo, hi]` (NaN never does).
+fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+    if v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(format!("{name} = {v}: expected a finite number in [{lo}, {hi}]"))
     }
 }
 
@@ -302,5 +346,28 @@ mod tests {
         assert!((c.lr_at(10, 100) - 1e-3).abs() < 1e-9);
         assert!((c.lr_at(100, 100) - 1e-5).abs() < 1e-9);
         assert!(c.lr_at(50, 100) < c.lr_at(30, 100));
+    }
+
+    /// Values that passed validation and then panicked or corrupted a run (issue reproductions):
+    /// each is refused, naming the field.
+    #[test]
+    fn out_of_range_values_are_refused_naming_the_field() {
+        let cases = [
+            ("[augment]\nflip = 1.5", "augment.flip"),
+            ("[augment]\ndisparity_shift_probability = 2.0", "augment.disparity_shift_probability"),
+            ("[augment]\ncrop = 1.0\nmin_crop = 1.5", "augment.min_crop"),
+            ("[augment]\ncrop = 1.0\nmin_crop = nan", "augment.min_crop"),
+            ("[augment]\nexpand = 1.0\nmax_expand = 1e30", "augment.max_expand"),
+            ("weight_decay = nan", "weight_decay"),
+            ("dx_weight = nan", "dx_weight"),
+            ("grad_clip = inf", "grad_clip"),
+            ("batch = 100000", "batch"),
+        ];
+        for (toml_text, field) in cases {
+            let cfg: TrainConfig = toml::from_str(toml_text).expect(toml_text);
+            let err = cfg.validate().expect_err(toml_text);
+            assert!(err.starts_with(field), "{toml_text}: {err}");
+        }
+        assert!(TrainConfig::default().validate().is_ok());
     }
 }

@@ -60,10 +60,18 @@ pub struct Args {
     pub force: bool,
 }
 
+/// Most images one `odisp synth` run writes (a dataset of that size is about 2 TB of PNGs).
+const MAX_COUNT: usize = 10_000_000;
+/// Longest side of a synthetic eye, in pixels.
+const MAX_EYE_SIDE: u32 = 8192;
+
 pub fn config(a: &Args) -> Result<SynthConfig> {
     let (w, h) = parse_size(&a.eye_size)?;
     if w < 32 || h < 16 {
         bail!("--eye-size {w}x{h} is too small: each eye must be at least 32x16");
+    }
+    if w > MAX_EYE_SIDE || h > MAX_EYE_SIDE {
+        bail!("--eye-size {w}x{h} is too large: each side of an eye may be at most {MAX_EYE_SIDE} px");
     }
     for c in &a.classes {
         if !CLASSES.contains(&c.as_str()) {
@@ -79,8 +87,8 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
     if !["png", "jpg"].contains(&a.format.as_str()) {
         bail!("--format `{}`: expected png or jpg", a.format);
     }
-    if a.count == 0 {
-        bail!("--count must be at least 1");
+    if a.count == 0 || a.count > MAX_COUNT {
+        bail!("--count {}: expected 1 to {MAX_COUNT} images", a.count);
     }
     if !(0.0..=1.0).contains(&(a.val_fraction + a.test_fraction))
         || a.val_fraction < 0.0

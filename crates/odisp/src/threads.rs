@@ -2,11 +2,17 @@
 
 use anyhow::{anyhow, Result};
 
+/// More worker threads than this is a typo, not a setting (each thread reserves its stack).
+const MAX_THREADS: usize = 1024;
+
 pub fn init(threads: Option<usize>) -> Result<()> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(n) = threads {
-        if n == 0 {
-            return Err(anyhow!("--threads must be at least 1"));
+        if n == 0 || n > MAX_THREADS {
+            return Err(anyhow!(
+                "--threads {n}: expected 1 to {MAX_THREADS} (this machine has {} cores)",
+                std::thread::available_parallelism().map_or(1, |c| c.get())
+            ));
         }
         b = b.num_threads(n);
     }

@@ -296,3 +296,45 @@ fn help_teaches() {
     let (out, _) = text(&odisp(&["synth", "--help"]));
     assert!(out.contains("--dy-max") && out.contains("Examples"));
 }
+
+/// Sizes that used to abort on allocation, overflow or hang are refused in one line before any
+/// work starts.
+#[test]
+fn sizes_beyond_the_limits_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("s");
+    let out = out.to_str().unwrap();
+    let o = odisp(&["synth", "--out", out, "--count", "18446744073709551615"]);
+    assert_one_line_error(&o, "--count 18446744073709551615", "expected 1 to 10000000");
+    let o = odisp(&["synth", "--out", out, "--count", "1000000000000"]);
+    assert_one_line_error(&o, "--count 1000000000000", "expected 1 to");
+    let o = odisp(&["synth", "--out", out, "--eye-size", "100000x100000"]);
+    assert_one_line_error(&o, "--eye-size 100000x100000", "at most 8192");
+    let o = odisp(&["detect", "--threads", "100000"]);
+    assert_one_line_error(&o, "--threads 100000", "expected 1 to 1024");
+    assert!(!Path::new(out).exists(), "nothing written");
+}
+
+/// Training configurations whose values are out of range are refused naming the field, also
+/// with --preview (they used to panic at step 0).
+#[test]
+fn out_of_range_training_configs_are_refused_naming_the_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("d");
+    synth(&data, "3");
+    for (text, field) in [
+        ("[augment]\nflip = 1.5\n", "augment.flip"),
+        ("[augment]\ncrop = 1.0\nmin_crop = nan\n", "augment.min_crop"),
+        ("weight_decay = nan\n", "weight_decay"),
+    ] {
+        let cfg = tmp.path().join("bad.toml");
+        std::fs::write(&cfg, text).unwrap();
+        for extra in [&["--out", tmp.path().join("run").to_str().unwrap()][..], &["--preview", tmp.path().join("p").to_str().unwrap()][..]] {
+            let mut args = vec!["train", "--data", data.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--train-split", "all", "--val-split", "all"];
+            args.extend_from_slice(extra);
+            let o = odisp(&args);
+            assert_one_line_error(&o, field, "expected a finite number in");
+        }
+    }
+    assert!(!tmp.path().join("run").exists(), "no run folder for a refused config");
+}
