@@ -212,8 +212,14 @@ impl TrainConfig {
             ("augment.flip", a.flip),
             ("augment.crop", a.crop),
             ("augment.expand", a.expand),
-            ("augment.disparity_shift_probability", a.disparity_shift_probability),
-            ("augment.object_shift_probability", a.object_shift_probability),
+            (
+                "augment.disparity_shift_probability",
+                a.disparity_shift_probability,
+            ),
+            (
+                "augment.object_shift_probability",
+                a.object_shift_probability,
+            ),
         ];
         for (name, v) in fraction {
             in_range(name, v, 0.0, 1.0)?;
@@ -223,8 +229,18 @@ impl TrainConfig {
         in_range("dx_weight", self.dx_weight as f64, 0.0, 1000.0)?;
         in_range("augment.max_expand", a.max_expand as f64, 1.0, 4.0)?;
         in_range("augment.min_crop", a.min_crop as f64, 0.05, 1.0)?;
-        in_range("augment.vertical_offset", a.vertical_offset as f64, 0.0, 64.0)?;
-        in_range("augment.disparity_shift", a.disparity_shift as f64, 0.0, 640.0)?;
+        in_range(
+            "augment.vertical_offset",
+            a.vertical_offset as f64,
+            0.0,
+            64.0,
+        )?;
+        in_range(
+            "augment.disparity_shift",
+            a.disparity_shift as f64,
+            0.0,
+            640.0,
+        )?;
         in_range("augment.object_shift", a.object_shift as f64, 0.0, 640.0)?;
         in_range("batch", self.batch as f64, 1.0, 1024.0)?;
         if self.iou_threshold <= 0.0 {
@@ -291,7 +307,9 @@ fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
     if v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(format!("{name} = {v}: expected a finite number in [{lo}, {hi}]"))
+        Err(format!(
+            "{name} = {v}: expected a finite number in [{lo}, {hi}]"
+        ))
     }
 }
 
@@ -354,10 +372,16 @@ mod tests {
     fn out_of_range_values_are_refused_naming_the_field() {
         let cases = [
             ("[augment]\nflip = 1.5", "augment.flip"),
-            ("[augment]\ndisparity_shift_probability = 2.0", "augment.disparity_shift_probability"),
+            (
+                "[augment]\ndisparity_shift_probability = 2.0",
+                "augment.disparity_shift_probability",
+            ),
             ("[augment]\ncrop = 1.0\nmin_crop = 1.5", "augment.min_crop"),
             ("[augment]\ncrop = 1.0\nmin_crop = nan", "augment.min_crop"),
-            ("[augment]\nexpand = 1.0\nmax_expand = 1e30", "augment.max_expand"),
+            (
+                "[augment]\nexpand = 1.0\nmax_expand = 1e30",
+                "augment.max_expand",
+            ),
             ("weight_decay = nan", "weight_decay"),
             ("dx_weight = nan", "dx_weight"),
             ("grad_clip = inf", "grad_clip"),

@@ -71,7 +71,9 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
         bail!("--eye-size {w}x{h} is too small: each eye must be at least 32x16");
     }
     if w > MAX_EYE_SIDE || h > MAX_EYE_SIDE {
-        bail!("--eye-size {w}x{h} is too large: each side of an eye may be at most {MAX_EYE_SIDE} px");
+        bail!(
+            "--eye-size {w}x{h} is too large: each side of an eye may be at most {MAX_EYE_SIDE} px"
+        );
     }
     for c in &a.classes {
         if !CLASSES.contains(&c.as_str()) {

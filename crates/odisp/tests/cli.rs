@@ -324,17 +324,36 @@ fn out_of_range_training_configs_are_refused_naming_the_field() {
     synth(&data, "3");
     for (text, field) in [
         ("[augment]\nflip = 1.5\n", "augment.flip"),
-        ("[augment]\ncrop = 1.0\nmin_crop = nan\n", "augment.min_crop"),
+        (
+            "[augment]\ncrop = 1.0\nmin_crop = nan\n",
+            "augment.min_crop",
+        ),
         ("weight_decay = nan\n", "weight_decay"),
     ] {
         let cfg = tmp.path().join("bad.toml");
         std::fs::write(&cfg, text).unwrap();
-        for extra in [&["--out", tmp.path().join("run").to_str().unwrap()][..], &["--preview", tmp.path().join("p").to_str().unwrap()][..]] {
-            let mut args = vec!["train", "--data", data.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--train-split", "all", "--val-split", "all"];
+        for extra in [
+            &["--out", tmp.path().join("run").to_str().unwrap()][..],
+            &["--preview", tmp.path().join("p").to_str().unwrap()][..],
+        ] {
+            let mut args = vec![
+                "train",
+                "--data",
+                data.to_str().unwrap(),
+                "--config",
+                cfg.to_str().unwrap(),
+                "--train-split",
+                "all",
+                "--val-split",
+                "all",
+            ];
             args.extend_from_slice(extra);
             let o = odisp(&args);
             assert_one_line_error(&o, field, "expected a finite number in");
         }
     }
-    assert!(!tmp.path().join("run").exists(), "no run folder for a refused config");
+    assert!(
+        !tmp.path().join("run").exists(),
+        "no run folder for a refused config"
+    );
 }
