@@ -8,7 +8,7 @@
 //! `[N, C, H*W]` (no copy), reduced over its last axis and then over the batch, and normalised
 //! with one per-channel scale and shift, so autodiff differentiates the same function (mean and
 //! biased variance of the batch, `gamma`, `beta`, `epsilon`) through cheap ops. The running
-//! statistics are updated exactly as burn's `BatchNorm` does. `examples/bn_costs.rs` measures
+//! statistics are updated exactly as burn's `BatchNorm` does. `examples/training_ops.rs` measures
 //! both and their difference (float rounding only).
 
 use burn::nn::BatchNorm;

@@ -6,7 +6,7 @@
 //! `Conv2d`'s backward runs through the generic transposed-convolution path at about ten times its
 //! forward cost; a matrix product's backward is two more matrix products, 3-5x faster at this
 //! network's shapes
-//! (`cargo run --release -p odisp-net --example pointwise_costs`).
+//! (`cargo run --release -p odisp-net --example training_ops`).
 
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
