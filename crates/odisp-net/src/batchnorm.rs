@@ -8,7 +8,8 @@
 //! `[N, C, H*W]` (no copy), reduced over its last axis and then over the batch, and normalised
 //! with one per-channel scale and shift, so autodiff differentiates the same function (mean and
 //! biased variance of the batch, `gamma`, `beta`, `epsilon`) through cheap ops. The running
-//! statistics are updated exactly as burn's `BatchNorm` does. `examples/training_ops.rs` measures
+//! statistics are updated exactly as burn's `BatchNorm` does, and synced at once, so that a
+//! checkpoint saves the statistics of its own step. `examples/training_ops.rs` measures
 //! both and their difference (float rounding only).
 
 use burn::nn::BatchNorm;
@@ -40,6 +41,11 @@ pub fn forward(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
         .update((running_mean * (1.0 - mom) + mean.detach().reshape([c]) * mom).detach());
     bn.running_var
         .update((running_var * (1.0 - mom) + var.detach().reshape([c]) * mom).detach());
+    // burn keeps an update in a per-thread slot until the next read syncs it, and a saved record
+    // takes the synced value: without this, every checkpoint's statistics would lag one step
+    // behind its weights, and a resumed run would continue from statistics one update old.
+    let _ = bn.running_mean.value_sync();
+    let _ = bn.running_var.value_sync();
     y.reshape([n, c, h, w])
 }
 

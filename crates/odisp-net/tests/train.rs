@@ -9,6 +9,13 @@ use odisp_net::modelfile;
 use odisp_net::train::{train, RunState, Silent, TrainRun};
 use std::path::{Path, PathBuf};
 
+/// The tests of this file one at a time: fresh weights (in `train` and in every model load) come
+/// from the CPU device's random generator, which `train` seeds and all tests of a process share.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn dataset(dir: &Path) -> PathBuf {
     let root = dir.join("data");
     let cfg = SynthConfig {
@@ -83,14 +90,15 @@ fn distance(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn a_new_run_can_start_from_a_models_weights() {
+    let _turn = one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let data = dataset(tmp.path());
     let cfg = config();
     let first = tmp.path().join("first");
     run(&data, &first, &cfg, false, Some(2)).unwrap();
     let start = first.join("last.odisp");
-    // a second run from those weights with a negligible learning rate keeps them (up to the
-    // BatchNorm running statistics of one step), while a fresh run is elsewhere entirely
+    // a second run from those weights with a negligible learning rate keeps them, while a fresh
+    // run is elsewhere entirely
     let mut still = cfg.clone();
     still.lr = 1e-12;
     still.min_lr = 1e-12;
@@ -99,12 +107,17 @@ fn a_new_run_can_start_from_a_models_weights() {
     let s = run_from(&data, &second, &still, false, Some(1), Some(&start)).unwrap();
     assert_eq!(s.step, 1, "the schedule starts anew");
     assert_eq!(s.init.as_deref(), Some(start.to_str().unwrap()));
+    // (another seed: with the first run's, fresh weights would be the first run's own start)
     let fresh = tmp.path().join("fresh");
-    run(&data, &fresh, &still, false, Some(1)).unwrap();
-    let a = outputs(&start);
-    let near = distance(&outputs(&second.join("last.odisp")), &a);
-    let far = distance(&outputs(&fresh.join("last.odisp")), &a);
-    assert!(near < 0.1 * far, "from the weights {near}, fresh {far}");
+    let other_seed = TrainConfig {
+        seed: still.seed + 1,
+        ..still.clone()
+    };
+    run(&data, &fresh, &other_seed, false, Some(1)).unwrap();
+    let a = weights(&start);
+    let near = distance(&weights(&second.join("last.odisp")), &a);
+    let far = distance(&weights(&fresh.join("last.odisp")), &a);
+    assert!(near < 1e-6 * far, "from the weights {near}, fresh {far}");
     let header = modelfile::read_meta(&second.join("last.odisp")).unwrap().0;
     assert_eq!(header.training["init"], start.to_str().unwrap());
     // not with --resume, not from another preset, not from a folded (inference) model
@@ -127,6 +140,26 @@ fn a_new_run_can_start_from_a_models_weights() {
     assert!(e.contains("--init"), "{e}");
 }
 
+/// Every convolution weight of a model file, in module order.
+fn weights(model: &Path) -> Vec<f32> {
+    let m = modelfile::load(model, &Device::flex()).unwrap();
+    let n = &m.net;
+    let mut convs = vec![&n.conv1.conv];
+    for f in n.fires_s4.iter().chain(&n.fires_s8).chain(&n.fires_s16) {
+        convs.extend([&f.squeeze.conv, &f.expand1.conv, &f.expand3.conv]);
+    }
+    for e in &n.extras {
+        convs.extend([&e.reduce.conv, &e.depthwise.conv, &e.pointwise.conv]);
+    }
+    for h in &n.heads {
+        convs.extend([&h.conf_dw.conv, &h.conf, &h.loc_dw.conv, &h.loc]);
+    }
+    convs
+        .into_iter()
+        .flat_map(|c| c.weight.val().into_data().try_to_vec::<f32>().unwrap())
+        .collect()
+}
+
 fn outputs(model: &Path) -> Vec<f32> {
     let m = modelfile::load(model, &Device::flex()).unwrap();
     let (w, h) = (320usize, 320usize);
@@ -147,6 +180,7 @@ fn outputs(model: &Path) -> Vec<f32> {
 
 #[test]
 fn killed_and_resumed_continues_from_its_checkpoint() {
+    let _turn = one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let data = dataset(tmp.path());
     let cfg = config();
@@ -213,10 +247,8 @@ fn killed_and_resumed_continues_from_its_checkpoint() {
         .collect();
     assert_eq!(ckpts.len(), 2, "{ckpts:?}");
 
-    // Weights are not compared with the straight run: burn's autodiff sums gradients in an order
-    // that varies between runs, and Adam's first steps turn last-bit differences into lr-sized
-    // ones (two straight runs differ by about 0.2 in these outputs). What resume must restore
-    // exactly is checked instead: the weights and the optimiser state it continues from.
+    // That the resumed run ends bit for bit where the straight one does is the next test's; here,
+    // what resume restores: the weights and the optimiser state it continues from.
     let p = outputs(&straight.join("last.odisp"));
     // the optimiser state it continued from loads back (AdamW moments for every parameter)
     let state: RunState =
@@ -245,6 +277,7 @@ fn killed_and_resumed_continues_from_its_checkpoint() {
 
 #[test]
 fn diverging_loss_stops_with_the_step_named() {
+    let _turn = one_at_a_time();
     let tmp = tempfile::tempdir().unwrap();
     let data = dataset(tmp.path());
     let mut cfg = config();
@@ -262,6 +295,7 @@ fn diverging_loss_stops_with_the_step_named() {
 
 #[test]
 fn preview_draws_one_augmented_batch_and_never_overwrites() {
+    let _turn = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
     let mut cfg = config();
@@ -277,4 +311,37 @@ fn preview_draws_one_augmented_batch_and_never_overwrites() {
     }
     let err = odisp_net::preview::preview(&data, &cfg, 1, &out).unwrap_err();
     assert!(err.to_string().contains("exists"), "{err}");
+}
+
+/// Two runs of one config (fresh weights drawn from its seed) end with the same weights and log
+/// the same losses; a run killed and resumed ends with the weights and BatchNorm statistics of
+/// one that ran straight through (bit for bit, on one machine and thread count).
+#[test]
+fn one_seed_gives_one_run_and_a_resumed_run_continues_bit_identically() {
+    let _turn = one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset(tmp.path());
+    let cfg = config();
+    let a = tmp.path().join("a");
+    let b = tmp.path().join("b");
+    run(&data, &a, &cfg, false, None).unwrap();
+    run(&data, &b, &cfg, false, None).unwrap();
+    let steps = |p: &Path| std::fs::read_to_string(p.join("steps.jsonl")).unwrap();
+    assert_eq!(steps(&a), steps(&b), "same losses step by step");
+    let (oa, ob) = (
+        outputs(&a.join("last.odisp")),
+        outputs(&b.join("last.odisp")),
+    );
+    assert_eq!(distance(&oa, &ob), 0.0, "same weights");
+
+    let split = tmp.path().join("split");
+    run(&data, &split, &cfg, false, Some(3)).unwrap();
+    run(&data, &split, &cfg, true, None).unwrap();
+    let os = outputs(&split.join("last.odisp"));
+    // weights and BatchNorm statistics (the outputs are computed in inference mode)
+    assert_eq!(
+        distance(&oa, &os),
+        0.0,
+        "resumed run differs from the straight one"
+    );
 }

@@ -74,8 +74,6 @@ pub fn run(a: &Args) -> Result<ExitCode> {
     };
     cfg.batch = a.batch;
     let device = a.engine.device()?.autodiff();
-    // Fresh weights drawn from the config's seed: the same losses run after run.
-    device.seed(cfg.seed);
     let (mut net, meta, source) = match &a.model {
         Some(m) => {
             let model = modelfile::load(m, &device).with_context(|| m.display().to_string())?;
@@ -98,6 +96,9 @@ pub fn run(a: &Args) -> Result<ExitCode> {
             };
             let mut meta = ModelMeta::new(preset, classes);
             meta.variances = cfg.variances();
+            // Fresh weights drawn from the config's seed: the same losses run after run on one
+            // device (devices have random generators of their own).
+            device.seed(cfg.seed);
             let net = OdSsd::new(&meta.net_config(), &device);
             (net, meta, "freshly initialised weights".to_string())
         }
