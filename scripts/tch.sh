@@ -5,12 +5,14 @@
 #   bash scripts/tch.sh build        # odisp with --features tch into target-tch/ (~12 minutes)
 #   bash scripts/tch.sh test         # the tch build's checks: a training step on tch and on flex
 #   bash scripts/tch.sh run ARGS...  # the tch build of odisp, e.g. `run train --device tch ...`
+#   bash scripts/tch.sh env          # the LD_LIBRARY_PATH line for running target-tch/ by hand
 #
 # tch 0.22 binds libtorch 2.9; PyPI's torch 2.9.1 builds and runs with its version check bypassed
 # (ODISP_TORCH_VERSION=2.9.0 pins the exact version instead). The PyPI wheel carries CUDA, so the
-# same build trains on a GPU with `--device tch:cuda:0`. The binary is linked with an rpath to the
-# environment's torch/lib, so it runs without LD_LIBRARY_PATH. None of this is part of the default
-# build or of `bash .ci/run`.
+# same build trains on a GPU with `--device tch:cuda:0`. The binary loads libtorch from the
+# environment's torch/lib: `run` and `test` put it on LD_LIBRARY_PATH (`bash scripts/tch.sh env`
+# prints the line to do the same in a shell). None of this is part of the default build or of
+# `bash .ci/run`.
 #
 # Environment: ODISP_TORCH_VENV (default ~/.cache/odisp/torch-venv), ODISP_TORCH_VERSION (2.9.1).
 set -euo pipefail
@@ -24,6 +26,10 @@ need_venv() {
     echo "no PyTorch in $venv: run \`bash scripts/tch.sh install\` first (or set ODISP_TORCH_VENV)" >&2
     exit 1
   }
+}
+
+torch_lib() {
+  "$venv/bin/python" -c "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib'))"
 }
 
 need_bin() {
@@ -42,9 +48,14 @@ case "${1:-}" in
       CARGO_TARGET_DIR=target-tch cargo build --release --features tch
     echo "built $bin"
     ;;
+  env)
+    need_venv
+    echo "export LD_LIBRARY_PATH=$(torch_lib)\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
+    ;;
   test)
     need_venv
     need_bin
+    export LD_LIBRARY_PATH="$(torch_lib)${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
     # One timed training step on each backend from the bundled model's weights: both must run
     # and agree on the first step's loss (same weights, same batch) to 1e-3 relative.
     out=$(mktemp -d)
@@ -66,12 +77,14 @@ PY
     fi
     ;;
   run)
+    need_venv
     need_bin
+    export LD_LIBRARY_PATH="$(torch_lib)${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
     shift
     exec "$bin" "$@"
     ;;
   *)
-    sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'
     exit 2
     ;;
 esac

@@ -65,6 +65,8 @@ fn prepared_batches(
 }
 
 pub fn run(a: &Args) -> Result<ExitCode> {
+    // as `odisp train` does, so the step is timed as training runs it
+    crate::heap::keep_freed_memory();
     if a.batch == 0 {
         bail!("--batch must be at least 1");
     }

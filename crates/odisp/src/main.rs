@@ -8,6 +8,7 @@ mod demo;
 mod detect;
 mod eval;
 mod export;
+mod heap;
 mod info;
 mod kitti;
 mod label;
@@ -79,7 +80,10 @@ fn main() -> ExitCode {
         Command::Dataset(c) => dataset::run(c),
         Command::Kitti(c) => kitti::run(c),
         Command::Eval(a) => eval::run(a),
-        Command::Train(a) => train::run(a),
+        Command::Train(a) => {
+            heap::keep_freed_memory();
+            train::run(a)
+        }
         Command::Detect(a) => detect::run(a),
         Command::Label(a) => label::run(a),
         Command::Export(a) => export::run(a),
