@@ -70,7 +70,8 @@ mod tests {
     }
 
     /// Same output, input gradient, gamma and beta gradients and running statistics as burn's
-    /// own training pass, on an input with a per-channel offset and a non-trivial gamma.
+    /// own training pass, on an input with a per-channel offset and a non-trivial gamma (burn's
+    /// statistics read synced: its layer leaves the update in a per-thread slot).
     #[test]
     fn training_pass_equals_burns_batch_norm() {
         let dev = Device::flex().autodiff();
@@ -103,8 +104,8 @@ mod tests {
                 flat(xt.grad(&g).unwrap()),
                 values(bn.gamma.grad(&g).unwrap()),
                 values(bn.beta.grad(&g).unwrap()),
-                values(bn.running_mean.value()),
-                values(bn.running_var.value()),
+                values(bn.running_mean.value_sync()),
+                values(bn.running_var.value_sync()),
             ]);
         }
         let names = [
@@ -118,6 +119,19 @@ mod tests {
         for (k, name) in names.iter().enumerate() {
             close(&results[0][k], &results[1][k], name);
         }
+    }
+
+    /// The statistics are current right after the pass, as a saved record reads them (`value`,
+    /// not `value_sync`): checkpoints hold the statistics of their own step.
+    #[test]
+    fn the_running_statistics_are_current_after_the_pass() {
+        let dev = Device::flex().autodiff();
+        let bn = BatchNormConfig::new(1).init(&dev);
+        let x = Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 5.0], [1, 1, 1, 2]), &dev);
+        let _ = forward(&bn, x);
+        // momentum 0.1: mean 0 -> 0.1 * 3, variance 1 -> 0.9 + 0.1 * 4 (biased)
+        close(&values(bn.running_mean.value()), &[0.3], "running mean");
+        close(&values(bn.running_var.value()), &[1.3], "running var");
     }
 
     #[test]
