@@ -645,7 +645,8 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         steps_per_epoch,
     );
     let loss_cfg = cfg.loss();
-    progress.stage("training", total_steps as u64);
+    // the bar (and its ETA) covers what this invocation trains: to --max-steps where given
+    progress.stage("training", end_step as u64);
     progress.set_position(state.step as u64);
     let (h2, w) = (2 * preset.eye_height as usize, preset.eye_width as usize);
     let mut epoch_loss = (0.0f64, 0usize);

@@ -143,7 +143,10 @@ pub fn run(a: &Args) -> Result<ExitCode> {
     let step_ms = rows[5].1 .0;
     let images_per_s = cfg.batch as f64 / (step_ms / 1e3);
     let threads = rayon::current_num_threads();
-    let backend = format!("{:?}", device);
+    let backend = match a.engine.device.trim() {
+        "cpu" | "flex" => "burn flex (CPU), autodiff".to_string(),
+        d => format!("burn on --device {d}, autodiff"),
+    };
     let losses: Vec<f32> = times.iter().map(|t| t.loss_value).collect();
     if a.json {
         let mut v = serde_json::json!({
@@ -163,8 +166,11 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         preset.name, preset.eye_width, preset.eye_height, cfg.batch
     );
     println!(
-        "backend {backend}, {threads} threads, {} timed steps after {} warm-up",
-        a.iters, a.warmup
+        "backend {backend}, {threads} thread{}, {} timed step{} after {} warm-up",
+        if threads == 1 { "" } else { "s" },
+        a.iters,
+        if a.iters == 1 { "" } else { "s" },
+        a.warmup
     );
     println!("{:<14} {:>10} {:>10}", "stage", "median ms", "p90 ms");
     for (k, (m, p)) in rows {
