@@ -14,11 +14,12 @@ use std::sync::mpsc::{sync_channel, Receiver};
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context, Result};
-use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::optim::ModuleOptimizer;
+use burn::tensor::Device;
 use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, GtObject};
 use odisp_core::stereo::StereoPair;
 use odisp_data::dataset::{ground_truth, Dataset, Item as DatasetItem};
+use odisp_data::voc::ObjectPair;
 use odisp_ssd::augment::{augment, AugObject, AugSample, AugmentConfig, PhotometricConfig};
 use odisp_ssd::input::push_normalised;
 use odisp_ssd::{match_priors_relative, Prior, Targets, TrainObject};
@@ -29,7 +30,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
 use crate::detector::Detector;
-use crate::loss::multibox_loss;
 use crate::model::OdSsd;
 use crate::modelfile::{self, ModelMeta};
 
@@ -100,25 +100,10 @@ pub fn train_sample(
     use_difficult: bool,
 ) -> Result<(TrainSample, usize)> {
     let s = item.load()?;
-    let mut skipped = 0;
-    let mut objects = Vec::new();
-    if let Some(l) = &s.annotation {
-        for o in &l.annotation.objects {
-            let Some(class) = classes.iter().position(|c| *c == o.name) else {
-                skipped += 1;
-                continue;
-            };
-            if o.difficult && !use_difficult {
-                continue;
-            }
-            objects.push(AugObject {
-                class,
-                left: o.left,
-                right: o.right,
-                disparity: o.delta,
-            });
-        }
-    }
+    let (objects, skipped) = match &s.annotation {
+        Some(l) => train_objects(&l.annotation.objects, classes, use_difficult),
+        None => (Vec::new(), 0),
+    };
     Ok((
         TrainSample {
             pair: s.pair,
@@ -126,6 +111,33 @@ pub fn train_sample(
         },
         skipped,
     ))
+}
+
+/// An annotation's objects as training objects: those of `classes` (by label index), difficult
+/// ones only with `use_difficult`; with the number of objects of other classes left out.
+pub fn train_objects(
+    objects: &[ObjectPair],
+    classes: &[String],
+    use_difficult: bool,
+) -> (Vec<AugObject>, usize) {
+    let mut skipped = 0;
+    let mut out = Vec::new();
+    for o in objects {
+        let Some(class) = classes.iter().position(|c| *c == o.name) else {
+            skipped += 1;
+            continue;
+        };
+        if o.difficult && !use_difficult {
+            continue;
+        }
+        out.push(AugObject {
+            class,
+            left: o.left,
+            right: o.right,
+            disparity: o.delta,
+        });
+    }
+    (out, skipped)
 }
 
 /// Load a split's images and annotations into memory, in parallel.
@@ -226,6 +238,7 @@ pub fn validate(det: &Detector, val: &[ValSample], score_threshold: f32) -> ValR
 }
 
 /// A prepared batch: the network input and the matched targets.
+#[derive(Clone)]
 pub struct Batch {
     pub input: Vec<f32>,
     pub n: usize,
@@ -694,10 +707,18 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     };
     for (step, batch) in rx {
         let lr = cfg.lr_at(step, total_steps);
-        let x = Tensor::<4>::from_data(TensorData::new(batch.input, [batch.n, 3, h2, w]), &device);
-        let outs = net.forward(x);
-        let loss = multibox_loss(&outs, &batch.targets, meta.anchors, &loss_cfg, &device);
-        let value: f32 = loss.total.clone().into_scalar();
+        let (next, t) = crate::train_bench::timed_step(
+            net,
+            &mut optim,
+            batch,
+            (h2, w),
+            meta.anchors,
+            &loss_cfg,
+            lr,
+            &device,
+        );
+        net = next;
+        let value = t.loss_value;
         if !value.is_finite() {
             bail!(
                 "loss became {value} at step {step} (lr {lr:.2e}); stopped. The last good checkpoint (step {}) is named in {}; lower lr or set grad_clip and --resume",
@@ -705,23 +726,16 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
                 state_path.display()
             );
         }
-        let grads = GradientsParams::from_grads(loss.total.backward(), &net);
-        net = optim.step(lr, net, grads);
         state.step = step + 1;
         state.seconds = seconds_before + t_run.elapsed().as_secs_f64();
         epoch_loss.0 += value as f64;
         epoch_loss.1 += 1;
         let avg = window_mean(&mut recent, value);
         progress.set_position(state.step as u64);
-        let avg_iou = loss
-            .positive_iou
-            .map(|iou| window_mean(&mut recent_iou, iou));
+        let avg_iou = t.positive_iou.map(|iou| window_mean(&mut recent_iou, iou));
         progress.message(match avg_iou {
-            Some(iou) => format!(
-                "loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}",
-                loss.positives
-            ),
-            None => format!("loss {avg:.3} lr {lr:.1e} pos {}", loss.positives),
+            Some(iou) => format!("loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}", t.positives),
+            None => format!("loss {avg:.3} lr {lr:.1e} pos {}", t.positives),
         });
         if state.step % 10 == 0 || state.step == end_step {
             let mut line = serde_json::json!({"step": state.step, "loss": avg, "lr": lr});

@@ -1,6 +1,5 @@
-//! Where a training step's time goes: the step of [`crate::train::train`] (forward, MultiBox loss
-//! with hard-negative mining, backward, AdamW) timed stage by stage on prepared batches, for
-//! `odisp bench --train`.
+//! The training step (forward, MultiBox loss with hard-negative mining, backward, AdamW), timed
+//! stage by stage: [`crate::train::train`] runs it, and `odisp bench --train` reports its times.
 //!
 //! Each stage ends with a device sync, so asynchronous backends (CUDA, wgpu, libtorch on a GPU)
 //! are charged to the stage that queued the work; on the CPU backends every op is eager and the
@@ -28,6 +27,10 @@ pub struct StepTimes {
     pub optimizer: Duration,
     /// The loss value of this step.
     pub loss_value: f32,
+    /// Positive priors in the batch.
+    pub positives: usize,
+    /// Mean IoU of the positives' predicted boxes (with IoU-aware class targets only).
+    pub positive_iou: Option<f32>,
 }
 
 impl StepTimes {
@@ -42,12 +45,13 @@ fn sync(device: &Device) {
 }
 
 /// Run one training step on `batch` and time each stage. `device` is the autodiff device the
-/// network lives on; `eye` is `(2H, W)`, the stacked input's size.
+/// network lives on; `stacked` is `(2H, W)`, the stacked input's size. The caller checks
+/// `loss_value` (a non-finite loss leaves non-finite weights).
 #[allow(clippy::too_many_arguments)]
 pub fn timed_step(
     net: OdSsd,
     optim: &mut ModuleOptimizer,
-    batch: &Batch,
+    batch: Batch,
     stacked: (usize, usize),
     anchors: usize,
     loss_cfg: &LossConfig,
@@ -57,10 +61,7 @@ pub fn timed_step(
     let (h2, w) = stacked;
     let mut t = StepTimes::default();
     let t0 = Instant::now();
-    let x = Tensor::<4>::from_data(
-        TensorData::new(batch.input.clone(), [batch.n, 3, h2, w]),
-        device,
-    );
+    let x = Tensor::<4>::from_data(TensorData::new(batch.input, [batch.n, 3, h2, w]), device);
     sync(device);
     let t1 = Instant::now();
     let outs = net.forward(x);
@@ -68,6 +69,8 @@ pub fn timed_step(
     let t2 = Instant::now();
     let loss = multibox_loss(&outs, &batch.targets, anchors, loss_cfg, device);
     t.loss_value = loss.total.clone().into_scalar();
+    t.positives = loss.positives;
+    t.positive_iou = loss.positive_iou;
     let t3 = Instant::now();
     let grads = loss.total.backward();
     sync(device);

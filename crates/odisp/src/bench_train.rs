@@ -4,35 +4,24 @@ use anyhow::{bail, Context, Result};
 use odisp_data::synth::{generate, SynthConfig};
 use odisp_net::config::TrainConfig;
 use odisp_net::model::OdSsd;
-use odisp_net::train::{augment_config, make_batch, Batch, TrainSample};
+use odisp_net::train::{augment_config, make_batch, train_objects, Batch, TrainSample};
 use odisp_net::train_bench::{timed_step, StepTimes};
 use odisp_net::{modelfile, ModelMeta};
-use odisp_ssd::augment::AugObject;
 use odisp_ssd::Preset;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use crate::bench::{stats, Args};
 
-/// Synthetic training images (the generator's default 640x320 eyes), objects of `classes` only.
-fn synthetic_samples(n: usize, classes: &[String]) -> Vec<TrainSample> {
-    let cfg = SynthConfig::default();
+/// Synthetic training images (the generator's default 640x320 eyes) with the objects `odisp train`
+/// would take from them under `cfg` (its classes, difficult ones per `use_difficult`).
+fn synthetic_samples(n: usize, cfg: &TrainConfig) -> Vec<TrainSample> {
+    let synth = SynthConfig::default();
     (0..n)
         .map(|i| {
-            let s = generate(&cfg, 1000 + i);
-            let objects = s
-                .annotation
-                .objects
-                .iter()
-                .filter_map(|o| {
-                    Some(AugObject {
-                        class: classes.iter().position(|c| *c == o.name)?,
-                        left: o.left,
-                        right: o.right,
-                        disparity: o.delta,
-                    })
-                })
-                .collect();
+            let s = generate(&synth, 1000 + i);
+            let (objects, _) =
+                train_objects(&s.annotation.objects, &cfg.classes, cfg.use_difficult);
             TrainSample {
                 pair: s.pair,
                 objects,
@@ -49,7 +38,7 @@ fn prepared_batches(
     meta: &ModelMeta,
     count: usize,
 ) -> (Vec<Batch>, Duration) {
-    let data = synthetic_samples(cfg.batch * 2, &cfg.classes);
+    let data = synthetic_samples(cfg.batch * 2, cfg);
     let aug = augment_config(cfg, preset.eye_width, preset.eye_height);
     let priors = meta.priors.priors();
     let t0 = Instant::now();
@@ -119,7 +108,7 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         let (n, t) = timed_step(
             net,
             &mut optim,
-            b,
+            b.clone(),
             stacked,
             meta.anchors,
             &loss_cfg,
