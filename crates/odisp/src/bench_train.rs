@@ -56,14 +56,13 @@ fn prepared_batches(
 pub fn run(a: &Args) -> Result<ExitCode> {
     // as `odisp train` does, so the step is timed as training runs it
     crate::heap::keep_freed_memory();
-    if a.batch == 0 {
-        bail!("--batch must be at least 1");
-    }
     let mut cfg = match &a.config {
         Some(p) => TrainConfig::load(p).map_err(anyhow::Error::msg)?,
         None => TrainConfig::default(),
     };
     cfg.batch = a.batch;
+    // the checks `odisp train` makes (ranges of every field, --batch included)
+    cfg.validate().map_err(anyhow::Error::msg)?;
     let device = a.engine.device()?.autodiff();
     let (mut net, meta, source) = match &a.model {
         Some(m) => {
