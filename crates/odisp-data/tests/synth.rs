@@ -2,7 +2,10 @@
 //! disparity, every edge rule exercised, occlusion, vertical misalignment.
 
 use odisp_core::disparity::{object_disparity, EdgeTolerance, Rule};
-use odisp_data::synth::{generate, SynthConfig};
+use odisp_data::synth::scene::{sample_scene, SceneConfig, SceneKind};
+use odisp_data::synth::texture::photo_range;
+use odisp_data::synth::{generate, PhotoSet, SynthConfig, SynthStyle};
+use rand::SeedableRng;
 
 fn cfg(count: usize, seed: u64) -> SynthConfig {
     SynthConfig {
@@ -31,7 +34,18 @@ fn deterministic_for_a_seed() {
 /// The annotated dx of each object equals the exact dense disparity of its visible pixels.
 #[test]
 fn annotated_disparity_matches_dense_map() {
-    let c = cfg(40, 11);
+    check_annotations_against_dense_map(cfg(40, 11));
+}
+
+/// The same in the domain-randomised world, where unlabelled distractors hide objects too.
+#[test]
+fn annotated_disparity_matches_dense_map_in_the_broad_style() {
+    let mut c = cfg(40, 12);
+    c.style = SynthStyle::broad();
+    check_annotations_against_dense_map(c);
+}
+
+fn check_annotations_against_dense_map(c: SynthConfig) {
     let (w, h) = (c.eye_width as f32, c.eye_height as f32);
     let mut checked = 0;
     let mut exempt = 0;
@@ -135,4 +149,121 @@ fn vertical_misalignment_within_dy_max() {
         }
     }
     assert!(nonzero > 20);
+}
+
+fn scenes(style: SynthStyle, n: u64) -> Vec<odisp_data::synth::scene::Scene> {
+    let sc = SceneConfig {
+        width: 320,
+        height: 160,
+        classes: odisp_data::synth::CLASSES.iter().map(|s| s.to_string()).collect(),
+        max_objects: 10,
+        dy_max: 0.0,
+        d_min: 1.0,
+        d_max: 60.0,
+        min_height: 6.0,
+        style,
+    };
+    (0..n)
+        .map(|i| sample_scene(&sc, &mut rand_chacha::ChaCha8Rng::seed_from_u64(i)))
+        .collect()
+}
+
+#[test]
+fn the_broad_style_draws_every_scene_kind_distractors_and_sensor_effects() {
+    let all = scenes(SynthStyle::broad(), 200);
+    for kind in [
+        SceneKind::Street,
+        SceneKind::ParkingLot,
+        SceneKind::Yard,
+        SceneKind::Indoor,
+    ] {
+        let n = all.iter().filter(|s| s.kind == kind).count();
+        assert!(n > 10, "{kind:?}: {n} of 200");
+    }
+    // rooms always have a photographed wall and floor; streets never a photographed floor
+    for s in &all {
+        match s.kind {
+            SceneKind::Indoor => assert!(s.backdrop.is_some() && s.floor.is_some()),
+            SceneKind::Street | SceneKind::ParkingLot => assert!(s.floor.is_none()),
+            SceneKind::Yard => assert!(s.floor.is_some()),
+        }
+    }
+    let distractors: usize = all
+        .iter()
+        .map(|s| s.objects.iter().filter(|o| !o.labelled).count())
+        .sum();
+    assert!(distractors > 400, "{distractors} distractors in 200 scenes");
+    let grey = all.iter().filter(|s| s.sensor.greyscale).count();
+    let jpeg = all.iter().filter(|s| s.sensor.jpeg.iter().any(|q| q.is_some())).count();
+    assert!((40..100).contains(&grey), "{grey} grey of 200 (chance 0.35)");
+    assert!(jpeg > 50, "{jpeg} with JPEG");
+    // nearest first, distractors included (the renderer's occlusion order)
+    for s in &all {
+        assert!(s.objects.windows(2).all(|w| w[0].d >= w[1].d));
+    }
+    // the street style draws none of it
+    for s in scenes(SynthStyle::street(), 50) {
+        assert_eq!(s.kind, SceneKind::Street);
+        assert!(s.backdrop.is_none() && s.floor.is_none() && !s.sensor.greyscale);
+        assert!(s.objects.iter().all(|o| o.labelled));
+    }
+}
+
+/// No training style ever shows a held-out photograph, and the held-out style shows only those.
+#[test]
+fn held_out_photographs_stay_out_of_training_styles() {
+    let held = photo_range(PhotoSet::Heldout);
+    let used = |s: &odisp_data::synth::scene::Scene| {
+        let mut v: Vec<usize> = [s.backdrop, s.floor]
+            .iter()
+            .flatten()
+            .map(|m| m.index)
+            .collect();
+        v.extend(
+            s.objects
+                .iter()
+                .filter(|o| !o.labelled)
+                .filter_map(|o| o.photo.map(|p| p.0)),
+        );
+        v
+    };
+    let mut n = 0;
+    for style in [SynthStyle::street(), SynthStyle::broad()] {
+        for s in scenes(style, 150) {
+            for i in used(&s) {
+                assert!(!held.contains(&i), "training scene uses held-out photo {i}");
+                n += 1;
+            }
+        }
+    }
+    assert!(n > 100);
+    let mut m = 0;
+    for s in scenes(SynthStyle::heldout(), 100) {
+        assert!(s.sensor.greyscale);
+        for i in used(&s) {
+            assert!(held.contains(&i), "held-out scene uses training photo {i}");
+            m += 1;
+        }
+    }
+    assert!(m > 100);
+}
+
+/// Greyscale frames are grey in both eyes; colour frames are not.
+#[test]
+fn greyscale_frames_are_grey() {
+    let mut c = cfg(12, 4);
+    c.style = SynthStyle::broad();
+    let (mut grey, mut colour) = (0, 0);
+    for i in 0..c.count {
+        let s = generate(&c, i);
+        let is_grey = |img: &image::RgbImage| img.pixels().all(|p| p[0] == p[1] && p[1] == p[2]);
+        let (l, r) = (is_grey(&s.pair.left), is_grey(&s.pair.right));
+        assert_eq!(l, r, "image {i}: one eye grey, the other not");
+        if l {
+            grey += 1;
+        } else {
+            colour += 1;
+        }
+    }
+    assert!(grey > 0 && colour > 0, "grey {grey}, colour {colour}");
 }

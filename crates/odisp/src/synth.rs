@@ -3,7 +3,7 @@
 use crate::progress::bar;
 use anyhow::{bail, Result};
 use odisp_core::geometry::parse_size;
-use odisp_data::synth::{write_dataset, SynthConfig, CLASSES};
+use odisp_data::synth::{write_dataset, SynthConfig, SynthStyle, CLASSES};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -12,15 +12,27 @@ use std::time::Instant;
 #[command(
     after_help = "Writes DIR/JPEGImages (stacked images), DIR/Annotations (extended VOC), DIR/Disparity (exact dense\n\
 left disparity, KITTI 16-bit encoding), DIR/Calibration (focal length and baseline of each scene's rig, for distances)\n\
-and DIR/ImageSets/Main/{train,val,test}.txt. The same seed gives the\n\
-same images. Objects: cars, pedestrians, cyclists, trucks on a road, at disparities of about 1 to 60 px at\n\
-640 px width, occluding each other and cut by all four image edges.\n\n\
-Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2"
+and DIR/ImageSets/Main/{train,val,test}.txt, and DIR/synth-style.toml (the style used, every knob). The same\n\
+seed and style give the same images. Objects: cars, pedestrians, cyclists, trucks, at disparities of about 1\n\
+to 60 px at 640 px width, occluding each other and cut by all four image edges.\n\n\
+Styles (--style): `street` (default) is a road under sky and buildings. `broad` randomises the world for\n\
+pretraining a detector that transfers to real cameras: streets, parking lots, yards and rooms, real\n\
+photographs as backdrops and floors, unlabelled distractors (boxes, poles, signs, fences, blobs, lone wheels,\n\
+window rows, tables), greyscale frames, JPEG artefacts, vignetting, focal lengths and camera heights over a\n\
+wide range. `heldout` is a world no training style draws from (greyscale rooms and yards over photographs\n\
+kept apart), for measuring transfer. A TOML file changes any knob of a built-in style; see docs/SYNTH.md.\n\n\
+Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/broad --count 4000 --seed 21 --style broad\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2\n  odisp synth --print-style broad > my-style.toml"
 )]
 pub struct Args {
     /// Output dataset folder (must be empty or absent, unless --force)
+    #[arg(long, required_unless_present = "print_style")]
+    pub out: Option<PathBuf>,
+    /// The world to draw: street (default), broad, heldout, or a TOML style file
+    #[arg(long, default_value = "street", value_name = "NAME|FILE")]
+    pub style: String,
+    /// Print the style's every knob as TOML (a starting point for a style file) and exit
     #[arg(long)]
-    pub out: PathBuf,
+    pub print_style: bool,
     /// Number of stereo pairs
     #[arg(long, default_value_t = 50)]
     pub count: usize,
@@ -66,6 +78,7 @@ const MAX_COUNT: usize = 10_000_000;
 const MAX_EYE_SIDE: u32 = 8192;
 
 pub fn config(a: &Args) -> Result<SynthConfig> {
+    let style = SynthStyle::resolve(&a.style).map_err(anyhow::Error::msg)?;
     let (w, h) = parse_size(&a.eye_size)?;
     if w < 32 || h < 16 {
         bail!("--eye-size {w}x{h} is too small: each eye must be at least 32x16");
@@ -113,14 +126,20 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
         format: a.format.clone(),
         val_fraction: a.val_fraction,
         test_fraction: a.test_fraction,
+        style,
     })
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let cfg = config(&a)?;
+    if a.print_style {
+        print!("# odisp synth style `{}`: every knob (see docs/SYNTH.md)\n{}", a.style, cfg.style.to_toml());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let out = a.out.clone().expect("clap requires --out without --print-style");
     let pb = bar(cfg.count as u64, "synth");
     let t = Instant::now();
-    let s = write_dataset(&cfg, &a.out, a.force, &|| pb.inc(1))?;
+    let s = write_dataset(&cfg, &out, a.force, &|| pb.inc(1))?;
     pb.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
     let classes: Vec<String> = s
@@ -129,13 +148,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .map(|(k, v)| format!("{k} {v}"))
         .collect();
     println!(
-        "wrote {} stereo pairs ({}x{} per eye) with {} objects ({}) to {} in {:.1} s ({:.1} images/s); splits train {} / val {} / test {}",
+        "wrote {} `{}` stereo pairs ({}x{} per eye) with {} objects ({}) to {} in {:.1} s ({:.1} images/s); splits train {} / val {} / test {}",
         s.images,
+        a.style,
         cfg.eye_width,
         cfg.eye_height,
         s.objects,
         classes.join(", "),
-        a.out.display(),
+        out.display(),
         secs,
         s.images as f64 / secs,
         s.splits[0],

@@ -6,6 +6,7 @@
 
 pub mod render;
 pub mod scene;
+pub mod style;
 pub mod texture;
 
 use crate::dataset::DatasetWriter;
@@ -23,6 +24,7 @@ use std::path::Path;
 
 pub use render::SynthObject;
 pub use scene::CLASSES;
+pub use style::{PhotoSet, SynthStyle};
 
 /// Everything `odisp synth` needs.
 #[derive(Debug, Clone)]
@@ -40,6 +42,8 @@ pub struct SynthConfig {
     pub format: String,
     pub val_fraction: f64,
     pub test_fraction: f64,
+    /// The world drawn from ([`SynthStyle::street`] by default).
+    pub style: SynthStyle,
 }
 
 impl Default for SynthConfig {
@@ -56,6 +60,7 @@ impl Default for SynthConfig {
             format: "png".into(),
             val_fraction: 0.1,
             test_fraction: 0.1,
+            style: SynthStyle::street(),
         }
     }
 }
@@ -101,6 +106,7 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
         d_min: 1.0,
         d_max: 60.0,
         min_height: 6.0,
+        style: cfg.style.clone(),
     };
     let sc = scene::sample_scene(&scfg, &mut rng);
     let r = render::render(&sc, cfg.supersample, &mut rng);
@@ -154,6 +160,9 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
     }
 }
 
+/// The file in a synthetic dataset's root that records its style (every knob).
+pub const STYLE_FILE: &str = "synth-style.toml";
+
 /// What a synth run wrote.
 #[derive(Debug, Clone, Default)]
 pub struct SynthSummary {
@@ -201,6 +210,16 @@ pub fn write_dataset(
             *summary.per_class.entry(n).or_default() += 1;
         }
     }
+    let style_path = out.join(STYLE_FILE);
+    std::fs::write(
+        &style_path,
+        format!(
+            "# the style `odisp synth` drew this dataset from (seed {}); `--style {STYLE_FILE}` redraws it\n{}",
+            cfg.seed,
+            cfg.style.to_toml()
+        ),
+    )
+    .map_err(crate::error::io(&style_path))?;
     let ids: Vec<String> = (0..cfg.count).map(image_id).collect();
     summary.splits = writer.write_splits(&ids, cfg.val_fraction, cfg.test_fraction)?;
     Ok(summary)

@@ -6,7 +6,7 @@
 //! surface's disparity. So the right view of each surface is its left view shifted by exactly its
 //! disparity, and the dense map holds the disparity of the front-most surface at each left pixel.
 
-use super::scene::{Scene, SceneObject, Shape};
+use super::scene::{PhotoMap, Scene, SceneKind, SceneObject, Sensor, Shape};
 use super::texture::{fbm, grain, photo_sample, photos, value_noise};
 use image::RgbImage;
 use odisp_core::dispmap::DispMap;
@@ -26,6 +26,8 @@ enum Part {
     Shirt,
     Legs,
     Frame,
+    /// A distractor's second colour.
+    Accent,
 }
 
 fn in_circle(u: f32, v: f32, cu: f32, cv: f32, r: f32, aspect: f32) -> bool {
@@ -169,6 +171,60 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
             }
             None
         }
+        Shape::Block => Some(if v < 0.16 {
+            Part::Accent
+        } else if (0.7..0.72).contains(&u) {
+            Part::Frame
+        } else {
+            Part::Body
+        }),
+        Shape::Pole => (0.3..0.7).contains(&u).then_some(Part::Body),
+        Shape::Sign => {
+            if v < 0.4 {
+                // a round or square plate with a border
+                let (du, dv) = ((u - 0.5) * aspect / 0.4, (v - 0.2) / 0.2);
+                let r = du.abs().max(dv.abs());
+                return (r < 1.0).then_some(if r < 0.8 { Part::Plate } else { Part::Body });
+            }
+            (0.45..0.55).contains(&u).then_some(Part::Frame)
+        }
+        Shape::Fence => {
+            let rail = (0.1..0.18).contains(&v) || (0.55..0.63).contains(&v);
+            let slat = (u * 14.0).fract() < 0.4;
+            (rail || slat).then_some(if rail { Part::Accent } else { Part::Body })
+        }
+        Shape::Blob => {
+            let (du, dv) = (u - 0.5, v - 0.5);
+            (du * du + dv * dv < 0.25).then_some(Part::Body)
+        }
+        Shape::LoneWheel => {
+            if in_circle(u, v, 0.5, 0.5, 0.5, aspect) {
+                Some(if in_circle(u, v, 0.5, 0.5, 0.22, aspect) {
+                    Part::Frame
+                } else {
+                    Part::Wheel
+                })
+            } else {
+                None
+            }
+        }
+        Shape::WindowRow => {
+            let k = (u * 4.0).fract();
+            Some(if k < 0.12 || !(0.1..0.9).contains(&v) {
+                Part::Body
+            } else {
+                Part::Window
+            })
+        }
+        Shape::Table => {
+            if v < 0.15 {
+                Some(Part::Body)
+            } else if u < 0.08 || u > 0.92 {
+                Some(Part::Accent)
+            } else {
+                None
+            }
+        }
     }
 }
 
@@ -208,7 +264,7 @@ fn object_colour(o: &SceneObject, part: Part, u: f32, v: f32) -> [f32; 3] {
         Part::Skin => {
             [205.0, 160.0, 130.0].map(|c| c * (0.6 + 0.4 * (o.tex_seed % 3) as f32 / 2.0))
         }
-        Part::Shirt => o.colour2,
+        Part::Shirt | Part::Accent => o.colour2,
         Part::Legs => [40.0, 45.0, 70.0].map(|c| c * (0.7 + 0.6 * n)),
     };
     base.map(|c| (c * shade).clamp(0.0, 255.0))
@@ -268,9 +324,23 @@ fn building_colour(x: f32, y: f32, sc: &Scene) -> Option<[f32; 3]> {
     })
 }
 
+fn map_photo(m: &PhotoMap, x: f32, y: f32) -> [f32; 3] {
+    photo_sample(
+        &photos()[m.index],
+        m.offset.0 + x * m.scale,
+        m.offset.1 + y * m.scale,
+    )
+}
+
 fn ground_colour(x: f32, d: f32, sc: &Scene) -> [f32; 3] {
     let wx = (x - sc.width as f32 / 2.0) * sc.baseline / d; // metres across
     let wz = sc.focal * sc.baseline / d; // metres ahead
+    if let Some(floor) = &sc.floor {
+        return map_photo(floor, wx, wz);
+    }
+    if sc.kind == SceneKind::ParkingLot {
+        return lot_colour(wx, wz, sc);
+    }
     let ax = wx.abs();
     let g = grain(wx * 20.0, wz * 8.0, sc.seed ^ 0x9a);
     let n = fbm(wx * 0.8, wz * 0.3, sc.seed ^ 0x9b);
@@ -291,6 +361,19 @@ fn ground_colour(x: f32, d: f32, sc: &Scene) -> [f32; 3] {
     }
 }
 
+/// Plain asphalt with parking-bay lines, in ground metres.
+fn lot_colour(wx: f32, wz: f32, sc: &Scene) -> [f32; 3] {
+    let g = grain(wx * 20.0, wz * 8.0, sc.seed ^ 0x9c);
+    let n = fbm(wx * 0.5, wz * 0.25, sc.seed ^ 0x9d);
+    let bay = wx.rem_euclid(2.6) < 0.12 && wz.rem_euclid(11.0) < 5.0;
+    let aisle = (wz.rem_euclid(11.0) - 5.0).abs() < 0.08;
+    if bay || aisle {
+        return [215.0, 215.0, 200.0].map(|c| c * (0.85 + 0.15 * g));
+    }
+    let v = 85.0 + 45.0 * n + 16.0 * (g - 0.5);
+    [v, v * 0.99, v * 0.97]
+}
+
 /// Shade a sample of one eye. `right` selects the eye; `(x, y)` is the sample in that eye's pixels.
 fn shade(sc: &Scene, right: bool, x: f32, y: f32) -> ([f32; 3], Surface, f32) {
     let yy = if right { y + sc.dy_rig } else { y };
@@ -306,6 +389,9 @@ fn shade(sc: &Scene, right: bool, x: f32, y: f32) -> ([f32; 3], Surface, f32) {
         return (ground_colour(xx, dg, sc), Surface::Ground, dg);
     }
     let xx = if right { x + sc.d_wall } else { x };
+    if let Some(backdrop) = &sc.backdrop {
+        return (map_photo(backdrop, xx, yy), Surface::Wall, sc.d_wall);
+    }
     match building_colour(xx, yy, sc) {
         Some(c) => (c, Surface::Wall, sc.d_wall),
         None => (sky_colour(x, yy, sc), Surface::Sky, 0.0),
@@ -339,6 +425,41 @@ fn box_blur(img: &mut [[f32; 3]], w: usize, h: usize) {
                 }
             }
             img[y * w + x] = acc.map(|a| a / n);
+        }
+    }
+}
+
+/// Brightness factor of pixel `(x, y)` under the sensor's vignetting (1 at the centre).
+fn vignette(sensor: &Sensor, x: usize, y: usize, w: usize, h: usize) -> f32 {
+    if sensor.vignette <= 0.0 {
+        return 1.0;
+    }
+    let u = (x as f32 + 0.5) / w as f32 * 2.0 - 1.0;
+    let v = (y as f32 + 0.5) / h as f32 * 2.0 - 1.0;
+    1.0 - sensor.vignette * (u * u + v * v) / 2.0
+}
+
+/// Greyscale and JPEG compression of one finished eye.
+fn apply_sensor(img: &mut RgbImage, sensor: &Sensor, eye: usize) {
+    if sensor.greyscale {
+        for p in img.pixels_mut() {
+            let l = (0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32).round();
+            let l = l.clamp(0.0, 255.0) as u8;
+            *p = image::Rgb([l, l, l]);
+        }
+    }
+    if let Some(q) = sensor.jpeg[eye] {
+        let mut bytes = Vec::new();
+        let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, q);
+        if img.write_with_encoder(enc).is_ok() {
+            if let Ok(back) =
+                image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
+            {
+                let back = back.to_rgb8();
+                if back.dimensions() == img.dimensions() {
+                    *img = back;
+                }
+            }
         }
     }
 }
@@ -400,15 +521,17 @@ pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
         let mut img = RgbImage::new(sc.width, sc.height);
         for (i, p) in img.pixels_mut().enumerate() {
             let c = buf[i];
+            let falloff = vignette(&sc.sensor, i % w, i / w, w, h);
             for k in 0..3 {
                 // Box-Muller-free cheap gaussian: sum of uniforms
                 let g: f32 = (0..3).map(|_| rng.gen::<f32>()).sum::<f32>() - 1.5;
-                let v = c[k] * ph.gain[e] * ph.white_balance[e][k]
+                let v = c[k] * falloff * ph.gain[e] * ph.white_balance[e][k]
                     + ph.bias[e]
                     + g * 2.0 * ph.noise_sigma[e];
                 p[k] = v.round().clamp(0.0, 255.0) as u8;
             }
         }
+        apply_sensor(&mut img, &sc.sensor, e);
         out.push(img);
     }
     let right = out.pop().expect("two eyes");
@@ -472,7 +595,7 @@ pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
     let mut out = Vec::new();
     for (i, o) in sc.objects.iter().enumerate() {
         let (px0, py0, px1, py1, count) = pix[i];
-        if count < MIN_VISIBLE_PIXELS {
+        if !o.labelled || count < MIN_VISIBLE_PIXELS {
             continue;
         }
         let a = o.amodal.clip(wf, hf);

@@ -7,6 +7,8 @@
 //! is placed by drawing its disparity, and its size and ground contact follow. Beyond the ground is
 //! a row of buildings (a fronto-parallel wall at a small disparity) under a sky at disparity 0.
 
+use super::style::{PhotoSet, SynthStyle};
+use super::texture::photo_range;
 use odisp_core::BBox;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -20,6 +22,65 @@ pub enum Shape {
     TruckRear,
     Pedestrian,
     Cyclist,
+    // unlabelled distractors
+    /// A box, crate or cabinet.
+    Block,
+    /// A thin vertical post.
+    Pole,
+    /// A plate on a post.
+    Sign,
+    /// Vertical slats between two rails.
+    Fence,
+    /// An object-coloured ellipse.
+    Blob,
+    /// A wheel on its own (a look-alike of a car's part).
+    LoneWheel,
+    /// A band of dark windows between pillars (a look-alike of a car's glasshouse).
+    WindowRow,
+    /// A table or bench: a top slab on legs.
+    Table,
+}
+
+impl Shape {
+    /// Distractor shapes (never annotated).
+    pub const DISTRACTORS: [Shape; 8] = [
+        Shape::Block,
+        Shape::Pole,
+        Shape::Sign,
+        Shape::Fence,
+        Shape::Blob,
+        Shape::LoneWheel,
+        Shape::WindowRow,
+        Shape::Table,
+    ];
+}
+
+/// What kind of place a scene is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneKind {
+    Street,
+    ParkingLot,
+    Yard,
+    Indoor,
+}
+
+/// A photograph mapped onto a surface: index into [`super::texture::photos`], offset and scale.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhotoMap {
+    pub index: usize,
+    pub offset: (f32, f32),
+    /// Photo pixels per surface unit (image pixel for a backdrop, metre for a floor).
+    pub scale: f32,
+}
+
+/// What the camera does to both images after rendering.
+#[derive(Debug, Clone, Default)]
+pub struct Sensor {
+    pub greyscale: bool,
+    /// JPEG quality per eye, when compressed.
+    pub jpeg: [Option<u8>; 2],
+    /// Darkening at the corners (0 = none).
+    pub vignette: f32,
 }
 
 /// The classes `odisp synth` can draw, with their shapes and physical sizes (height, width in m).
@@ -42,6 +103,8 @@ pub struct SceneObject {
     pub tex_seed: u32,
     /// Photo texture on the main part: (photo index, offset x, offset y, pixels per unit).
     pub photo: Option<(usize, f32, f32, f32)>,
+    /// False for distractors: drawn, in the dense disparity, never annotated.
+    pub labelled: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -73,6 +136,13 @@ pub struct Scene {
     /// Nearest first.
     pub objects: Vec<SceneObject>,
     pub photometric: Photometric,
+    pub kind: SceneKind,
+    /// A photographed far background (a fronto-parallel plane at `d_wall`) instead of sky and
+    /// buildings.
+    pub backdrop: Option<PhotoMap>,
+    /// A photographed floor (yards and rooms), mapped in ground metres.
+    pub floor: Option<PhotoMap>,
+    pub sensor: Sensor,
 }
 
 impl Scene {
@@ -100,6 +170,7 @@ pub struct SceneConfig {
     pub d_max: f32,
     /// Smallest object height drawn, pixels.
     pub min_height: f32,
+    pub style: SynthStyle,
 }
 
 fn shape_size(shape: Shape) -> (f32, f32) {
@@ -111,6 +182,66 @@ fn shape_size(shape: Shape) -> (f32, f32) {
         Shape::TruckRear => (3.2, 2.5),
         Shape::Pedestrian => (1.75, 0.6),
         Shape::Cyclist => (1.75, 1.8),
+        Shape::Block => (1.0, 1.2),
+        Shape::Pole => (3.5, 0.15),
+        Shape::Sign => (2.4, 0.7),
+        Shape::Fence => (1.3, 6.0),
+        Shape::Blob => (1.0, 1.4),
+        Shape::LoneWheel => (0.65, 0.65),
+        Shape::WindowRow => (0.6, 2.8),
+        Shape::Table => (0.8, 1.6),
+    }
+}
+
+/// A draw from `[lo, hi]`; no draw when the range is one value (so fixed knobs use no randomness).
+fn draw(rng: &mut ChaCha8Rng, r: [f32; 2]) -> f32 {
+    if r[0] < r[1] {
+        rng.gen_range(r[0]..r[1])
+    } else {
+        r[0]
+    }
+}
+
+/// A coin with chance `p` (taken to six decimals, so `0.35` is the f64 0.35); no draw when `p` is
+/// 0 or 1.
+fn chance(rng: &mut ChaCha8Rng, p: f32) -> bool {
+    if p <= 0.0 {
+        false
+    } else if p >= 1.0 {
+        true
+    } else {
+        rng.gen_bool((p as f64 * 1e6).round() / 1e6)
+    }
+}
+
+fn pick_kind(st: &SynthStyle, rng: &mut ChaCha8Rng) -> SceneKind {
+    let kinds = [
+        (SceneKind::Street, st.street),
+        (SceneKind::ParkingLot, st.parking_lot),
+        (SceneKind::Yard, st.yard),
+        (SceneKind::Indoor, st.indoor),
+    ];
+    let live: Vec<_> = kinds.iter().filter(|k| k.1 > 0.0).collect();
+    if live.len() == 1 {
+        return live[0].0;
+    }
+    let total: f32 = live.iter().map(|k| k.1).sum();
+    let mut r = rng.gen_range(0.0..total);
+    for k in &live {
+        if r < k.1 {
+            return k.0;
+        }
+        r -= k.1;
+    }
+    live[live.len() - 1].0
+}
+
+fn photo_map(rng: &mut ChaCha8Rng, set: PhotoSet, scale: [f32; 2]) -> PhotoMap {
+    let r = photo_range(set);
+    PhotoMap {
+        index: rng.gen_range(r),
+        offset: (rng.gen_range(0.0..600.0), rng.gen_range(0.0..600.0)),
+        scale: draw(rng, scale),
     }
 }
 
@@ -134,12 +265,29 @@ fn pick_colour(rng: &mut ChaCha8Rng, vivid: bool) -> [f32; 3] {
 
 /// Draw one scene.
 pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
+    let st = &cfg.style;
     let (w, h) = (cfg.width as f32, cfg.height as f32);
     let s = w / 640.0;
-    let horizon = h * rng.gen_range(0.30..0.55);
-    let baseline = rng.gen_range(0.3..0.6);
-    let cam_h = rng.gen_range(1.2..1.8);
-    let d_wall = rng.gen_range(0.3..0.9) * s;
+    let kind = pick_kind(st, rng);
+    let indoor = kind == SceneKind::Indoor;
+    let horizon = h * draw(rng, st.horizon);
+    let baseline = draw(rng, st.baseline);
+    let cam_h = draw(
+        rng,
+        if indoor {
+            st.indoor_camera_height
+        } else {
+            st.camera_height
+        },
+    );
+    let d_wall = draw(
+        rng,
+        if indoor {
+            st.indoor_wall_disparity
+        } else {
+            st.backdrop_disparity
+        },
+    ) * s;
     let dy_rig = if cfg.dy_max > 0.0 {
         rng.gen_range(-cfg.dy_max..=cfg.dy_max)
     } else {
@@ -207,7 +355,7 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
             continue;
         }
         let photo = (matches!(shape, Shape::CarSide | Shape::TruckSide | Shape::TruckRear)
-            && rng.gen_bool(0.35))
+            && chance(rng, st.object_photo))
         .then(|| {
             (
                 rng.gen_range(0..2),
@@ -226,21 +374,23 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
             colour2: pick_colour(rng, false),
             tex_seed: rng.gen(),
             photo,
+            labelled: true,
         });
     }
     objects.sort_by(|a, b| b.d.total_cmp(&a.d));
-    let shared_gain = rng.gen_range(0.75..1.25);
+    let shared_gain = draw(rng, st.gain);
+    let (gj, wj, bias) = (st.eye_gain_jitter, st.white_balance_jitter, st.eye_bias);
     let mut eye = |_: usize| {
         (
-            shared_gain * rng.gen_range(0.93..1.07),
-            rng.gen_range(-8.0..8.0),
-            [0; 3].map(|_| rng.gen_range(0.96..1.04)),
-            rng.gen_range(0.0..4.0),
+            shared_gain * draw(rng, [1.0 - gj, 1.0 + gj]),
+            draw(rng, [-bias, bias]),
+            [0; 3].map(|_| draw(rng, [1.0 - wj, 1.0 + wj])),
+            draw(rng, st.noise),
         )
     };
     let (l, r) = (eye(0), eye(1));
     let blur_pick: f32 = rng.gen();
-    Scene {
+    let mut scene = Scene {
         width: cfg.width,
         height: cfg.height,
         horizon,
@@ -260,7 +410,115 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
             bias: [l.1, r.1],
             white_balance: [l.2, r.2],
             noise_sigma: [l.3, r.3],
-            blur: [blur_pick < 0.2, (0.2..0.4).contains(&blur_pick)],
+            blur: [
+                blur_pick < st.blur,
+                (st.blur..2.0 * st.blur).contains(&blur_pick),
+            ],
         },
+        kind,
+        backdrop: None,
+        floor: None,
+        sensor: Sensor::default(),
+    };
+    // Everything below draws nothing for the `street` style, so its images stay as they were.
+    scene.focal = draw(rng, st.focal) * w;
+    add_surfaces(&mut scene, st, rng);
+    add_distractors(&mut scene, cfg, rng);
+    scene.sensor = sample_sensor(st, rng);
+    scene
+}
+
+/// Backdrop and floor photographs for the scene's kind.
+fn add_surfaces(sc: &mut Scene, st: &SynthStyle, rng: &mut ChaCha8Rng) {
+    let s = sc.width as f32 / 640.0;
+    let backdrop = sc.kind == SceneKind::Indoor || chance(rng, st.backdrop_photo);
+    if backdrop {
+        sc.backdrop = Some(photo_map(rng, st.photos, [0.45 / s, 1.3 / s]));
+    }
+    if matches!(sc.kind, SceneKind::Yard | SceneKind::Indoor) {
+        sc.floor = Some(photo_map(rng, st.photos, [30.0, 220.0]));
+    }
+}
+
+/// Unlabelled distractors standing on the ground (or floating, for blobs and window rows) at
+/// disparities between the far background and the nearest objects.
+fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
+    let st = &cfg.style;
+    let [lo, hi] = st.distractors;
+    let n = if lo < hi {
+        rng.gen_range(lo..=hi)
+    } else {
+        lo
+    };
+    let (w, h) = (sc.width as f32, sc.height as f32);
+    let s = w / 640.0;
+    for _ in 0..n {
+        let shape = Shape::DISTRACTORS[rng.gen_range(0..Shape::DISTRACTORS.len())];
+        let (hm, wm) = shape_size(shape);
+        let (hm, wm) = (hm * rng.gen_range(0.4..2.2), wm * rng.gen_range(0.4..2.2));
+        let d_lo = (cfg.min_height * sc.baseline / hm).max(sc.d_wall + 0.2 * s);
+        let d_hi = cfg.d_max * s;
+        if d_lo >= d_hi {
+            continue;
+        }
+        let d = (rng.gen_range(d_lo.ln()..d_hi.ln())).exp();
+        let (hp, wp) = (hm * d / sc.baseline, wm * d / sc.baseline);
+        let ground = sc.horizon + sc.cam_h * d / sc.baseline;
+        let floating = matches!(shape, Shape::Blob | Shape::WindowRow) && rng.gen_bool(0.5);
+        let bottom = if floating {
+            rng.gen_range(hp.min(ground)..ground.max(hp.min(ground) + 1.0))
+        } else {
+            ground
+        };
+        let cx = rng.gen_range(-0.25 * wp..w + 0.25 * wp);
+        let amodal = BBox::new(cx - wp / 2.0, bottom - hp, cx + wp / 2.0, bottom);
+        if amodal.x1 <= 1.0 || amodal.x0 >= w - 1.0 || amodal.y0 >= h - 1.0 {
+            continue;
+        }
+        let photo = chance(rng, 0.3).then(|| {
+            let r = photo_range(st.photos);
+            (
+                rng.gen_range(r),
+                rng.gen_range(0.0..400.0),
+                rng.gen_range(0.0..300.0),
+                rng.gen_range(100.0..400.0),
+            )
+        });
+        sc.objects.push(SceneObject {
+            class: String::new(),
+            shape,
+            d,
+            amodal,
+            mirror: rng.gen_bool(0.5),
+            colour: pick_colour(rng, true),
+            colour2: pick_colour(rng, false),
+            tex_seed: rng.gen(),
+            photo,
+            labelled: false,
+        });
+    }
+    if n > 0 {
+        sc.objects.sort_by(|a, b| b.d.total_cmp(&a.d));
+    }
+}
+
+fn sample_sensor(st: &SynthStyle, rng: &mut ChaCha8Rng) -> Sensor {
+    let greyscale = chance(rng, st.greyscale);
+    let [q0, q1] = st.jpeg_quality;
+    let mut jpeg = [None; 2];
+    for q in &mut jpeg {
+        if chance(rng, st.jpeg) {
+            *q = Some(if q0 < q1 { rng.gen_range(q0..=q1) } else { q0 });
+        }
+    }
+    let vignette = if chance(rng, st.vignette) {
+        draw(rng, st.vignette_strength)
+    } else {
+        0.0
+    };
+    Sensor {
+        greyscale,
+        jpeg,
+        vignette,
     }
 }

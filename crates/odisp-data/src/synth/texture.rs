@@ -3,6 +3,7 @@
 //! Every texture is a function of a surface's own coordinates, so a surface seen by both eyes
 //! carries the same pattern, shifted by exactly its disparity.
 
+use super::style::PhotoSet;
 use image::RgbImage;
 use std::sync::OnceLock;
 
@@ -50,14 +51,65 @@ pub fn grain(x: f32, y: f32, seed: u32) -> f32 {
 
 static PHOTOS: OnceLock<Vec<RgbImage>> = OnceLock::new();
 
-/// The embedded photos (see `assets/photos/README.md`), decoded once.
+macro_rules! photo {
+    ($name:literal) => {
+        include_bytes!(concat!("../../assets/photos/", $name)).as_slice()
+    };
+}
+
+/// Photos 0 and 1: object and facade textures of the `street` style.
+const TEXTURES: [&[u8]; 2] = [
+    photo!("darknet_dog.jpg"),
+    photo!("opencv_licenseplate_motion.jpg"),
+];
+
+/// Backdrops and floors of training styles (no vehicle or person in any of them).
+const BACKDROPS: [&[u8]; 16] = [
+    photo!("backdrops/opencv_fruits.jpg"),
+    photo!("backdrops/opencv_baboon.jpg"),
+    photo!("backdrops/opencv_home.jpg"),
+    photo!("backdrops/opencv_leuvenA.jpg"),
+    photo!("backdrops/opencv_board.jpg"),
+    photo!("backdrops/opencv_building.jpg"),
+    photo!("backdrops/opencv_orange.jpg"),
+    photo!("backdrops/opencv_butterfly.jpg"),
+    photo!("backdrops/opencv_aero1.jpg"),
+    photo!("backdrops/opencv_text_defocus.jpg"),
+    photo!("backdrops/opencv_ela_original.jpg"),
+    photo!("backdrops/opencv_squirrel_cls.jpg"),
+    photo!("backdrops/skimage_rocket.jpg"),
+    photo!("backdrops/skimage_brick.jpg"),
+    photo!("backdrops/skimage_grass.jpg"),
+    photo!("backdrops/skimage_gravel.jpg"),
+];
+
+/// Photos of the held-out style only.
+const HELDOUT: [&[u8]; 6] = [
+    photo!("heldout/opencv_apple.jpg"),
+    photo!("heldout/opencv_aero3.jpg"),
+    photo!("heldout/opencv_graf1.jpg"),
+    photo!("heldout/skimage_coffee.jpg"),
+    photo!("heldout/skimage_chelsea.jpg"),
+    photo!("heldout/skimage_coins.jpg"),
+];
+
+/// Indices into [`photos`] of a style's photo set.
+pub fn photo_range(set: PhotoSet) -> std::ops::Range<usize> {
+    let b = TEXTURES.len();
+    match set {
+        PhotoSet::Train => b..b + BACKDROPS.len(),
+        PhotoSet::Heldout => b + BACKDROPS.len()..b + BACKDROPS.len() + HELDOUT.len(),
+    }
+}
+
+/// The embedded photos (see `assets/photos/README.md`), decoded once: the two textures, then the
+/// training backdrops, then the held-out ones ([`photo_range`]).
 pub fn photos() -> &'static [RgbImage] {
     PHOTOS.get_or_init(|| {
-        [
-            &include_bytes!("../../assets/photos/darknet_dog.jpg")[..],
-            &include_bytes!("../../assets/photos/opencv_licenseplate_motion.jpg")[..],
-        ]
-        .iter()
+        TEXTURES
+            .iter()
+            .chain(BACKDROPS.iter())
+            .chain(HELDOUT.iter())
         .map(|b| {
             image::load_from_memory(b)
                 .expect("embedded photo decodes")
@@ -120,8 +172,10 @@ mod tests {
     #[test]
     fn photos_decode() {
         let p = photos();
-        assert_eq!(p.len(), 2);
+        assert_eq!(p.len(), 24);
         assert_eq!(p[0].dimensions(), (768, 576));
+        let (train, held) = (photo_range(PhotoSet::Train), photo_range(PhotoSet::Heldout));
+        assert_eq!((train.start, train.end, held.start, held.end), (2, 18, 18, 24));
         let s = photo_sample(&p[0], -10.0, 5000.0); // tiled, never out of range
         assert!(s.iter().all(|v| (0.0..=255.0).contains(v)));
     }
