@@ -327,6 +327,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             detections: dets,
         });
     }
+    let summary = detection_summary(&images, a.score_threshold);
     if let Some(j) = &a.json {
         let f = DetectionsFile::new(images);
         if j == Path::new("-") {
@@ -347,7 +348,30 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 ms(total) / jobs.len() as f64,
                 det.meta.preset.name
             );
+            println!("{summary}");
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// One line: how many detections at the threshold, per class, and in how many pairs (on pictures
+/// with no object of the model's classes, these are the false alarms).
+fn detection_summary(images: &[ImageDetections], threshold: f32) -> String {
+    let mut per_class = std::collections::BTreeMap::<&str, usize>::new();
+    for d in images.iter().flat_map(|i| &i.detections) {
+        *per_class.entry(d.class.as_str()).or_default() += 1;
+    }
+    let total: usize = per_class.values().sum();
+    let with = images.iter().filter(|i| !i.detections.is_empty()).count();
+    let classes: Vec<String> = per_class.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    format!(
+        "{total} detection{} at score >= {threshold}{}; {with} of {} pairs with at least one",
+        if total == 1 { "" } else { "s" },
+        if classes.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", classes.join(", "))
+        },
+        images.len()
+    )
 }

@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# The transfer protocol (docs/TRANSFER.md): how a model does outside the world it was trained in.
+#
+#   scripts/transfer_check.sh MODEL OUT_DIR
+#
+# 1. Real OAK-D pairs (no car, truck or cyclist in any of them; a person in `selfie` and `pov_hands`):
+#    every detection at score >= 0.5 is counted and drawn (OUT_DIR/oakd-drawn/).
+# 2. The held-out synthetic style (`odisp synth --style heldout`, a world no training style draws
+#    from): 120 pairs, seed 9101, scored by `odisp eval`.
+# 3. The in-world test split (`street` style, seed 9001, 200 pairs), scored with the shift probe.
+#
+# The real pairs are evaluation data only: never train on them or tune on them. Their folder is
+# ODISP_OAKD (default ../shared/data/oakd-real-stereo). ODISP (default target/release/odisp) is the
+# binary. Each step writes its JSON report into OUT_DIR.
+set -euo pipefail
+if [ $# -ne 2 ]; then
+    sed -n 2,14p "$0" | sed 's/^# \{0,1\}//'
+    exit 2
+fi
+model=$1
+out=$2
+odisp=${ODISP:-target/release/odisp}
+oakd=${ODISP_OAKD:-../shared/data/oakd-real-stereo}
+threads=${ODISP_THREADS:-2}
+[ -f "$model" ] || { echo "error: model $model not found" >&2; exit 1; }
+[ -x "$odisp" ] || { echo "error: $odisp not found; build it with cargo build --release" >&2; exit 1; }
+[ -d "$oakd" ] || { echo "error: OAK-D pairs not found in $oakd (set ODISP_OAKD)" >&2; exit 1; }
+mkdir -p "$out/oakd-stacked"
+
+echo "== real OAK-D pairs ($oakd), score >= 0.5"
+for left in "$oakd"/*_left.png; do
+    name=$(basename "$left" _left.png)
+    stacked="$out/oakd-stacked/$name.png"
+    [ -f "$stacked" ] || "$odisp" stack "$left" "$oakd/${name}_right.png" -o "$stacked" >/dev/null
+done
+"$odisp" detect "$out/oakd-stacked" --model "$model" --threads "$threads" --force \
+    --draw "$out/oakd-drawn" --json "$out/oakd-detections.json" | tee "$out/oakd.txt" | tail -2
+
+summary() { # one line of figures from an `odisp eval --json` report
+    python3 - "$1" <<'PY'
+import json, sys
+d = json.load(open(sys.argv[1]))
+rb = d["recall_by_height"]
+tall = [rb[k] for k in ("32-64", "64+") if k in rb]
+gt = sum(b["gt"] for b in tall)
+r32 = sum(b["tp"] for b in tall) / gt if gt else float("nan")
+line = (f"precision {100 * d['precision']:.1f} %, recall {100 * d['recall']:.1f} % "
+        f"(objects >= 32 px: {100 * r32:.1f} %), mAP {100 * d['map']:.1f} %, "
+        f"mean |dx error| {d['disparity']['mean_abs_error']:.2f} px, "
+        f"within 3 px {100 * d['disparity']['within_3px']:.1f} %")
+for p in d.get("shift_probe") or []:
+    line += f"; shift probe k = {p['k']:g}: {p['mean_abs_deviation']:.2f} px"
+print(line)
+PY
+}
+
+echo "== held-out synthetic style (heldout, seed 9101, 120 pairs)"
+[ -d "$out/heldout-test" ] || "$odisp" synth --out "$out/heldout-test" --count 120 --seed 9101 \
+    --style heldout --val-fraction 0 --test-fraction 1 >/dev/null
+"$odisp" eval --data "$out/heldout-test" --split test --model "$model" --threads "$threads" --json \
+    > "$out/heldout-eval.json"
+summary "$out/heldout-eval.json"
+
+echo "== in-world test split (street, seed 9001, 200 pairs), shift probe k = 20, 40, 60"
+[ -d "$out/synth-test" ] || "$odisp" synth --out "$out/synth-test" --count 200 --seed 9001 \
+    --val-fraction 0 --test-fraction 1 >/dev/null
+"$odisp" eval --data "$out/synth-test" --split test --model "$model" --threads "$threads" \
+    --shift-probe 20,40,60 --json > "$out/synth-test-eval.json"
+summary "$out/synth-test-eval.json"
