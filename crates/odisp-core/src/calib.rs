@@ -70,7 +70,17 @@ impl Calibration {
     }
 
     pub fn save_json(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string_pretty(self).expect("calibration serialises");
+        self.save_json_of_rig(path, None)
+    }
+
+    /// Write the calibration, with the rig's name (`"rig"`) when given: datasets that mix rigs
+    /// name each image's rig so that `odisp eval` can report each apart.
+    pub fn save_json_of_rig(&self, path: &Path, rig: Option<&str>) -> Result<()> {
+        let mut v = serde_json::to_value(self).expect("calibration serialises");
+        if let Some(r) = rig {
+            v["rig"] = serde_json::Value::String(r.to_string());
+        }
+        let text = serde_json::to_string_pretty(&v).expect("calibration serialises");
         std::fs::write(path, text + "\n").map_err(|e| CoreError::Io {
             path: path.to_path_buf(),
             source: e,
@@ -78,9 +88,49 @@ impl Calibration {
     }
 }
 
+/// The rig name a calibration file gives (`"rig": "NAME"`), if any.
+pub fn rig_name(path: &Path) -> Result<Option<String>> {
+    #[derive(Deserialize)]
+    struct Named {
+        rig: Option<String>,
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| CoreError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let n: Named = serde_json::from_str(&text).map_err(|e| {
+        CoreError::Invalid(format!(
+            "{}: invalid calibration JSON: {e} (`rig`, when given, is a name in quotes)",
+            path.display()
+        ))
+    })?;
+    Ok(n.rig)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rig_name_is_written_and_read_back_and_ignored_by_the_distance_reader() {
+        let dir = tempfile_dir();
+        let p = dir.join("c.json");
+        let c = Calibration::new(700.0, 0.5).unwrap();
+        c.save_json_of_rig(&p, Some("left rig")).unwrap();
+        assert_eq!(rig_name(&p).unwrap().as_deref(), Some("left rig"));
+        assert_eq!(Calibration::load_json(&p).unwrap(), c);
+        c.save_json(&p).unwrap();
+        assert_eq!(rig_name(&p).unwrap(), None);
+        std::fs::write(&p, r#"{"focal_px": 700, "baseline_m": 0.5, "rig": 3}"#).unwrap();
+        assert!(rig_name(&p).unwrap_err().to_string().contains("rig"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn tempfile_dir() -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("odisp-calib-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
 
     #[test]
     fn kitti_like_distance() {

@@ -506,9 +506,19 @@ impl DatasetWriter {
     }
 
     pub fn write_calibration(&self, id: &str, c: &Calibration) -> Result<()> {
+        self.write_calibration_of_rig(id, c, None)
+    }
+
+    /// The calibration of an image taken with a named rig (see [`Calibration::save_json_of_rig`]).
+    pub fn write_calibration_of_rig(
+        &self,
+        id: &str,
+        c: &Calibration,
+        rig: Option<&str>,
+    ) -> Result<()> {
         let dir = self.root.join("Calibration");
         std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-        Ok(c.save_json(&dir.join(format!("{id}.json")))?)
+        Ok(c.save_json_of_rig(&dir.join(format!("{id}.json")), rig)?)
     }
 
     /// Write train/val/test splits of `ids` (in order) with the given fractions; returns the sizes.

@@ -155,7 +155,10 @@ fn scenes(style: SynthStyle, n: u64) -> Vec<odisp_data::synth::scene::Scene> {
     let sc = SceneConfig {
         width: 320,
         height: 160,
-        classes: odisp_data::synth::CLASSES.iter().map(|s| s.to_string()).collect(),
+        classes: odisp_data::synth::CLASSES
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
         max_objects: 10,
         dy_max: 0.0,
         d_min: 1.0,
@@ -194,8 +197,14 @@ fn the_broad_style_draws_every_scene_kind_distractors_and_sensor_effects() {
         .sum();
     assert!(distractors > 400, "{distractors} distractors in 200 scenes");
     let grey = all.iter().filter(|s| s.sensor.greyscale).count();
-    let jpeg = all.iter().filter(|s| s.sensor.jpeg.iter().any(|q| q.is_some())).count();
-    assert!((40..100).contains(&grey), "{grey} grey of 200 (chance 0.35)");
+    let jpeg = all
+        .iter()
+        .filter(|s| s.sensor.jpeg.iter().any(|q| q.is_some()))
+        .count();
+    assert!(
+        (40..100).contains(&grey),
+        "{grey} grey of 200 (chance 0.35)"
+    );
     assert!(jpeg > 50, "{jpeg} with JPEG");
     // nearest first, distractors included (the renderer's occlusion order)
     for s in &all {

@@ -197,17 +197,60 @@ fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) -> Result<Det
     Ok(out)
 }
 
-/// Evaluate detections against a dataset split. Where the detections were refined (`dx_net`), the
-/// second value is the disparity statistics of the network's own dx and dy, scored against the
-/// same ground truth.
-pub fn eval_dets(
-    a: &Args,
-    by_id: &DetsById,
-    source: &str,
-) -> Result<(EvalReport, Option<DisparityReport>, Vec<String>)> {
+/// One rig's share of a dataset that mixes rigs (the paper's Table 7).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RigReport {
+    pub images: usize,
+    pub precision: f64,
+    pub recall: f64,
+    pub tp: usize,
+    pub fp: usize,
+    #[serde(rename = "fn")]
+    pub fn_: usize,
+    pub map: Option<f64>,
+    pub disparity: DisparityReport,
+}
+
+impl RigReport {
+    fn of(r: &EvalReport) -> RigReport {
+        RigReport {
+            images: r.images,
+            precision: r.precision,
+            recall: r.recall,
+            tp: r.tp,
+            fp: r.fp,
+            fn_: r.fn_,
+            map: r.map,
+            disparity: r.disparity.clone(),
+        }
+    }
+}
+
+/// What scoring a split gives.
+pub struct Scored {
+    pub report: EvalReport,
+    /// Where the detections were refined (`dx_net`): the disparity statistics of the network's
+    /// own dx and dy, against the same ground truth.
+    pub network: Option<DisparityReport>,
+    /// Per named rig (calibration `rig`), when the split holds images of two or more rigs.
+    pub per_rig: BTreeMap<String, RigReport>,
+    pub notes: Vec<String>,
+}
+
+/// The rig name in an item's calibration file, if any.
+fn rig_of(it: &odisp_data::dataset::Item) -> Result<Option<String>> {
+    Ok(match &it.calibration {
+        Some(p) => odisp_core::calib::rig_name(p)?,
+        None => None,
+    })
+}
+
+/// Evaluate detections against a dataset split.
+pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<Scored> {
     let ds = Dataset::open(&a.data)?;
     let items = ds.split(&a.split)?;
     let mut notes = Vec::new();
+    let rigs: Vec<Option<String>> = items.iter().map(|it| rig_of(it)).collect::<Result<_>>()?;
     let mut gts: Vec<Vec<GtObject>> = Vec::new();
     let mut ds_dets: Vec<Vec<Detection>> = Vec::new();
     let mut dense: Vec<Option<DispMap>> = Vec::new();
@@ -267,10 +310,11 @@ pub fn eval_dets(
         iou_threshold: a.iou,
         score_threshold: a.score_threshold,
     };
-    let score = |dets: &[Vec<Detection>]| {
+    let score_where = |dets: &[Vec<Detection>], keep: &dyn Fn(usize) -> bool| {
         let images: Vec<EvalImage> = items
             .iter()
             .enumerate()
+            .filter(|(i, _)| keep(*i))
             .map(|(i, it)| EvalImage {
                 id: it.id.clone(),
                 gt: &gts[i],
@@ -280,7 +324,22 @@ pub fn eval_dets(
             .collect();
         evaluate(&images, &cfg)
     };
+    let score = |dets: &[Vec<Detection>]| score_where(dets, &|_| true);
     let report = score(&ds_dets);
+    let names: std::collections::BTreeSet<&String> = rigs.iter().flatten().collect();
+    let mut per_rig = BTreeMap::new();
+    if names.len() >= 2 {
+        for name in names {
+            let r = score_where(&ds_dets, &|i| rigs[i].as_ref() == Some(name));
+            per_rig.insert(name.clone(), RigReport::of(&r));
+        }
+        let unnamed = rigs.iter().filter(|r| r.is_none()).count();
+        if unnamed > 0 {
+            notes.push(format!(
+                "{unnamed} images name no rig in their calibration and are in no per-rig row"
+            ));
+        }
+    }
     let refined = ds_dets.iter().flatten().any(|d| d.dx_net.is_some());
     let network = refined.then(|| {
         let raw: Vec<Vec<Detection>> = ds_dets
@@ -297,7 +356,12 @@ pub fn eval_dets(
             .collect();
         score(&raw).disparity
     });
-    Ok((report, network, notes))
+    Ok(Scored {
+        report,
+        network,
+        per_rig,
+        notes,
+    })
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -322,7 +386,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     };
     let settings = det.as_ref().map(Detector::settings);
-    let (r, network, notes) = eval_dets(&a, &by_id, &source)?;
+    let Scored {
+        report: r,
+        network,
+        per_rig,
+        notes,
+    } = eval_dets(&a, &by_id, &source)?;
     for n in &notes {
         eprintln!("note: {n}");
     }
@@ -345,6 +414,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         if let Some(p) = &probe {
             v["shift_probe"] = serde_json::to_value(p)?;
         }
+        if !per_rig.is_empty() {
+            v["per_rig"] = serde_json::to_value(&per_rig)?;
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         if let Some(s) = &settings {
@@ -354,11 +426,35 @@ pub fn run(a: Args) -> Result<ExitCode> {
         if let Some(n) = &network {
             print_network(n);
         }
+        if !per_rig.is_empty() {
+            print_per_rig(&per_rig);
+        }
         if let Some(p) = &probe {
             print_probe(p);
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn print_per_rig(per_rig: &BTreeMap<String, RigReport>) {
+    println!();
+    println!("Per rig (the calibration files' `rig` names):");
+    println!(
+        "  {:<16} {:>7} {:>10} {:>8} {:>8} {:>14} {:>12}",
+        "rig", "images", "precision", "recall", "mAP", "mean |dx err|", "mean |dy err|"
+    );
+    for (name, r) in per_rig {
+        println!(
+            "  {:<16} {:>7} {:>10} {:>8} {:>8} {:>14} {:>12}",
+            name,
+            r.images,
+            pct(Some(r.precision)),
+            pct(Some(r.recall)),
+            pct(r.map),
+            px(r.disparity.mean_abs_error),
+            px(r.disparity.mean_abs_dy_error)
+        );
+    }
 }
 
 fn print_network(d: &DisparityReport) {

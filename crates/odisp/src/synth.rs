@@ -21,7 +21,7 @@ photographs as backdrops and floors, unlabelled distractors (boxes, poles, signs
 window rows, tables), greyscale frames, JPEG artefacts, vignetting, focal lengths and camera heights over a\n\
 wide range. `heldout` is a world no training style draws from (greyscale rooms and yards over photographs\n\
 kept apart), for measuring transfer. A TOML file changes any knob of a built-in style; see docs/SYNTH.md.\n\n\
-Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/broad --count 4000 --seed 21 --style broad\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2\n  odisp synth --print-style broad > my-style.toml"
+Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/broad --count 4000 --seed 21 --style broad\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2\n  odisp synth --out data/rigs --count 240 --seed 1002 --rig rectified:0 --rig misaligned:2\n  odisp synth --print-style broad > my-style.toml"
 )]
 pub struct Args {
     /// Output dataset folder (must be empty or absent, unless --force)
@@ -30,6 +30,11 @@ pub struct Args {
     /// The world to draw: street (default), broad, heldout, or a TOML style file
     #[arg(long, default_value = "street", value_name = "NAME|FILE")]
     pub style: String,
+    /// A named rig, NAME or NAME:DY_MAX (its own largest vertical misalignment in pixels);
+    /// repeat for a set that mixes rigs: image i is taken with rig i mod n, and `odisp eval`
+    /// reports each rig apart
+    #[arg(long = "rig", value_name = "NAME[:DY_MAX]")]
+    pub rigs: Vec<String>,
     /// Print the style's every knob as TOML (a starting point for a style file) and exit
     #[arg(long)]
     pub print_style: bool,
@@ -114,7 +119,13 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
     if !(a.dy_max >= 0.0 && a.dy_max.is_finite()) {
         bail!("--dy-max must be a non-negative number of pixels");
     }
+    let rigs = a
+        .rigs
+        .iter()
+        .map(|r| parse_rig(r, a.dy_max))
+        .collect::<Result<Vec<_>>>()?;
     Ok(SynthConfig {
+        rigs,
         count: a.count,
         seed: a.seed,
         eye_width: w,
@@ -130,13 +141,40 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
     })
 }
 
+/// `NAME` or `NAME:DY_MAX`.
+fn parse_rig(spec: &str, default_dy: f32) -> Result<(String, f32)> {
+    let (name, dy) = match spec.split_once(':') {
+        None => (spec, default_dy),
+        Some((n, d)) => {
+            let dy: f32 = d
+                .parse()
+                .map_err(|_| anyhow::anyhow!("--rig {spec}: `{d}` is not a number of pixels"))?;
+            (n, dy)
+        }
+    };
+    if name.is_empty() || name.chars().any(|c| c.is_control()) {
+        bail!("--rig {spec}: expected NAME or NAME:DY_MAX with a non-empty printable name");
+    }
+    if !(dy >= 0.0 && dy <= 64.0) {
+        bail!("--rig {spec}: DY_MAX must be 0 to 64 pixels");
+    }
+    Ok((name.to_string(), dy))
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
     let cfg = config(&a)?;
     if a.print_style {
-        print!("# odisp synth style `{}`: every knob (see docs/SYNTH.md)\n{}", a.style, cfg.style.to_toml());
+        print!(
+            "# odisp synth style `{}`: every knob (see docs/SYNTH.md)\n{}",
+            a.style,
+            cfg.style.to_toml()
+        );
         return Ok(ExitCode::SUCCESS);
     }
-    let out = a.out.clone().expect("clap requires --out without --print-style");
+    let out = a
+        .out
+        .clone()
+        .expect("clap requires --out without --print-style");
     let pb = bar(cfg.count as u64, "synth");
     let t = Instant::now();
     let s = write_dataset(&cfg, &out, a.force, &|| pb.inc(1))?;

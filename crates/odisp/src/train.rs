@@ -7,6 +7,7 @@ use odisp_net::train::{train, Progress, TrainRun};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
 #[command(
@@ -75,10 +76,88 @@ pub struct Args {
 
 struct Bars {
     pb: Mutex<ProgressBar>,
+    /// Without a terminal the bar is hidden: a plain progress line instead, every
+    /// [`PLAIN_EVERY`] (and at the end of a stage).
+    plain: Mutex<Plain>,
+}
+
+/// How often a plain progress line is written when no terminal shows the bar.
+const PLAIN_EVERY: Duration = Duration::from_secs(60);
+
+struct Plain {
+    stage: String,
+    len: u64,
+    msg: String,
+    started: Instant,
+    start_pos: Option<u64>,
+    last: Instant,
+}
+
+impl Plain {
+    fn new() -> Plain {
+        Plain {
+            stage: String::new(),
+            len: 0,
+            msg: String::new(),
+            started: Instant::now(),
+            start_pos: None,
+            last: Instant::now(),
+        }
+    }
+}
+
+impl Bars {
+    fn new() -> Bars {
+        Bars {
+            pb: Mutex::new(ProgressBar::hidden()),
+            plain: Mutex::new(Plain::new()),
+        }
+    }
+
+    /// The plain line for position `pos`, when one is due.
+    fn plain_line(&self, pos: u64) {
+        if !self.pb.lock().expect("bar").is_hidden() {
+            return;
+        }
+        let mut p = self.plain.lock().expect("plain");
+        let start = *p.start_pos.get_or_insert(pos.saturating_sub(1));
+        let now = Instant::now();
+        if now.duration_since(p.last) < PLAIN_EVERY && pos < p.len {
+            return;
+        }
+        p.last = now;
+        let done = pos.saturating_sub(start).max(1) as f64;
+        let per = now.duration_since(p.started).as_secs_f64() / done;
+        let eta = per * p.len.saturating_sub(pos) as f64;
+        eprintln!(
+            "{} {pos}/{} {} ({per:.1} s each, eta {})",
+            p.stage,
+            p.len,
+            p.msg,
+            clock(eta)
+        );
+    }
+}
+
+/// `1 h 05 min`, `12 min`, `40 s`.
+fn clock(secs: f64) -> String {
+    let s = secs.round() as u64;
+    if s >= 3600 {
+        format!("{} h {:02} min", s / 3600, (s % 3600) / 60)
+    } else if s >= 60 {
+        format!("{} min", s / 60)
+    } else {
+        format!("{s} s")
+    }
 }
 
 impl Progress for Bars {
     fn stage(&self, msg: &str, len: u64) {
+        *self.plain.lock().expect("plain") = Plain {
+            stage: msg.to_string(),
+            len,
+            ..Plain::new()
+        };
         let pb = ProgressBar::new(len);
         pb.set_style(
             ProgressStyle::with_template(
@@ -91,12 +170,19 @@ impl Progress for Bars {
         *self.pb.lock().expect("bar") = pb;
     }
     fn tick(&self) {
-        self.pb.lock().expect("bar").inc(1);
+        let pos = {
+            let pb = self.pb.lock().expect("bar");
+            pb.inc(1);
+            pb.position()
+        };
+        self.plain_line(pos);
     }
     fn set_position(&self, pos: u64) {
         self.pb.lock().expect("bar").set_position(pos);
+        self.plain_line(pos);
     }
     fn message(&self, msg: String) {
+        self.plain.lock().expect("plain").msg = msg.clone();
         self.pb.lock().expect("bar").set_message(msg);
     }
     fn println(&self, msg: String) {
@@ -173,9 +259,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         init: a.init.clone(),
         device: odisp_net::device::parse_device(&a.device).map_err(anyhow::Error::msg)?,
     };
-    let bars = Bars {
-        pb: Mutex::new(ProgressBar::hidden()),
-    };
+    let bars = Bars::new();
     let state = train(&run, &bars)?;
     let curve = out.join("curve.png");
     odisp_net::curve::draw(&out, &curve)?;

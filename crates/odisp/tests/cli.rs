@@ -284,6 +284,153 @@ fn eval_of_ground_truth_detections() {
     assert_one_line_error(&o, "dets.json", "invalid detections file");
 }
 
+/// A set that mixes named rigs is scored per rig as well (JSON `per_rig`, and a table).
+#[test]
+fn eval_reports_each_named_rig_apart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("rigs");
+    let o = odisp(&[
+        "synth",
+        "--out",
+        d.to_str().unwrap(),
+        "--count",
+        "8",
+        "--seed",
+        "6",
+        "--eye-size",
+        "160x80",
+        "--rig",
+        "calibrated:0",
+        "--rig",
+        "webcams:2",
+    ]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let ds = odisp_data::dataset::Dataset::open(&d).unwrap();
+    let mut images = Vec::new();
+    for it in ds.split("all").unwrap() {
+        let rig = odisp_core::calib::rig_name(it.calibration.as_ref().unwrap()).unwrap();
+        let a = it.load_annotation().unwrap().unwrap().annotation;
+        // the calibrated rig's images get perfect detections, the webcams' none
+        let dets = if rig.as_deref() == Some("calibrated") {
+            a.objects
+                .iter()
+                .filter(|o| o.right.is_some() && !o.difficult)
+                .map(|o| odisp_core::detection::Detection {
+                    class: o.name.clone(),
+                    score: 0.9,
+                    left: o.left,
+                    right: o.right.unwrap(),
+                    dx: o.delta.unwrap().0,
+                    dy: o.delta.unwrap().1,
+                    dx_net: None,
+                    dy_net: None,
+                    distance_m: None,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        images.push(odisp_core::detection::ImageDetections {
+            id: it.id.clone(),
+            image: None,
+            eye_width: 160,
+            eye_height: 80,
+            detections: dets,
+        });
+    }
+    let f = tmp.path().join("dets.json");
+    odisp_core::detection::DetectionsFile::new(images)
+        .save(&f)
+        .unwrap();
+    let args = [
+        "eval",
+        "--data",
+        d.to_str().unwrap(),
+        "--detections",
+        f.to_str().unwrap(),
+        "--split",
+        "all",
+    ];
+    let o = odisp(&[&args[..], &["--json"]].concat());
+    assert!(o.status.success(), "{:?}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let r = &v["per_rig"];
+    assert_eq!(r["calibrated"]["images"], 4);
+    assert_eq!(r["webcams"]["images"], 4);
+    assert_eq!(r["calibrated"]["precision"], 1.0);
+    assert!(r["calibrated"]["tp"].as_u64().unwrap() > 0);
+    assert_eq!(r["webcams"]["recall"], 0.0);
+    assert_eq!(r["calibrated"]["disparity"]["mean_abs_error"], 0.0);
+    let (out, _) = text(&odisp(&args));
+    assert!(out.contains("Per rig") && out.contains("webcams"), "{out}");
+    // a set of one rig has no per-rig report
+    let one = tmp.path().join("one");
+    synth(&one, "2");
+    let o = odisp(&[
+        "eval",
+        "--data",
+        one.to_str().unwrap(),
+        "--detections",
+        f.to_str().unwrap(),
+        "--json",
+        "--split",
+        "all",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["per_rig"].is_null());
+}
+
+/// A dataset records its style; that file redraws the same images; bad styles are one-line errors.
+#[test]
+fn synth_styles_are_recorded_and_replayable() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let run = |out: &Path, style: &str| {
+        odisp(&[
+            "synth",
+            "--out",
+            out.to_str().unwrap(),
+            "--count",
+            "3",
+            "--seed",
+            "8",
+            "--eye-size",
+            "160x80",
+            "--style",
+            style,
+        ])
+    };
+    let o = run(&a, "broad");
+    assert!(o.status.success(), "{:?}", text(&o));
+    let recorded = a.join("synth-style.toml");
+    let o = run(&b, recorded.to_str().unwrap());
+    assert!(o.status.success(), "{:?}", text(&o));
+    for id in ["000000", "000001", "000002"] {
+        let f = format!("JPEGImages/{id}.png");
+        assert_eq!(
+            std::fs::read(a.join(&f)).unwrap(),
+            std::fs::read(b.join(&f)).unwrap()
+        );
+    }
+    let (printed, _) = text(&odisp(&["synth", "--print-style", "heldout"]));
+    assert!(
+        printed.contains("photos = \"heldout\"") && printed.contains("greyscale = 1.0"),
+        "{printed}"
+    );
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "base = \"broad\"\ngreyscale = 2.0\n").unwrap();
+    assert_one_line_error(
+        &run(&tmp.path().join("c"), bad.to_str().unwrap()),
+        "bad.toml",
+        "greyscale = 2",
+    );
+    assert_one_line_error(
+        &run(&tmp.path().join("c"), "foggy"),
+        "foggy",
+        "not a built-in style",
+    );
+}
+
 #[test]
 fn help_teaches() {
     let (out, _) = text(&odisp(&["--help"]));

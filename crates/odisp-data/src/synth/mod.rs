@@ -44,6 +44,10 @@ pub struct SynthConfig {
     pub test_fraction: f64,
     /// The world drawn from ([`SynthStyle::street`] by default).
     pub style: SynthStyle,
+    /// Named rigs, each with its own largest vertical misalignment (overriding `dy_max`): image
+    /// `i` is taken with rig `i mod n`, whose name its calibration file records. Empty: one rig,
+    /// unnamed.
+    pub rigs: Vec<(String, f32)>,
 }
 
 impl Default for SynthConfig {
@@ -61,6 +65,7 @@ impl Default for SynthConfig {
             val_fraction: 0.1,
             test_fraction: 0.1,
             style: SynthStyle::street(),
+            rigs: Vec::new(),
         }
     }
 }
@@ -76,6 +81,8 @@ pub struct SynthSample {
     pub left_ids: Vec<i32>,
     /// The scene's rig: focal length (pixels at this width) and baseline, for distances.
     pub calibration: Calibration,
+    /// The rig's name, when the set mixes named rigs ([`SynthConfig::rigs`]).
+    pub rig: Option<String>,
 }
 
 fn stream_seed(seed: u64, index: usize) -> u64 {
@@ -97,12 +104,13 @@ pub fn image_id(index: usize) -> String {
 /// Generate image `index` of the set described by `cfg`.
 pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, index));
+    let rig = (!cfg.rigs.is_empty()).then(|| &cfg.rigs[index % cfg.rigs.len()]);
     let scfg = scene::SceneConfig {
         width: cfg.eye_width,
         height: cfg.eye_height,
         classes: cfg.classes.clone(),
         max_objects: cfg.max_objects,
-        dy_max: cfg.dy_max,
+        dy_max: rig.map_or(cfg.dy_max, |r| r.1),
         d_min: 1.0,
         d_max: 60.0,
         min_height: 6.0,
@@ -157,6 +165,7 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
             baseline_m: sc.baseline as f64,
             image_width: Some(cfg.eye_width),
         },
+        rig: rig.map(|r| r.0.clone()),
     }
 }
 
@@ -187,7 +196,7 @@ pub fn write_dataset(
             save_rgb(&s.pair.stacked(), &writer.image_path(&s.id, &cfg.format))?;
             writer.write_annotation(&s.id, &s.annotation)?;
             writer.write_dense(&s.id, &s.dense)?;
-            writer.write_calibration(&s.id, &s.calibration)?;
+            writer.write_calibration_of_rig(&s.id, &s.calibration, s.rig.as_deref())?;
             tick();
             Ok((
                 i,

@@ -452,8 +452,7 @@ fn apply_sensor(img: &mut RgbImage, sensor: &Sensor, eye: usize) {
         let mut bytes = Vec::new();
         let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, q);
         if img.write_with_encoder(enc).is_ok() {
-            if let Ok(back) =
-                image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
+            if let Ok(back) = image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
             {
                 let back = back.to_rgb8();
                 if back.dimensions() == img.dimensions() {

@@ -445,11 +445,7 @@ fn add_surfaces(sc: &mut Scene, st: &SynthStyle, rng: &mut ChaCha8Rng) {
 fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
     let st = &cfg.style;
     let [lo, hi] = st.distractors;
-    let n = if lo < hi {
-        rng.gen_range(lo..=hi)
-    } else {
-        lo
-    };
+    let n = if lo < hi { rng.gen_range(lo..=hi) } else { lo };
     let (w, h) = (sc.width as f32, sc.height as f32);
     let s = w / 640.0;
     for _ in 0..n {

@@ -279,7 +279,12 @@ impl SynthStyle {
         range("baseline", self.baseline, 0.01, 5.0)?;
         range("focal", self.focal, 0.1, 10.0)?;
         range("backdrop_disparity", self.backdrop_disparity, 0.0, 20.0)?;
-        range("indoor_wall_disparity", self.indoor_wall_disparity, 0.1, 40.0)?;
+        range(
+            "indoor_wall_disparity",
+            self.indoor_wall_disparity,
+            0.1,
+            40.0,
+        )?;
         range("vignette_strength", self.vignette_strength, 0.0, 1.0)?;
         range("noise", self.noise, 0.0, 64.0)?;
         range("gain", self.gain, 0.05, 4.0)?;
@@ -296,7 +301,10 @@ impl SynthStyle {
             prob(n, v)?;
         }
         if !(self.eye_bias.is_finite() && (0.0..=128.0).contains(&self.eye_bias)) {
-            return Err(format!("eye_bias = {}: expected 0 to 128 grey levels", self.eye_bias));
+            return Err(format!(
+                "eye_bias = {}: expected 0 to 128 grey levels",
+                self.eye_bias
+            ));
         }
         let [q0, q1] = self.jpeg_quality;
         if !(1..=100).contains(&q0) || !(1..=100).contains(&q1) || q0 > q1 {

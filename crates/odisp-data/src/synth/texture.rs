@@ -110,12 +110,12 @@ pub fn photos() -> &'static [RgbImage] {
             .iter()
             .chain(BACKDROPS.iter())
             .chain(HELDOUT.iter())
-        .map(|b| {
-            image::load_from_memory(b)
-                .expect("embedded photo decodes")
-                .to_rgb8()
-        })
-        .collect()
+            .map(|b| {
+                image::load_from_memory(b)
+                    .expect("embedded photo decodes")
+                    .to_rgb8()
+            })
+            .collect()
     })
 }
 
@@ -175,7 +175,10 @@ mod tests {
         assert_eq!(p.len(), 24);
         assert_eq!(p[0].dimensions(), (768, 576));
         let (train, held) = (photo_range(PhotoSet::Train), photo_range(PhotoSet::Heldout));
-        assert_eq!((train.start, train.end, held.start, held.end), (2, 18, 18, 24));
+        assert_eq!(
+            (train.start, train.end, held.start, held.end),
+            (2, 18, 18, 24)
+        );
         let s = photo_sample(&p[0], -10.0, 5000.0); // tiled, never out of range
         assert!(s.iter().all(|v| (0.0..=255.0).contains(v)));
     }
