@@ -3,18 +3,20 @@
 #
 #   scripts/transfer_check.sh MODEL OUT_DIR
 #
-# 1. Real OAK-D pairs (no car, truck or cyclist in any of them; a person in `selfie` and `pov_hands`):
-#    every detection at score >= 0.5 is counted and drawn (OUT_DIR/oakd-drawn/).
+# 1. Real OAK-D pairs (indoor; no real car, truck or cyclist: `cycles` shows a toy ride-on car and a
+#    kids' bike, `selfie` and `pov_hands` a person): every detection at score >= 0.5 is counted and
+#    drawn (OUT_DIR/oakd-drawn/).
 # 2. The held-out synthetic style (`odisp synth --style heldout`, a world no training style draws
 #    from): 120 pairs, seed 9101, scored by `odisp eval`.
 # 3. The in-world test split (`street` style, seed 9001, 200 pairs), scored with the shift probe.
+# 4. A set that mixes two rigs (rectified, and vertically misaligned up to 2 px), scored per rig.
 #
 # The real pairs are evaluation data only: never train on them or tune on them. Their folder is
 # ODISP_OAKD (default ../shared/data/oakd-real-stereo). ODISP (default target/release/odisp) is the
 # binary. Each step writes its JSON report into OUT_DIR.
 set -euo pipefail
 if [ $# -ne 2 ]; then
-    sed -n 2,14p "$0" | sed 's/^# \{0,1\}//'
+    sed -n 2,16p "$0" | sed 's/^# \{0,1\}//'
     exit 2
 fi
 model=$1
@@ -67,3 +69,17 @@ echo "== in-world test split (street, seed 9001, 200 pairs), shift probe k = 20,
 "$odisp" eval --data "$out/synth-test" --split test --model "$model" --threads "$threads" \
     --shift-probe 20,40,60 --json > "$out/synth-test-eval.json"
 summary "$out/synth-test-eval.json"
+
+echo "== mixed rigs (street, seed 9201, 200 pairs: rectified, and misaligned up to dy 2 px)"
+[ -d "$out/rigs-test" ] || "$odisp" synth --out "$out/rigs-test" --count 200 --seed 9201 \
+    --rig rectified:0 --rig misaligned:2 --val-fraction 0 --test-fraction 1 >/dev/null
+"$odisp" eval --data "$out/rigs-test" --split test --model "$model" --threads "$threads" --json \
+    > "$out/rigs-eval.json"
+python3 - "$out/rigs-eval.json" <<'PY'
+import json, sys
+d = json.load(open(sys.argv[1]))
+for name, r in d["per_rig"].items():
+    print(f"{name}: {r['images']} pairs, precision {100 * r['precision']:.1f} %, "
+          f"recall {100 * r['recall']:.1f} %, mean |dx error| {r['disparity']['mean_abs_error']:.2f} px, "
+          f"mean |dy error| {r['disparity']['mean_abs_dy_error']:.2f} px")
+PY
