@@ -51,16 +51,7 @@ impl Calibration {
 
     /// Read odisp's calibration JSON (`{"focal_px": .., "baseline_m": .., "image_width": ..}`).
     pub fn load_json(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| CoreError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        })?;
-        let c: Calibration = serde_json::from_str(&text).map_err(|e| {
-            CoreError::Invalid(format!(
-                "{}: invalid calibration JSON: {e} (expected {{\"focal_px\": F, \"baseline_m\": B}})",
-                path.display()
-            ))
-        })?;
+        let c: Calibration = read_json(path, "expected {\"focal_px\": F, \"baseline_m\": B}")?;
         Calibration::new(c.focal_px, c.baseline_m)
             .map(|mut k| {
                 k.image_width = c.image_width;
@@ -94,17 +85,22 @@ pub fn rig_name(path: &Path) -> Result<Option<String>> {
     struct Named {
         rig: Option<String>,
     }
+    let n: Named = read_json(path, "`rig`, when given, is a name in quotes")?;
+    Ok(n.rig)
+}
+
+/// A calibration file parsed as `T`; `hint` says what was expected.
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path, hint: &str) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| CoreError::Io {
         path: path.to_path_buf(),
         source: e,
     })?;
-    let n: Named = serde_json::from_str(&text).map_err(|e| {
+    serde_json::from_str(&text).map_err(|e| {
         CoreError::Invalid(format!(
-            "{}: invalid calibration JSON: {e} (`rig`, when given, is a name in quotes)",
+            "{}: invalid calibration JSON: {e} ({hint})",
             path.display()
         ))
-    })?;
-    Ok(n.rig)
+    })
 }
 
 #[cfg(test)]

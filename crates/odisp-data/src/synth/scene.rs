@@ -263,6 +263,29 @@ fn pick_colour(rng: &mut ChaCha8Rng, vivid: bool) -> [f32; 3] {
     base.map(|c| (c + rng.gen_range(-j..j)).clamp(0.0, 255.0))
 }
 
+/// An object (or, with an empty class, an unlabelled distractor) with its look drawn from `rng`.
+fn scene_object(
+    rng: &mut ChaCha8Rng,
+    class: &str,
+    shape: Shape,
+    d: f32,
+    amodal: BBox,
+    photo: Option<(usize, f32, f32, f32)>,
+) -> SceneObject {
+    SceneObject {
+        class: class.to_string(),
+        shape,
+        d,
+        amodal,
+        mirror: rng.gen_bool(0.5),
+        colour: pick_colour(rng, true),
+        colour2: pick_colour(rng, false),
+        tex_seed: rng.gen(),
+        photo,
+        labelled: !class.is_empty(),
+    }
+}
+
 /// Draw one scene.
 pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
     let st = &cfg.style;
@@ -364,18 +387,7 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
                 rng.gen_range(150.0..400.0),
             )
         });
-        objects.push(SceneObject {
-            class: class.to_string(),
-            shape,
-            d,
-            amodal,
-            mirror: rng.gen_bool(0.5),
-            colour: pick_colour(rng, true),
-            colour2: pick_colour(rng, false),
-            tex_seed: rng.gen(),
-            photo,
-            labelled: true,
-        });
+        objects.push(scene_object(rng, class, shape, d, amodal, photo));
     }
     objects.sort_by(|a, b| b.d.total_cmp(&a.d));
     let shared_gain = draw(rng, st.gain);
@@ -480,18 +492,8 @@ fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
                 rng.gen_range(100.0..400.0),
             )
         });
-        sc.objects.push(SceneObject {
-            class: String::new(),
-            shape,
-            d,
-            amodal,
-            mirror: rng.gen_bool(0.5),
-            colour: pick_colour(rng, true),
-            colour2: pick_colour(rng, false),
-            tex_seed: rng.gen(),
-            photo,
-            labelled: false,
-        });
+        sc.objects
+            .push(scene_object(rng, "", shape, d, amodal, photo));
     }
     if n > 0 {
         sc.objects.sort_by(|a, b| b.d.total_cmp(&a.d));
