@@ -35,9 +35,9 @@ pub struct Args {
     /// reports each rig apart
     #[arg(long = "rig", value_name = "NAME[:DY_MAX]")]
     pub rigs: Vec<String>,
-    /// Print the style's every knob as TOML (a starting point for a style file) and exit
-    #[arg(long)]
-    pub print_style: bool,
+    /// Print a style's every knob as TOML (a starting point for a style file) and exit
+    #[arg(long, value_name = "NAME|FILE")]
+    pub print_style: Option<String>,
     /// Number of stereo pairs
     #[arg(long, default_value_t = 50)]
     pub count: usize,
@@ -162,15 +162,15 @@ fn parse_rig(spec: &str, default_dy: f32) -> Result<(String, f32)> {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let cfg = config(&a)?;
-    if a.print_style {
+    if let Some(spec) = &a.print_style {
+        let style = SynthStyle::resolve(spec).map_err(anyhow::Error::msg)?;
         print!(
-            "# odisp synth style `{}`: every knob (see docs/SYNTH.md)\n{}",
-            a.style,
-            cfg.style.to_toml()
+            "# odisp synth style `{spec}`: every knob (see docs/SYNTH.md)\n{}",
+            style.to_toml()
         );
         return Ok(ExitCode::SUCCESS);
     }
+    let cfg = config(&a)?;
     let out = a
         .out
         .clone()
