@@ -20,8 +20,8 @@
 //! dx + 110): within 3 px 96.5 / 97.3 / 97.0 / 94.9 %, shift probe k = 40: 2.59 / 2.82 / 2.78 /
 //! 4.35 px, k = 60: 5.92 / 5.13 / 5.06 / 5.34 px: a wider search finds more false matches.
 //!
-//! Two guards against such false matches, and one against the network's underestimates (session
-//! 10; validation split of `odisp synth --seed 2`, od320-v10, box voting, all objects / shift probe
+//! Two guards against such false matches, and one against the network's underestimates (measured
+//! on the validation split of `odisp synth --seed 2`, od320-v10, box voting, all objects / shift probe
 //! k = 20 / 40 / 60):
 //! * the offset is chosen on its correlation minus `distance_penalty * |d - dx| / r`, so a match at
 //!   the far end of the search must correlate `distance_penalty` better than one at the network's

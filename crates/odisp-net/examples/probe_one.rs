@@ -4,7 +4,7 @@
 //! left as the probe does, saves the shifted stacked pair to OUT.png, and prints for the original
 //! and the shifted pair the detections near the box: the network's dx and the refined dx (with its
 //! correlation) with the default refinement, without the distance penalty and the wide search
-//! (session 9's), and searching every offset up to 160 px.
+//! (the earlier refinement), and searching every offset up to 160 px.
 use burn::tensor::Device;
 use odisp_core::refine::{refine_disparity, Luma, RefineConfig};
 use odisp_core::stereo::StereoPair;
