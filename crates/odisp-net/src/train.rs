@@ -148,7 +148,16 @@ pub fn load_train(
     use_difficult: bool,
     tick: &(dyn Fn() + Sync),
 ) -> Result<(Vec<TrainSample>, usize)> {
-    let items = ds.split(split)?;
+    load_train_items(&ds.split(split)?, classes, use_difficult, tick)
+}
+
+/// Load these items' images and annotations into memory, in parallel.
+pub fn load_train_items(
+    items: &[&DatasetItem],
+    classes: &[String],
+    use_difficult: bool,
+    tick: &(dyn Fn() + Sync),
+) -> Result<(Vec<TrainSample>, usize)> {
     let loaded: Vec<Result<(TrainSample, usize)>> = items
         .par_iter()
         .map(|it| {
@@ -168,7 +177,77 @@ pub fn load_train(
 }
 
 pub fn load_val(ds: &Dataset, split: &str, limit: usize) -> Result<Vec<ValSample>> {
-    let mut items = ds.split(split)?;
+    load_val_items(ds.split(split)?, limit)
+}
+
+/// Where a run's validation images come from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ValSource {
+    /// The dataset's own validation split.
+    Split,
+    /// Carved from the training split, which then leaves them out (the dataset has no
+    /// validation split, or an empty one).
+    Carved,
+    /// The training images themselves (the two splits are the same).
+    Training,
+}
+
+/// Most images a carved validation split takes.
+pub const MAX_CARVED_VAL: usize = 200;
+
+/// The training and validation items of a run. A dataset without split files (a flat folder)
+/// trains on all its images when the training split is the default `train`. Without a
+/// (non-empty) validation split, every k-th training image (in the dataset's order, so the same
+/// images on every run and resume) is set aside for validation: a tenth of the training images,
+/// at least 1 and at most [`MAX_CARVED_VAL`]; a training split of under 10 images keeps them all
+/// and is validated on.
+pub fn train_and_val_items<'a>(
+    ds: &'a Dataset,
+    train_split: &str,
+    val_split: &str,
+) -> Result<(Vec<&'a DatasetItem>, Vec<&'a DatasetItem>, ValSource)> {
+    let train_split = if ds.splits.is_empty() && train_split == "train" {
+        "all"
+    } else {
+        train_split
+    };
+    let train = ds.split(train_split)?;
+    if val_split == train_split {
+        return Ok((train.clone(), train, ValSource::Training));
+    }
+    let has_val = val_split == "all" || ds.splits.contains_key(val_split);
+    if has_val {
+        let val = ds.split(val_split)?;
+        if !val.is_empty() {
+            return Ok((train, val, ValSource::Split));
+        }
+    }
+    if train.len() < 10 {
+        return Ok((train.clone(), train, ValSource::Training));
+    }
+    let (kept, carved) = carve_validation(train);
+    Ok((kept, carved, ValSource::Carved))
+}
+
+/// Split `items` into (training, validation): every k-th item validates.
+pub fn carve_validation(items: Vec<&DatasetItem>) -> (Vec<&DatasetItem>, Vec<&DatasetItem>) {
+    let n_val = (items.len() as f64 / 10.0)
+        .round()
+        .clamp(1.0, MAX_CARVED_VAL as f64) as usize;
+    let k = items.len() / n_val;
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    for (i, it) in items.into_iter().enumerate() {
+        if i % k == k - 1 && val.len() < n_val {
+            val.push(it);
+        } else {
+            train.push(it);
+        }
+    }
+    (train, val)
+}
+
+/// Load validation images and their ground truth (the first `limit`, or all when 0).
+pub fn load_val_items(mut items: Vec<&DatasetItem>, limit: usize) -> Result<Vec<ValSample>> {
     if limit > 0 {
         items.truncate(limit);
     }
@@ -416,6 +495,41 @@ impl Progress for Silent {
     fn finish(&self) {}
 }
 
+/// Say where validation comes from; a carved split is listed in the run folder.
+fn report_val_source(
+    run: &TrainRun,
+    source: &ValSource,
+    val: &[&DatasetItem],
+    progress: &dyn Progress,
+) -> Result<()> {
+    let cfg = &run.cfg;
+    match source {
+        ValSource::Split => {}
+        ValSource::Training => progress.println(format!(
+            "note: validating on the training images (split `{}`): the validation score says how well the model fits them, not how it does on new images",
+            cfg.train_split
+        )),
+        ValSource::Carved => {
+            let list = run.out.join(CARVED_VAL_FILE);
+            let ids: Vec<&str> = val.iter().map(|it| it.id.as_str()).collect();
+            std::fs::write(&list, ids.join("\n") + "\n")
+                .with_context(|| list.display().to_string())?;
+            progress.println(format!(
+                "note: {} has no validation split `{}` with images: validating on {} images set aside from `{}` (not trained on; listed in {})",
+                run.data_dir.display(),
+                cfg.val_split,
+                val.len(),
+                cfg.train_split,
+                list.display()
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The file in a run folder that lists a carved validation split's ids.
+pub const CARVED_VAL_FILE: &str = "val-carved.txt";
+
 fn write_json_line<T: Serialize>(path: &Path, v: &T) -> Result<()> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)
@@ -537,15 +651,13 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let mut meta = ModelMeta::new(preset.clone(), cfg.classes.clone());
     meta.variances = cfg.variances();
 
-    let n_items = ds.split(&cfg.train_split)?.len();
-    progress.stage("loading training images", n_items as u64);
-    let (data, skipped) = load_train(
-        &ds,
-        &cfg.train_split,
-        &cfg.classes,
-        cfg.use_difficult,
-        &|| progress.tick(),
-    )?;
+    let (train_items, val_items, val_source) =
+        train_and_val_items(&ds, &cfg.train_split, &cfg.val_split)?;
+    report_val_source(run, &val_source, &val_items, progress)?;
+    progress.stage("loading training images", train_items.len() as u64);
+    let (data, skipped) = load_train_items(&train_items, &cfg.classes, cfg.use_difficult, &|| {
+        progress.tick()
+    })?;
     progress.finish();
     if data.is_empty() {
         bail!(
@@ -560,7 +672,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             cfg.classes
         ));
     }
-    let val = load_val(&ds, &cfg.val_split, cfg.val_images)?;
+    let val = load_val_items(val_items, cfg.val_images)?;
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
     let total_steps = steps_per_epoch * cfg.epochs;
 
@@ -799,4 +911,86 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         bail!("the data loader stopped early at step {}", state.step);
     }
     Ok(state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use odisp_data::dataset::Layout;
+    use std::collections::BTreeMap;
+
+    fn dataset(n: usize, splits: &[(&str, std::ops::Range<usize>)]) -> Dataset {
+        let id = |i: usize| format!("{i:06}");
+        Dataset {
+            root: PathBuf::from("/nowhere"),
+            layout: Layout::Voc,
+            items: (0..n)
+                .map(|i| DatasetItem {
+                    id: id(i),
+                    image: PathBuf::from(format!("/nowhere/{}.png", id(i))),
+                    annotation: None,
+                    disparity: None,
+                    calibration: None,
+                })
+                .collect(),
+            splits: splits
+                .iter()
+                .map(|(name, r)| (name.to_string(), r.clone().map(id).collect()))
+                .collect::<BTreeMap<_, _>>(),
+        }
+    }
+
+    fn ids(items: &[&DatasetItem]) -> Vec<String> {
+        items.iter().map(|i| i.id.clone()).collect()
+    }
+
+    #[test]
+    fn a_validation_split_is_used_as_it_is() {
+        let ds = dataset(30, &[("train", 0..25), ("val", 25..30)]);
+        let (t, v, src) = train_and_val_items(&ds, "train", "val").unwrap();
+        assert_eq!((t.len(), v.len(), src), (25, 5, ValSource::Split));
+    }
+
+    #[test]
+    fn without_a_validation_split_a_tenth_of_training_is_set_aside_the_same_way_every_time() {
+        // no val split, and an empty one
+        for ds in [
+            dataset(95, &[("train", 0..95)]),
+            dataset(95, &[("train", 0..95), ("val", 0..0)]),
+        ] {
+            let (t, v, src) = train_and_val_items(&ds, "train", "val").unwrap();
+            assert_eq!(src, ValSource::Carved);
+            assert_eq!((t.len(), v.len()), (85, 10));
+            let (tv, vv) = (ids(&t), ids(&v));
+            assert!(
+                vv.iter().all(|i| !tv.contains(i)),
+                "validation images also train"
+            );
+            assert_eq!(vv[0], "000008", "every 9th image, from the 9th");
+            let again = train_and_val_items(&ds, "train", "val").unwrap();
+            assert_eq!(ids(&again.1), vv);
+        }
+        // capped for large sets
+        let ds = dataset(5000, &[("train", 0..5000)]);
+        let (t, v, _) = train_and_val_items(&ds, "train", "val").unwrap();
+        assert_eq!((t.len(), v.len()), (4800, MAX_CARVED_VAL));
+    }
+
+    #[test]
+    fn a_flat_folder_trains_on_everything_and_carves_its_validation() {
+        let ds = dataset(20, &[]);
+        let (t, v, src) = train_and_val_items(&ds, "train", "val").unwrap();
+        assert_eq!((t.len(), v.len(), src), (18, 2, ValSource::Carved));
+        // a tiny set is validated on its training images, and says so
+        let ds = dataset(4, &[]);
+        let (t, v, src) = train_and_val_items(&ds, "train", "val").unwrap();
+        assert_eq!((t.len(), v.len(), src), (4, 4, ValSource::Training));
+        // the same split named twice
+        let ds = dataset(30, &[("train", 0..30)]);
+        let (_, _, src) = train_and_val_items(&ds, "train", "train").unwrap();
+        assert_eq!(src, ValSource::Training);
+        // a missing training split is still an error
+        let ds = dataset(30, &[("val", 0..30)]);
+        assert!(train_and_val_items(&ds, "train", "val").is_err());
+    }
 }
