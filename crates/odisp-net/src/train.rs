@@ -515,11 +515,11 @@ fn report_val_source(
             std::fs::write(&list, ids.join("\n") + "\n")
                 .with_context(|| list.display().to_string())?;
             progress.println(format!(
-                "note: {} has no validation split `{}` with images: validating on {} images set aside from `{}` (not trained on; listed in {})",
+                "note: {} has no validation split `{}` with images: validating on {} training image{} set aside (not trained on; listed in {})",
                 run.data_dir.display(),
                 cfg.val_split,
                 val.len(),
-                cfg.train_split,
+                if val.len() == 1 { "" } else { "s" },
                 list.display()
             ));
         }
