@@ -181,7 +181,7 @@ pub fn load_val(ds: &Dataset, split: &str, limit: usize) -> Result<Vec<ValSample
 }
 
 /// Where a run's validation images come from.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, PartialEq, Eq)]
 pub enum ValSource {
     /// The dataset's own validation split.
     Split,
@@ -505,10 +505,9 @@ fn report_val_source(
     let cfg = &run.cfg;
     match source {
         ValSource::Split => {}
-        ValSource::Training => progress.println(format!(
-            "note: validating on the training images (split `{}`): the validation score says how well the model fits them, not how it does on new images",
-            cfg.train_split
-        )),
+        ValSource::Training => progress.println(
+            "note: validating on the training images: the validation score says how well the model fits them, not how it does on new images".to_string(),
+        ),
         ValSource::Carved => {
             let list = run.out.join(CARVED_VAL_FILE);
             let ids: Vec<&str> = val.iter().map(|it| it.id.as_str()).collect();

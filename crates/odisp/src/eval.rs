@@ -197,43 +197,15 @@ fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) -> Result<Det
     Ok(out)
 }
 
-/// One rig's share of a dataset that mixes rigs (the paper's Table 7).
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct RigReport {
-    pub images: usize,
-    pub precision: f64,
-    pub recall: f64,
-    pub tp: usize,
-    pub fp: usize,
-    #[serde(rename = "fn")]
-    pub fn_: usize,
-    pub map: Option<f64>,
-    pub disparity: DisparityReport,
-}
-
-impl RigReport {
-    fn of(r: &EvalReport) -> RigReport {
-        RigReport {
-            images: r.images,
-            precision: r.precision,
-            recall: r.recall,
-            tp: r.tp,
-            fp: r.fp,
-            fn_: r.fn_,
-            map: r.map,
-            disparity: r.disparity.clone(),
-        }
-    }
-}
-
 /// What scoring a split gives.
 pub struct Scored {
     pub report: EvalReport,
     /// Where the detections were refined (`dx_net`): the disparity statistics of the network's
     /// own dx and dy, against the same ground truth.
     pub network: Option<DisparityReport>,
-    /// Per named rig (calibration `rig`), when the split holds images of two or more rigs.
-    pub per_rig: BTreeMap<String, RigReport>,
+    /// Per named rig (calibration `rig`), when the split holds images of two or more rigs: the
+    /// report of that rig's images alone (the paper's Table 7).
+    pub per_rig: BTreeMap<String, EvalReport>,
     pub notes: Vec<String>,
 }
 
@@ -331,7 +303,7 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<Scored> {
     if names.len() >= 2 {
         for name in names {
             let r = score_where(&ds_dets, &|i| rigs[i].as_ref() == Some(name));
-            per_rig.insert(name.clone(), RigReport::of(&r));
+            per_rig.insert(name.clone(), r);
         }
         let unnamed = rigs.iter().filter(|r| r.is_none()).count();
         if unnamed > 0 {
@@ -436,7 +408,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_per_rig(per_rig: &BTreeMap<String, RigReport>) {
+fn print_per_rig(per_rig: &BTreeMap<String, EvalReport>) {
     println!();
     println!("Per rig (the calibration files' `rig` names):");
     println!(

@@ -84,11 +84,10 @@ struct Bars {
 /// How often a plain progress line is written when no terminal shows the bar.
 const PLAIN_EVERY: Duration = Duration::from_secs(60);
 
+/// What the plain lines of one stage need beyond the (hidden) bar's own state.
 struct Plain {
-    stage: String,
-    len: u64,
-    msg: String,
-    started: Instant,
+    /// The first position of the stage (a resumed run starts past 0), so the rate counts only
+    /// the steps this process made.
     start_pos: Option<u64>,
     last: Instant,
 }
@@ -96,10 +95,6 @@ struct Plain {
 impl Plain {
     fn new() -> Plain {
         Plain {
-            stage: String::new(),
-            len: 0,
-            msg: String::new(),
-            started: Instant::now(),
             start_pos: None,
             last: Instant::now(),
         }
@@ -114,26 +109,26 @@ impl Bars {
         }
     }
 
-    /// The plain line for position `pos`, when one is due.
-    fn plain_line(&self, pos: u64) {
-        if !self.pb.lock().expect("bar").is_hidden() {
+    /// The plain line for the bar's position, when one is due.
+    fn plain_line(&self, pb: &ProgressBar) {
+        if !pb.is_hidden() {
             return;
         }
+        let (pos, len) = (pb.position(), pb.length().unwrap_or(0));
         let mut p = self.plain.lock().expect("plain");
         let start = *p.start_pos.get_or_insert(pos.saturating_sub(1));
         let now = Instant::now();
-        if now.duration_since(p.last) < PLAIN_EVERY && pos < p.len {
+        if now.duration_since(p.last) < PLAIN_EVERY && pos < len {
             return;
         }
         p.last = now;
         let done = pos.saturating_sub(start).max(1) as f64;
-        let per = now.duration_since(p.started).as_secs_f64() / done;
-        let eta = per * p.len.saturating_sub(pos) as f64;
+        let per = pb.elapsed().as_secs_f64() / done;
+        let eta = per * len.saturating_sub(pos) as f64;
         eprintln!(
-            "{} {pos}/{} {} ({per:.1} s each, eta {})",
-            p.stage,
-            p.len,
-            p.msg,
+            "{} {pos}/{len} {} ({per:.1} s each, eta {})",
+            pb.prefix(),
+            pb.message(),
             clock(eta)
         );
     }
@@ -153,11 +148,7 @@ fn clock(secs: f64) -> String {
 
 impl Progress for Bars {
     fn stage(&self, msg: &str, len: u64) {
-        *self.plain.lock().expect("plain") = Plain {
-            stage: msg.to_string(),
-            len,
-            ..Plain::new()
-        };
+        *self.plain.lock().expect("plain") = Plain::new();
         let pb = ProgressBar::new(len);
         pb.set_style(
             ProgressStyle::with_template(
@@ -170,19 +161,16 @@ impl Progress for Bars {
         *self.pb.lock().expect("bar") = pb;
     }
     fn tick(&self) {
-        let pos = {
-            let pb = self.pb.lock().expect("bar");
-            pb.inc(1);
-            pb.position()
-        };
-        self.plain_line(pos);
+        let pb = self.pb.lock().expect("bar");
+        pb.inc(1);
+        self.plain_line(&pb);
     }
     fn set_position(&self, pos: u64) {
-        self.pb.lock().expect("bar").set_position(pos);
-        self.plain_line(pos);
+        let pb = self.pb.lock().expect("bar");
+        pb.set_position(pos);
+        self.plain_line(&pb);
     }
     fn message(&self, msg: String) {
-        self.plain.lock().expect("plain").msg = msg.clone();
         self.pb.lock().expect("bar").set_message(msg);
     }
     fn println(&self, msg: String) {
