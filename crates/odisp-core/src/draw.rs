@@ -12,7 +12,9 @@ use crate::geometry::BBox;
 use crate::metrics::GtObject;
 use crate::stereo::StereoPair;
 
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSansMono-Bold.ttf");
+/// The bundled DejaVu Sans Mono Bold (Bitstream Vera licence, `assets/fonts/DejaVu-LICENSE.txt`),
+/// also the font of the charts of `odisp-plot`.
+pub static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSansMono-Bold.ttf");
 
 const PALETTE: [[u8; 3]; 8] = [
     [255, 64, 64],

@@ -7,6 +7,7 @@
 //! * [`detection`]: the detections file format shared by the detector and `odisp eval`.
 //! * [`nms`]: per-class hard non-maximum suppression.
 //! * [`metrics`]: precision, recall, AP, disparity-error statistics, dense percentile comparison.
+//! * [`outcomes`]: the matching behind the metrics, per detection and per object.
 //! * [`refine`]: a detection's dx refined by matching its left box in the right eye.
 //! * [`flip`]: test-time stereo flip, detections of a pair and of its mirror image merged.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
@@ -22,6 +23,7 @@ pub mod flip;
 pub mod geometry;
 pub mod metrics;
 pub mod nms;
+pub mod outcomes;
 pub mod refine;
 pub mod stereo;
 

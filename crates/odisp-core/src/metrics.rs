@@ -3,11 +3,11 @@
 //! recall by object height, and the paper's dense comparison (95th / 97th percentile of valid
 //! ground-truth disparity inside each predicted left box).
 //!
-//! Matching follows Pascal VOC: detections are taken by descending score; each is matched to the
-//! ground truth of the same class with the highest IoU; it is a true positive when that IoU is at
-//! least the threshold and the ground truth is not yet matched, otherwise a false positive.
-//! Ground truth marked `difficult` is neither counted as missed nor as found: a detection matched to
-//! it is ignored.
+//! Matching follows Pascal VOC ([`crate::outcomes`]): detections are taken by descending score;
+//! each is matched to the ground truth of the same class with the highest IoU; it is a true
+//! positive when that IoU is at least the threshold and the ground truth is not yet matched,
+//! otherwise a false positive. Ground truth marked `difficult` is neither counted as missed nor
+//! as found: a detection matched to it is ignored.
 //!
 //! False positives at the score threshold are sorted by kind (see [`FalsePositives`]), the first
 //! that applies: a duplicate of an object already found, the wrong class on an object, a poorly
@@ -15,6 +15,7 @@
 
 use crate::detection::Detection;
 use crate::dispmap::DispMap;
+use crate::outcomes::{outcomes, DetKind};
 use crate::geometry::BBox;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -148,64 +149,6 @@ pub const HEIGHT_BANDS: [(&str, f32, f32); 4] = [
     ("64+", 64.0, f32::INFINITY),
 ];
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Outcome {
-    Tp(usize),
-    /// `duplicate`: the best same-class ground truth is at the IoU threshold but already taken;
-    /// `best_iou`: that ground truth's IoU (`f32::MIN` without any of the class).
-    Fp {
-        duplicate: bool,
-        best_iou: f32,
-    },
-    Ignored,
-}
-
-/// Match one image's detections of one class (indices into `dets`, any order) to its ground truth.
-fn match_image(
-    gt: &[GtObject],
-    dets: &[Detection],
-    class: &str,
-    det_idx: &mut [usize],
-    iou_thr: f32,
-) -> Vec<(usize, Outcome)> {
-    det_idx.sort_by(|&a, &b| dets[b].score.total_cmp(&dets[a].score));
-    let gts: Vec<usize> = (0..gt.len()).filter(|&g| gt[g].class == class).collect();
-    let mut used = vec![false; gt.len()];
-    let mut out = Vec::with_capacity(det_idx.len());
-    for &d in det_idx.iter() {
-        let mut best = None;
-        let mut best_iou = f32::MIN;
-        for &g in &gts {
-            let iou = dets[d].left.iou(&gt[g].left);
-            if iou > best_iou {
-                best_iou = iou;
-                best = Some(g);
-            }
-        }
-        let outcome = match best {
-            Some(g) if best_iou >= iou_thr => {
-                if gt[g].difficult {
-                    Outcome::Ignored
-                } else if !used[g] {
-                    used[g] = true;
-                    Outcome::Tp(g)
-                } else {
-                    Outcome::Fp {
-                        duplicate: true,
-                        best_iou,
-                    }
-                }
-            }
-            _ => Outcome::Fp {
-                duplicate: false,
-                best_iou,
-            },
-        };
-        out.push((d, outcome));
-    }
-    out
-}
-
 /// VOC 2010+ all-points interpolated average precision.
 pub fn average_precision(mut scored: Vec<(f32, bool)>, n_pos: usize) -> Option<f64> {
     if n_pos == 0 {
@@ -244,100 +187,59 @@ fn ratio(a: usize, b: usize) -> f64 {
     }
 }
 
-/// Evaluate detections against ground truth.
+/// Evaluate detections against ground truth (matching: [`crate::outcomes`]).
 pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
-    let mut classes: Vec<String> = images
-        .iter()
-        .flat_map(|im| {
-            im.gt
-                .iter()
-                .map(|g| g.class.clone())
-                .chain(im.detections.iter().map(|d| d.class.clone()))
-        })
-        .collect();
-    classes.sort();
-    classes.dedup();
-
-    let mut per_class = BTreeMap::new();
-    let mut abs_err: Vec<f64> = Vec::new();
-    let mut abs_dy: Vec<f64> = Vec::new();
-    let mut band_gt = [0usize; 4];
-    let mut band_tp = [0usize; 4];
+    let o = outcomes(images, cfg);
     let band_of = |h: f32| {
         HEIGHT_BANDS
             .iter()
             .position(|(_, lo, hi)| h >= *lo && h < *hi)
             .unwrap_or(3)
     };
-    let (mut tp_all, mut fp_all, mut gt_all) = (0, 0, 0);
-    let mut fps = FalsePositives::default();
-
-    for im in images {
-        for g in im.gt.iter().filter(|g| !g.difficult) {
-            band_gt[band_of(g.left.height())] += 1;
+    let mut band_gt = [0usize; 4];
+    let mut band_tp = [0usize; 4];
+    for g in &o.gts {
+        let h = images[g.image].gt[g.gt].left.height();
+        band_gt[band_of(h)] += 1;
+        if g.found_by.is_some() {
+            band_tp[band_of(h)] += 1;
         }
     }
-
-    for class in &classes {
-        let (mut tp, mut fp) = (0usize, 0usize);
-        let mut n_pos = 0usize;
-        let mut scored = Vec::new();
-        for im in images {
-            n_pos += im
-                .gt
-                .iter()
-                .filter(|g| &g.class == class && !g.difficult)
-                .count();
-            // One greedy pass over all detections serves both AP and the operating point: an
-            // outcome depends only on higher-scored detections, so the detections at or above the
-            // score threshold (a prefix in score order) match exactly as they would alone.
-            let mut all: Vec<usize> = (0..im.detections.len())
-                .filter(|&d| &im.detections[d].class == class)
-                .collect();
-            for (d, o) in match_image(im.gt, im.detections, class, &mut all, cfg.iou_threshold) {
-                let det = &im.detections[d];
-                match o {
-                    Outcome::Tp(_) => scored.push((det.score, true)),
-                    Outcome::Fp { .. } => scored.push((det.score, false)),
-                    Outcome::Ignored => {}
-                }
-                if det.score < cfg.score_threshold {
-                    continue;
-                }
-                match o {
-                    Outcome::Tp(g) => {
-                        tp += 1;
-                        let gt = &im.gt[g];
-                        band_tp[band_of(gt.left.height())] += 1;
-                        if let Some(gdx) = gt.dx {
-                            abs_err.push((det.dx as f64 - gdx as f64).abs());
-                            if let Some(gdy) = gt.dy {
-                                abs_dy.push((det.dy as f64 - gdy as f64).abs());
-                            }
-                        }
+    let mut abs_err: Vec<f64> = Vec::new();
+    let mut abs_dy: Vec<f64> = Vec::new();
+    let mut fps = FalsePositives::default();
+    let mut counts = vec![(0usize, 0usize); o.classes.len()];
+    for d in o.dets.iter().filter(|d| d.at_threshold) {
+        let im = &images[d.image];
+        let det = &im.detections[d.det];
+        match d.kind {
+            DetKind::TruePositive { gt } => {
+                counts[d.class].0 += 1;
+                let gt = &im.gt[gt];
+                if let Some(gdx) = gt.dx {
+                    abs_err.push((det.dx as f64 - gdx as f64).abs());
+                    if let Some(gdy) = gt.dy {
+                        abs_dy.push((det.dy as f64 - gdy as f64).abs());
                     }
-                    Outcome::Fp {
-                        duplicate,
-                        best_iou,
-                    } => {
-                        fp += 1;
-                        let other_class = im.gt.iter().any(|g| {
-                            &g.class != class && det.left.iou(&g.left) >= cfg.iou_threshold
-                        });
-                        if duplicate {
-                            fps.duplicate += 1;
-                        } else if other_class {
-                            fps.wrong_class += 1;
-                        } else if best_iou >= NEAR_IOU {
-                            fps.mislocalised += 1;
-                        } else {
-                            fps.background += 1;
-                        }
-                    }
-                    Outcome::Ignored => {}
+                }
+            }
+            DetKind::Ignored => {}
+            kind => {
+                counts[d.class].1 += 1;
+                match kind {
+                    DetKind::Duplicate => fps.duplicate += 1,
+                    DetKind::WrongClass => fps.wrong_class += 1,
+                    DetKind::Mislocalised => fps.mislocalised += 1,
+                    _ => fps.background += 1,
                 }
             }
         }
+    }
+    let mut per_class = BTreeMap::new();
+    let (mut tp_all, mut fp_all, mut gt_all) = (0, 0, 0);
+    for ((class, (scored, n_pos)), (tp, fp)) in
+        o.classes.iter().zip(o.scored_by_class(images)).zip(counts)
+    {
         tp_all += tp;
         fp_all += fp;
         gt_all += n_pos;

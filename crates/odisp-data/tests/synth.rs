@@ -45,6 +45,29 @@ fn annotated_disparity_matches_dense_map_in_the_broad_style() {
     check_annotations_against_dense_map(c);
 }
 
+/// Buses (drawn only when asked for) are annotated like every class, consistent with the dense
+/// map, and the default classes are the four of the original generator.
+#[test]
+fn buses_are_drawn_on_request_only() {
+    assert!(!SynthConfig::default().classes.contains(&"bus".to_string()));
+    let c = SynthConfig {
+        classes: vec!["bus".into(), "car".into()],
+        ..cfg(30, 12)
+    };
+    let buses: usize = (0..30)
+        .map(|i| {
+            generate(&c, i)
+                .annotation
+                .objects
+                .iter()
+                .filter(|o| o.name == "bus")
+                .count()
+        })
+        .sum();
+    assert!(buses >= 10, "{buses} buses in 30 images");
+    check_annotations_against_dense_map(c);
+}
+
 fn check_annotations_against_dense_map(c: SynthConfig) {
     let (w, h) = (c.eye_width as f32, c.eye_height as f32);
     let mut checked = 0;
@@ -155,7 +178,7 @@ fn scenes(style: SynthStyle, n: u64) -> Vec<odisp_data::synth::scene::Scene> {
     let sc = SceneConfig {
         width: 320,
         height: 160,
-        classes: odisp_data::synth::CLASSES
+        classes: odisp_data::synth::DEFAULT_CLASSES
             .iter()
             .map(|s| s.to_string())
             .collect(),

@@ -4,6 +4,14 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// Training images seen in a run whose `epochs` is 0 (automatic): at od320, batch 16, 200 steps,
+/// about 17 minutes on a 2-core CPU (5 s per step).
+pub const AUTO_EPOCH_IMAGES: usize = 3200;
+
+/// The released fine-tune recipe (`configs/finetune.toml`): what `odisp train --data DIR` runs
+/// from the bundled model when no config is given.
+pub const FINETUNE_RECIPE: &str = include_str!("../../../configs/finetune.toml");
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
@@ -16,7 +24,12 @@ pub struct TrainConfig {
     /// Validation images used after each epoch (0 = all of the split).
     pub val_images: usize,
     pub batch: usize,
+    /// Passes over the training images; 0 = chosen from the training set's size
+    /// ([`TrainConfig::epochs_for`]: about [`AUTO_EPOCH_IMAGES`] images seen, 3 to 30 epochs).
     pub epochs: usize,
+    /// Early stopping: end the run when this many validations in a row bring no better
+    /// validation score (0 = train the whole schedule). `best.odisp` holds the best one.
+    pub patience: usize,
     /// Optimiser: AdamW with this peak learning rate and decoupled weight decay.
     pub lr: f64,
     pub weight_decay: f32,
@@ -26,8 +39,9 @@ pub struct TrainConfig {
     /// Clip the gradient norm of each parameter at this value (0 = off).
     pub grad_clip: f32,
     pub seed: u64,
-    /// Write `last.odisp` (resumable) every this many steps, and an epoch checkpoint every
-    /// `checkpoint_every` epochs.
+    /// Write the resumable checkpoint (and `last.odisp`) every this many steps, and an
+    /// `epoch-NNN.odisp` copy every `checkpoint_every` epochs (0 = none: only `best.odisp`,
+    /// `last.odisp` and the checkpoint `--resume` needs are kept).
     pub checkpoint_steps: usize,
     pub checkpoint_every: usize,
     /// Matching and loss: priors at IoU >= `iou_threshold`, or at least `relative_positive` times
@@ -113,6 +127,7 @@ impl Default for TrainConfig {
             val_images: 100,
             batch: 16,
             epochs: 8,
+            patience: 0,
             lr: 1e-3,
             weight_decay: 1e-4,
             warmup_steps: 100,
@@ -120,7 +135,7 @@ impl Default for TrainConfig {
             grad_clip: 0.0,
             seed: 1,
             checkpoint_steps: 100,
-            checkpoint_every: 1,
+            checkpoint_every: 0,
             iou_threshold: 0.5,
             relative_positive: 0.7,
             ignore_cap: odisp_ssd::DEFAULT_IGNORE_CAP,
@@ -145,6 +160,11 @@ impl TrainConfig {
         toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
     }
 
+    /// The released fine-tune recipe ([`FINETUNE_RECIPE`]).
+    pub fn finetune() -> Self {
+        toml::from_str(FINETUNE_RECIPE).expect("configs/finetune.toml parses")
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("config serialises")
     }
@@ -153,9 +173,10 @@ impl TrainConfig {
         if odisp_ssd::Preset::by_name(&self.preset).is_none() {
             return Err(format!("preset `{}`: expected od320 or od640", self.preset));
         }
-        if self.batch == 0 || self.epochs == 0 {
-            return Err("batch and epochs must be at least 1".into());
+        if self.batch == 0 {
+            return Err("batch = 0: expected at least 1".into());
         }
+        in_range("epochs", self.epochs as f64, 0.0, 100_000.0)?;
         if !(self.lr > 0.0 && self.lr.is_finite()) || self.min_lr < 0.0 || self.min_lr > self.lr {
             return Err(format!(
                 "lr {} / min_lr {}: need 0 <= min_lr <= lr, lr > 0",
@@ -195,8 +216,8 @@ impl TrainConfig {
                 self.quality_low, self.quality_high
             ));
         }
-        if self.checkpoint_steps == 0 || self.checkpoint_every == 0 {
-            return Err("checkpoint_steps and checkpoint_every must be at least 1".into());
+        if self.checkpoint_steps == 0 {
+            return Err("checkpoint_steps = 0: expected at least 1".into());
         }
         self.validate_ranges()
     }
@@ -250,6 +271,17 @@ impl TrainConfig {
             ));
         }
         Ok(())
+    }
+
+    /// The epochs of a run on `n_train` training images: `epochs` where set, else about
+    /// [`AUTO_EPOCH_IMAGES`] images seen in all (`round(AUTO_EPOCH_IMAGES / n_train)`), at least
+    /// 3 and at most 30 epochs.
+    pub fn epochs_for(&self, n_train: usize) -> usize {
+        if self.epochs > 0 {
+            return self.epochs;
+        }
+        let e = (AUTO_EPOCH_IMAGES as f64 / n_train.max(1) as f64).round() as usize;
+        e.clamp(3, 30)
     }
 
     /// The target encoding of this configuration.
@@ -393,5 +425,23 @@ mod tests {
             assert!(err.starts_with(field), "{toml_text}: {err}");
         }
         assert!(TrainConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn automatic_epochs_follow_the_training_set_size() {
+        let auto = TrainConfig::finetune();
+        assert_eq!(auto.epochs, 0, "the fine-tune recipe sizes its own schedule");
+        assert!(auto.validate().is_ok());
+        assert!(auto.classes.is_empty(), "classes come from the data");
+        assert_eq!(auto.epochs_for(400), 8);
+        assert_eq!(auto.epochs_for(4000), 3);
+        assert_eq!(auto.epochs_for(50), 30);
+        assert_eq!(auto.epochs_for(130), 25);
+        assert_eq!(auto.epochs_for(0), 30);
+        let fixed = TrainConfig {
+            epochs: 5,
+            ..auto
+        };
+        assert_eq!(fixed.epochs_for(400), 5);
     }
 }

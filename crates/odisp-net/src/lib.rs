@@ -6,6 +6,7 @@
 //! * [`model`]: SqueezeNet 1.1 base, extras, separable heads; BatchNorm folding.
 //! * [`loss`]: MultiBox loss with hard-negative mining and the dx, dy terms.
 //! * [`config`]: the TOML training configuration.
+//! * [`class_map`]: a model's class-score weights rearranged for another class list.
 //! * [`train`]: the training loop, validation, checkpoints and resume.
 //! * [`preview`]: one augmented training batch drawn (`odisp train --preview`).
 //! * [`modelfile`]: the `.odisp` model file.
@@ -13,6 +14,7 @@
 //! * [`shift_probe`]: the paper's Figure 13 test that dx follows a moved right-eye patch.
 
 pub mod batchnorm;
+pub mod class_map;
 pub mod config;
 pub mod curve;
 pub mod detector;

@@ -13,7 +13,8 @@ use odisp_data::dataset::Dataset;
 
 use crate::config::TrainConfig;
 use crate::train::{
-    augment_config, augmented_sample, dataset_classes, epoch_order, step_indices, train_sample,
+    augment_config, augmented_sample, class_counts, epoch_order, step_indices, train_and_val_items,
+    train_sample,
 };
 
 /// Draw step `step`'s batch of the run `cfg` would make from `data_dir` into `out` as
@@ -26,16 +27,18 @@ pub fn preview(
 ) -> Result<Vec<PathBuf>> {
     let mut cfg = cfg.clone();
     let ds = Dataset::open(data_dir)?;
-    if cfg.classes.is_empty() {
-        cfg.classes = dataset_classes(&ds, &cfg.train_split)?;
-    }
-    let items = ds.split(&cfg.train_split)?;
+    // the training images exactly as the run takes them (a flat folder whole, a carved
+    // validation split left out)
+    let (items, _, _) = train_and_val_items(&ds, &cfg.train_split, &cfg.val_split)?;
     if items.is_empty() {
         bail!(
             "{}: split `{}` is empty",
             data_dir.display(),
             cfg.train_split
         );
+    }
+    if cfg.classes.is_empty() {
+        cfg.classes = class_counts(&items)?.into_keys().collect();
     }
     let preset = odisp_ssd::Preset::by_name(&cfg.preset).expect("validated");
     let aug = augment_config(&cfg, preset.eye_width, preset.eye_height);

@@ -7,7 +7,7 @@
 //! continues from), `last.odisp` (a copy of the latest weights), `epoch-NNN.odisp`,
 //! `best.odisp` (best validation score) and `curve.png`.
 
-use std::collections::BTreeSet;
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, Receiver};
@@ -28,6 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::class_map::ClassMap;
 use crate::config::TrainConfig;
 use crate::detector::Detector;
 use crate::model::OdSsd;
@@ -62,6 +63,16 @@ pub struct RunState {
     /// The model the run started from (`--init`), if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init: Option<String>,
+    /// How the run's classes were taken from the `--init` model's, when they differ
+    /// ([`ClassMap::to_json`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class_map: Option<serde_json::Value>,
+    /// Validations in a row without a better score (early stopping counts these).
+    #[serde(default)]
+    pub stale: usize,
+    /// The run ended before its schedule: `patience` validations brought no better score.
+    #[serde(default)]
+    pub stopped_early: bool,
 }
 
 /// One line of `log.jsonl`.
@@ -81,15 +92,70 @@ pub struct EpochLog {
 
 /// Classes found in a set of annotations, sorted.
 pub fn dataset_classes(ds: &Dataset, split: &str) -> Result<Vec<String>> {
-    let mut set = BTreeSet::new();
-    for it in ds.split(split)? {
+    Ok(class_counts(&ds.split(split)?)?.into_keys().collect())
+}
+
+/// The annotated objects of these items, counted per class (sorted by name).
+pub fn class_counts(items: &[&DatasetItem]) -> Result<BTreeMap<String, usize>> {
+    let mut counts = BTreeMap::new();
+    for it in items {
         if let Some(l) = it.load_annotation()? {
             for o in &l.annotation.objects {
-                set.insert(o.name.clone());
+                *counts.entry(o.name.clone()).or_insert(0) += 1;
             }
         }
     }
-    Ok(set.into_iter().collect())
+    Ok(counts)
+}
+
+/// `car 120, bus 3`.
+fn describe_counts(counts: &BTreeMap<String, usize>) -> String {
+    let v: Vec<String> = counts.iter().map(|(c, n)| format!("{c} {n}")).collect();
+    v.join(", ")
+}
+
+/// The classes a run learns: the configuration's, or (when it lists none) every class of the
+/// training images. Refuses, before any training, training images without annotated objects and
+/// a class list of which no class has an object in them; notes listed classes without objects.
+pub fn run_classes(
+    cfg: &TrainConfig,
+    counts: &BTreeMap<String, usize>,
+    n_images: usize,
+    data_dir: &Path,
+    progress: &dyn Progress,
+) -> Result<Vec<String>> {
+    if counts.is_empty() {
+        bail!(
+            "{}: the {n_images} training images hold no annotated object, so there is nothing to learn (label pairs with `odisp label {}`)",
+            data_dir.display(),
+            data_dir.display()
+        );
+    }
+    if cfg.classes.is_empty() {
+        return Ok(counts.keys().cloned().collect());
+    }
+    let missing: Vec<&str> = cfg
+        .classes
+        .iter()
+        .filter(|c| !counts.contains_key(*c))
+        .map(String::as_str)
+        .collect();
+    if missing.len() == cfg.classes.len() {
+        bail!(
+            "{}: none of the classes {:?} has an object in the training images (they hold: {}); set `classes` to those of the data, or leave it empty to learn them all",
+            data_dir.display(),
+            cfg.classes,
+            describe_counts(counts)
+        );
+    }
+    if !missing.is_empty() {
+        progress.println(format!(
+            "note: no training object of class {} (the training images hold: {}); the model learns nothing new about it",
+            missing.join(", "),
+            describe_counts(counts)
+        ));
+    }
+    Ok(cfg.classes.clone())
 }
 
 /// One dataset item as a training image: its pair and the objects of `classes` (difficult ones only
@@ -580,6 +646,8 @@ fn training_record(run: &TrainRun, state: &RunState, epoch: usize) -> serde_json
         "threads": rayon::current_num_threads(),
         "device": if run.device == Device::flex() { "cpu (burn flex)".to_string() } else { format!("{:?}", run.device) },
         "init": state.init,
+        "class_map": state.class_map,
+        "stopped_early": state.stopped_early,
     })
 }
 
@@ -605,44 +673,151 @@ fn check_fits(
     Ok(())
 }
 
-pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
-    let mut cfg = run.cfg.clone();
-    cfg.validate().map_err(|e| anyhow!(e))?;
+/// Refuse `--init` with `--resume`, a `--resume` whose configuration is not the run's, and a new
+/// run into a folder that holds one.
+fn check_run_folder(run: &TrainRun) -> Result<()> {
     if run.init.is_some() && run.resume {
         bail!(
             "--init starts a new run from a model's weights; it cannot be combined with --resume"
         );
     }
-    std::fs::create_dir_all(&run.out).with_context(|| run.out.display().to_string())?;
-    let state_path = run.out.join("state.json");
-    let last_model = run.out.join("last.odisp");
     if run.resume {
         let saved = run.out.join("config.toml");
         let prev = TrainConfig::load(&saved).map_err(|e| anyhow!("--resume: {e}"))?;
-        if prev != cfg {
+        if prev != run.cfg {
             bail!(
                 "--resume: the configuration differs from the run's {} (resume with the same config and flags, or start a new --out)",
                 saved.display()
             );
         }
-    } else if state_path.exists() || last_model.exists() {
+    } else if run.out.join("state.json").exists() || run.out.join("last.odisp").exists() {
         bail!(
             "{} already holds a training run; pass --resume to continue it or choose another --out",
             run.out.display()
         );
     }
+    Ok(())
+}
 
-    let ds = Dataset::open(&run.data_dir)?;
-    if cfg.classes.is_empty() {
-        cfg.classes = dataset_classes(&ds, &cfg.train_split)?;
-        if cfg.classes.is_empty() {
-            bail!(
-                "{}: split `{}` has no annotated objects to learn classes from",
-                run.data_dir.display(),
-                cfg.train_split
-            );
-        }
+/// What a run trains and validates on, checked before anything is written.
+struct RunData<'a> {
+    train_items: Vec<&'a DatasetItem>,
+    val_items: Vec<&'a DatasetItem>,
+    val_source: ValSource,
+    classes: Vec<String>,
+}
+
+fn run_data<'a>(
+    ds: &'a Dataset,
+    run: &TrainRun,
+    progress: &dyn Progress,
+) -> Result<RunData<'a>> {
+    let cfg = &run.cfg;
+    let (train_items, val_items, val_source) =
+        train_and_val_items(ds, &cfg.train_split, &cfg.val_split)?;
+    if train_items.is_empty() {
+        bail!(
+            "{}: the training split `{}` has no images (splits: {})",
+            run.data_dir.display(),
+            cfg.train_split,
+            if ds.splits.is_empty() {
+                "none; a flat folder of all its images".to_string()
+            } else {
+                ds.splits
+                    .iter()
+                    .map(|(k, v)| format!("{k} {}", v.len()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
+        );
     }
+    let counts = class_counts(&train_items)?;
+    let classes = run_classes(cfg, &counts, train_items.len(), &run.data_dir, progress)?;
+    Ok(RunData {
+        train_items,
+        val_items,
+        val_source,
+        classes,
+    })
+}
+
+/// The network a new run starts from: fresh weights, or `--init`'s with its class-score rows
+/// mapped to the run's classes (`ClassMap`), which is returned when it changed anything.
+fn initial_net(
+    run: &TrainRun,
+    cfg: &TrainConfig,
+    meta: &ModelMeta,
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<(OdSsd, Option<ClassMap>)> {
+    // The fresh weights follow the run's seed, so two runs of one config start alike.
+    device.seed(cfg.seed);
+    let mut fresh = OdSsd::new(&meta.net_config(), device);
+    if cfg.background_prior > 0.0 {
+        fresh = fresh.with_background_prior(cfg.background_prior);
+    }
+    let Some(init) = &run.init else {
+        return Ok((fresh, None));
+    };
+    let m = modelfile::load(init, device).with_context(|| format!("--init {}", init.display()))?;
+    if !m.meta.batchnorm {
+        bail!(
+            "--init {}: its BatchNorm layers are folded (an exported or inference model); use a training checkpoint or last.odisp/best.odisp of a run",
+            init.display()
+        );
+    }
+    if m.meta.preset != meta.preset {
+        bail!(
+            "--init {}: a {} model, but the config's preset is {} (set preset = \"{}\")",
+            init.display(),
+            m.meta.preset.name,
+            meta.preset.name,
+            m.meta.preset.name
+        );
+    }
+    if m.meta.variances != meta.variances {
+        bail!(
+            "--init {}: its regression targets are encoded with dx_unit = {}, the config asks for dx_unit = {} (set dx_unit to the model's)",
+            init.display(),
+            m.meta.variances.dx_unit,
+            meta.variances.dx_unit
+        );
+    }
+    progress.println(format!("starting from the weights of {}", init.display()));
+    if m.meta.priors != meta.priors {
+        progress.println(
+            "note: that model was trained with another prior layout; this run uses the current one (the heads relearn it)"
+                .to_string(),
+        );
+    }
+    let map = ClassMap::between(&m.meta.classes, &meta.classes);
+    if map.is_identity() {
+        return Ok((m.net, None));
+    }
+    progress.println(format!(
+        "classes: {} (the model knew {:?})",
+        map.describe(),
+        m.meta.classes
+    ));
+    Ok((map.apply(m.net, &fresh), Some(map)))
+}
+
+pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
+    let mut cfg = run.cfg.clone();
+    cfg.validate().map_err(|e| anyhow!(e))?;
+    check_run_folder(run)?;
+    let ds = Dataset::open(&run.data_dir)?;
+    let RunData {
+        train_items,
+        val_items,
+        val_source,
+        classes,
+    } = run_data(&ds, run, progress)?;
+    cfg.classes = classes;
+
+    std::fs::create_dir_all(&run.out).with_context(|| run.out.display().to_string())?;
+    let state_path = run.out.join("state.json");
+    let last_model = run.out.join("last.odisp");
     if !run.resume {
         std::fs::write(run.out.join("config.toml"), run.cfg.to_toml())?;
     }
@@ -650,21 +825,12 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     let mut meta = ModelMeta::new(preset.clone(), cfg.classes.clone());
     meta.variances = cfg.variances();
 
-    let (train_items, val_items, val_source) =
-        train_and_val_items(&ds, &cfg.train_split, &cfg.val_split)?;
     report_val_source(run, &val_source, &val_items, progress)?;
     progress.stage("loading training images", train_items.len() as u64);
     let (data, skipped) = load_train_items(&train_items, &cfg.classes, cfg.use_difficult, &|| {
         progress.tick()
     })?;
     progress.finish();
-    if data.is_empty() {
-        bail!(
-            "{}: split `{}` is empty",
-            run.data_dir.display(),
-            cfg.train_split
-        );
-    }
     if skipped > 0 {
         progress.println(format!(
             "note: {skipped} objects of classes outside {:?} were left out",
@@ -673,35 +839,25 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     }
     let val = load_val_items(val_items, cfg.val_images)?;
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
-    let total_steps = steps_per_epoch * cfg.epochs;
+    let epochs = cfg.epochs_for(data.len());
+    if cfg.epochs == 0 {
+        progress.println(format!(
+            "{epochs} epochs ({} steps), chosen for {} training images (about {} images seen, 3 to 30 epochs)",
+            epochs * steps_per_epoch,
+            data.len(),
+            crate::config::AUTO_EPOCH_IMAGES
+        ));
+    }
+    let total_steps = steps_per_epoch * epochs;
 
     let device = run.device.clone().autodiff();
-    // The fresh weights follow the run's seed, so two runs of one config start alike.
-    device.seed(cfg.seed);
-    let mut net = OdSsd::new(&meta.net_config(), &device);
-    if cfg.background_prior > 0.0 {
-        net = net.with_background_prior(cfg.background_prior);
-    }
+    let (mut net, class_map) = if run.resume {
+        // the checkpoint's weights replace these below
+        (OdSsd::new(&meta.net_config(), &device), None)
+    } else {
+        initial_net(run, &cfg, &meta, &device, progress)?
+    };
     let mut optim: ModuleOptimizer = cfg.optimizer();
-    if let Some(init) = &run.init {
-        let m =
-            modelfile::load(init, &device).with_context(|| format!("--init {}", init.display()))?;
-        if !m.meta.batchnorm {
-            bail!(
-                "--init {}: its BatchNorm layers are folded (an exported or inference model); use a training checkpoint or last.odisp/best.odisp of a run",
-                init.display()
-            );
-        }
-        check_fits("--init", init, &m.meta, &cfg, &preset)?;
-        net = m.net;
-        progress.println(format!("starting from the weights of {}", init.display()));
-        if m.meta.priors != meta.priors {
-            progress.println(
-                "note: that model was trained with another prior layout; this run uses the current one (the heads relearn it)"
-                    .to_string(),
-            );
-        }
-    }
     let mut state = RunState {
         step: 0,
         steps_per_epoch,
@@ -710,6 +866,9 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         seconds: 0.0,
         checkpoint: None,
         init: run.init.as_ref().map(|p| p.display().to_string()),
+        class_map: class_map.map(|m| m.to_json()),
+        stale: 0,
+        stopped_early: false,
     };
     if run.resume {
         let text = std::fs::read_to_string(&state_path)
@@ -722,6 +881,13 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
                 steps_per_epoch,
                 state.steps_per_epoch
             );
+        }
+        if state.stopped_early {
+            progress.println(format!(
+                "the run stopped early at step {} ({} validations without a better score); nothing to resume",
+                state.step, cfg.patience
+            ));
+            return Ok(state);
         }
         // Runs from before named checkpoints kept one last.odisp + last.optim pair.
         let ck = state.checkpoint.clone().unwrap_or_else(|| "last".into());
@@ -785,6 +951,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         w.iter().sum::<f32>() / w.len() as f32
     };
     let t_run = Instant::now();
+    let start_step = state.step;
     let seconds_before = state.seconds;
     // A checkpoint is the pair ckpt-STEP.odisp + ckpt-STEP.optim, made current by the atomic rewrite
     // of state.json that names it; only then is the previous pair removed. A kill at any point
@@ -844,9 +1011,14 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         let avg = window_mean(&mut recent, value);
         progress.set_position(state.step as u64);
         let avg_iou = t.positive_iou.map(|iou| window_mean(&mut recent_iou, iou));
+        let rate = (state.step - start_step) as f64 * cfg.batch as f64
+            / t_run.elapsed().as_secs_f64().max(1e-9);
         progress.message(match avg_iou {
-            Some(iou) => format!("loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}", t.positives),
-            None => format!("loss {avg:.3} lr {lr:.1e} pos {}", t.positives),
+            Some(iou) => format!(
+                "loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}, {rate:.1} img/s",
+                t.positives
+            ),
+            None => format!("loss {avg:.3} lr {lr:.1e} pos {}, {rate:.1} img/s", t.positives),
         });
         if state.step % 10 == 0 || state.step == end_step {
             let mut line = serde_json::json!({"step": state.step, "loss": avg, "lr": lr});
@@ -889,7 +1061,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
                 v.recall,
                 v.mean_abs_dx.map_or("-".into(), |x| format!("{x:.2} px"))
             ));
-            if epoch_done && (epoch % cfg.checkpoint_every == 0 || epoch == cfg.epochs) {
+            if epoch_done && cfg.checkpoint_every > 0 && epoch % cfg.checkpoint_every == 0 {
                 modelfile::save(
                     &run.out.join(format!("epoch-{epoch:03}.odisp")),
                     &meta,
@@ -901,12 +1073,28 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
                 state.best_score = Some(score);
                 state.best_epoch = Some(epoch);
                 modelfile::save(&run.out.join("best.odisp"), &meta, net.clone())?;
+                state.stale = 0;
+            } else {
+                state.stale += 1;
+            }
+            if cfg.patience > 0 && state.stale >= cfg.patience && state.step < total_steps {
+                state.stopped_early = true;
+                meta.training = training_record(run, &state, epoch);
+                save_last(&net, &optim, &mut state, &meta)?;
+                progress.println(format!(
+                    "stopping early at step {} of {total_steps}: {} validations without a better score (patience {}); best.odisp is epoch {}",
+                    state.step,
+                    state.stale,
+                    cfg.patience,
+                    state.best_epoch.map_or("-".into(), |e| e.to_string())
+                ));
+                break;
             }
             save_json(&state_path, &state)?;
         }
     }
     progress.finish();
-    if state.step < end_step {
+    if state.step < end_step && !state.stopped_early {
         bail!("the data loader stopped early at step {}", state.step);
     }
     Ok(state)

@@ -120,24 +120,72 @@ fn a_new_run_can_start_from_a_models_weights() {
     assert!(near < 1e-6 * far, "from the weights {near}, fresh {far}");
     let header = modelfile::read_meta(&second.join("last.odisp")).unwrap().0;
     assert_eq!(header.training["init"], start.to_str().unwrap());
-    // not with --resume, not from another preset, not from a folded (inference) model
+    // not with --resume
     let e = run_from(&data, &second, &still, true, None, Some(&start))
         .unwrap_err()
         .to_string();
     assert!(e.contains("--init") && e.contains("--resume"), "{e}");
-    let mut other = cfg.clone();
-    other.classes = vec!["car".into()];
+    // another class list: the classes it knows keep their weights, the mapping is recorded
+    let mut other = still.clone();
+    other.classes = vec!["car".into(), "bus".into()];
+    let mapped = tmp.path().join("mapped");
+    let s = run_from(&data, &mapped, &other, false, Some(1), Some(&start)).unwrap();
+    let map = s.class_map.expect("a mapping");
+    assert_eq!(map["new"], serde_json::json!(["bus"]));
+    assert_eq!(
+        map["dropped"],
+        serde_json::json!(["cyclist", "pedestrian", "truck"])
+    );
+    let header = modelfile::read_meta(&mapped.join("last.odisp")).unwrap().0;
+    assert_eq!(header.classes, vec!["car", "bus"]);
+    assert_eq!(header.training["class_map"]["new"][0], "bus");
+    // another dx encoding cannot start from these weights
+    let mut recoded = cfg.clone();
+    recoded.dx_unit = 1.0;
     let e = run_from(
         &data,
         &tmp.path().join("x"),
-        &other,
+        &recoded,
         false,
         Some(1),
         Some(&start),
     )
     .unwrap_err()
     .to_string();
-    assert!(e.contains("--init"), "{e}");
+    assert!(e.contains("--init") && e.contains("dx_unit"), "{e}");
+}
+
+/// Bad data is refused in one line before anything is written: no annotated objects, an empty
+/// training split, a class list none of whose classes has an object.
+#[test]
+fn bad_data_is_refused_before_training() {
+    let _turn = one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset(tmp.path());
+    let cfg = config();
+    let out = tmp.path().join("run");
+    let mut unknown = cfg.clone();
+    unknown.classes = vec!["bus".into(), "tram".into()];
+    let e = run(&data, &out, &unknown, false, Some(1)).unwrap_err().to_string();
+    assert!(e.contains("none of the classes") && e.contains("car"), "{e}");
+    let mut empty = cfg.clone();
+    empty.train_split = "test".into();
+    std::fs::create_dir_all(data.join("ImageSets/Main")).unwrap();
+    std::fs::write(data.join("ImageSets/Main/test.txt"), "").unwrap();
+    let e = run(&data, &out, &empty, false, Some(1)).unwrap_err().to_string();
+    assert!(e.contains("has no images"), "{e}");
+    // a folder of pairs with no annotation
+    let bare = tmp.path().join("bare");
+    std::fs::create_dir_all(&bare).unwrap();
+    for entry in std::fs::read_dir(data.join("JPEGImages")).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, bare.join(p.file_name().unwrap())).unwrap();
+    }
+    let mut flat = cfg.clone();
+    flat.classes.clear();
+    let e = run(&bare, &out, &flat, false, Some(1)).unwrap_err().to_string();
+    assert!(e.contains("no annotated object"), "{e}");
+    assert!(!out.exists(), "nothing written for refused data");
 }
 
 /// Every convolution weight of a model file, in module order.

@@ -1,4 +1,4 @@
-//! `odisp eval --data DIR [--model FILE | --detections FILE] [--shift-probe K,...]`.
+//! `odisp eval --data DIR [--model FILE | --detections FILE] [--shift-probe K,...] [--plots DIR]`.
 
 use crate::progress::bar;
 use anyhow::{bail, Result};
@@ -61,6 +61,12 @@ pub struct Args {
     /// Print one JSON object instead of tables
     #[arg(long)]
     pub json: bool,
+    /// Also draw the evaluation into this folder: pr.png (precision against recall per class),
+    /// dx-error.png (|dx error| histogram), recall-by-height.png, misses.png and false-alarms.png
+    /// (both eyes around the largest misses and the highest-scoring false alarms). Existing
+    /// pictures are not overwritten
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
 }
 
 /// Detections by image id, in any per-eye size (rescaled to the dataset's).
@@ -135,8 +141,8 @@ pub fn print_report(r: &EvalReport) {
     );
     if !d.histogram.is_empty() {
         println!("Abs obj disparity error histogram (pixel)   Number of objects");
-        for (k, n) in d.histogram.iter().enumerate() {
-            println!("  [{k}, {})                              {n}", k + 1);
+        for (bin, n) in histogram_rows(&d.histogram) {
+            println!("  {bin:<36}{n}");
         }
     }
     println!();
@@ -160,6 +166,25 @@ pub fn print_report(r: &EvalReport) {
             );
         }
     }
+}
+
+/// Rows of the text histogram: 1-px bins up to [`HISTOGRAM_ROWS`] px, then one row for the rest.
+pub const HISTOGRAM_ROWS: usize = 10;
+
+fn histogram_rows(h: &[usize]) -> Vec<(String, usize)> {
+    let mut rows: Vec<(String, usize)> = h
+        .iter()
+        .take(HISTOGRAM_ROWS)
+        .enumerate()
+        .map(|(k, &n)| (format!("[{k}, {})", k + 1), n))
+        .collect();
+    if h.len() > HISTOGRAM_ROWS {
+        rows.push((
+            format!("[{HISTOGRAM_ROWS}, {})", h.len()),
+            h[HISTOGRAM_ROWS..].iter().sum(),
+        ));
+    }
+    rows
 }
 
 fn load_detections(path: &std::path::Path) -> Result<DetsById> {
@@ -298,6 +323,25 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<Scored> {
     };
     let score = |dets: &[Vec<Detection>]| score_where(dets, &|_| true);
     let report = score(&ds_dets);
+    if let Some(dir) = &a.plots {
+        let images: Vec<EvalImage> = items
+            .iter()
+            .enumerate()
+            .map(|(i, it)| EvalImage {
+                id: it.id.clone(),
+                gt: &gts[i],
+                detections: &ds_dets[i],
+                dense: dense[i].as_ref(),
+            })
+            .collect();
+        let load = |i: usize| StereoPair::load_stacked(&items[i].image).map_err(|e| e.to_string());
+        let files = odisp_plot::report::write(dir, &images, &cfg, &load)?;
+        notes.push(format!(
+            "drew {} pictures into {}",
+            files.len(),
+            dir.display()
+        ));
+    }
     let names: std::collections::BTreeSet<&String> = rigs.iter().flatten().collect();
     let mut per_rig = BTreeMap::new();
     if names.len() >= 2 {
@@ -341,6 +385,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         bail!("--iou and --score-threshold must lie in [0, 1]");
     }
     crate::threads::init(a.threads)?;
+    if let Some(dir) = &a.plots {
+        odisp_plot::report::check_free(dir)?;
+    }
     let (by_id, source, det) = match &a.detections {
         Some(p) => (load_detections(p)?, p.display().to_string(), None),
         None => {
@@ -508,5 +555,20 @@ fn print_probe(p: &[ProbeShift]) {
                 o.deviation
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_text_histogram_puts_outliers_in_one_row() {
+        let mut h = vec![0usize; 35];
+        h[0] = 5;
+        h[34] = 1;
+        let rows = super::histogram_rows(&h);
+        assert_eq!(rows.len(), 11);
+        assert_eq!(rows[0], ("[0, 1)".to_string(), 5));
+        assert_eq!(rows[10], ("[10, 35)".to_string(), 1));
+        assert_eq!(super::histogram_rows(&[1, 2]).len(), 2);
     }
 }

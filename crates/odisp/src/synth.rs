@@ -50,7 +50,7 @@ pub struct Args {
     /// Largest vertical misalignment between the eyes in pixels (uncalibrated rigs); 0 = rectified
     #[arg(long, default_value_t = 0.0)]
     pub dy_max: f32,
-    /// Classes to draw, comma-separated (from: car, pedestrian, cyclist, truck)
+    /// Classes to draw, comma-separated (from: car, pedestrian, cyclist, truck, bus)
     #[arg(
         long,
         value_delimiter = ',',

@@ -1,4 +1,4 @@
-//! `odisp train --data DIR --out RUN [--config FILE] [--resume]`.
+//! `odisp train --data DIR --out RUN [--config FILE | --from-scratch] [--init MODEL] [--resume]`.
 
 use anyhow::{anyhow, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -11,8 +11,9 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "Trains OD-SSD on a dataset in odisp's layout (docs/FORMAT.md) with burn's CPU backend. Every hyperparameter is in the TOML config (all fields, with defaults: configs/od320.toml); the flags below override single fields. The run folder gets config.toml, log.jsonl (per epoch: train loss, validation precision, recall and mean |dx error|), steps.jsonl, state.json + ckpt-STEP.odisp/.optim + last.odisp (every checkpoint_steps steps; `--resume` continues from them, the same batches in the same order), epoch-NNN.odisp, best.odisp (best validation score) and curve.png. A loss that becomes NaN or infinite stops the run with the step named; the last good checkpoint stays.\n\n\
-Examples:\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp train --data data/train --config configs/od320.toml --preview preview/\n  odisp train --data data/train --config configs/od320.toml --out runs/od320 --resume\n  odisp train --data data/train --config configs/od320-cycle2.toml --out runs/od320-cycle2 --init runs/od320/last.odisp"
+    after_help = "With no --config, `odisp train --data DIR --out RUN` fine-tunes the bundled model (models/od320.odisp, or --init MODEL) with the released fine-tune recipe (configs/finetune.toml): the classes of the training data (known ones keep their weights, new ones start fresh, the mapping is printed and stored in the model), epochs chosen from the number of training images (about 3,200 images seen, 3 to 30 epochs), early stopping after 3 validations without a better score, and a validation split carved from the training images when the dataset has none (every k-th image, a tenth, at most 200, listed in RUN/val-carved.txt). --from-scratch trains a fresh network with the defaults instead; --config FILE runs any recipe (every field: configs/od320.toml; the flags below override single fields).\n\n\
+The run folder gets config.toml, log.jsonl (per validation: train loss, validation precision, recall and mean |dx error|), steps.jsonl, state.json + ckpt-STEP.odisp/.optim + last.odisp (every checkpoint_steps steps; `--resume` continues from them, the same batches in the same order), best.odisp (best validation score) and curve.png. A loss that becomes NaN or infinite stops the run with the step named; the last good checkpoint stays. Without a terminal, progress is one line a minute (loss, images/s, ETA).\n\n\
+Examples:\n  odisp train --data my-pairs --out runs/mine\n  odisp train --data my-pairs --out runs/mine --resume\n  odisp train --data my-pairs --preview preview/\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --from-scratch --out runs/scratch\n  odisp train --data data/train --config configs/od320.toml --out runs/od320"
 )]
 pub struct Args {
     /// Dataset folder (VOC layout with ImageSets/Main/{train,val}.txt, or a flat folder with --train-split all)
@@ -21,16 +22,21 @@ pub struct Args {
     /// Run folder for checkpoints, logs and the curve
     #[arg(long, required_unless_present = "preview")]
     pub out: Option<PathBuf>,
-    /// TOML configuration; fields not given keep their defaults
+    /// TOML configuration; fields not given keep their defaults [default: the fine-tune recipe
+    /// configs/finetune.toml from the bundled model; with --resume, the run's own config.toml]
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Train a fresh network (default settings, or --config's) instead of fine-tuning the bundled
+    /// model
+    #[arg(long, conflicts_with = "init")]
+    pub from_scratch: bool,
     /// Continue the run in --out from its last checkpoint
     #[arg(long)]
     pub resume: bool,
     /// Override: input preset (od320 or od640)
     #[arg(long)]
     pub preset: Option<String>,
-    /// Override: epochs
+    /// Override: epochs (0 = chosen from the number of training images)
     #[arg(long)]
     pub epochs: Option<usize>,
     /// Override: batch size
@@ -55,7 +61,8 @@ pub struct Args {
     #[arg(long)]
     pub max_steps: Option<usize>,
     /// Start this new run from a model's weights (a run's last.odisp, best.odisp or checkpoint of the
-    /// same preset and classes) with a fresh optimiser and schedule: a second cycle, or fine-tuning
+    /// same preset) with a fresh optimiser and schedule [default without --config: the bundled
+    /// models/od320.odisp]
     #[arg(long, conflicts_with = "resume")]
     pub init: Option<PathBuf>,
     /// Worker threads (default: all cores)
@@ -186,10 +193,33 @@ impl Progress for Bars {
     }
 }
 
+/// Where a run's recipe comes from.
+enum Recipe {
+    /// `--config FILE`.
+    File(PathBuf),
+    /// The run's own `config.toml` (`--resume` without `--config`).
+    Run(PathBuf),
+    /// `--from-scratch` without a config: the defaults.
+    Defaults,
+    /// The released fine-tune recipe.
+    Finetune,
+}
+
+fn recipe(a: &Args) -> Recipe {
+    match (&a.config, &a.out) {
+        (Some(p), _) => Recipe::File(p.clone()),
+        (None, Some(out)) if a.resume => Recipe::Run(out.join("config.toml")),
+        _ if a.from_scratch => Recipe::Defaults,
+        _ => Recipe::Finetune,
+    }
+}
+
 pub fn config(a: &Args) -> Result<TrainConfig> {
-    let mut cfg = match &a.config {
-        Some(p) => TrainConfig::load(p).map_err(|e| anyhow!(e))?,
-        None => TrainConfig::default(),
+    let mut cfg = match recipe(a) {
+        Recipe::File(p) => TrainConfig::load(&p).map_err(|e| anyhow!(e))?,
+        Recipe::Run(p) => TrainConfig::load(&p).map_err(|e| anyhow!("--resume: {e}"))?,
+        Recipe::Defaults => TrainConfig::default(),
+        Recipe::Finetune => TrainConfig::finetune(),
     };
     if let Some(v) = &a.preset {
         cfg.preset = v.clone();
@@ -237,6 +267,23 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .clone()
         .expect("clap requires --out without --preview");
     let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let init = match (&a.init, recipe(&a)) {
+        (Some(p), _) => Some(p.clone()),
+        (None, Recipe::Finetune) => {
+            let p = crate::models::bundled(crate::models::BUNDLED_MODEL).ok_or_else(|| {
+                anyhow!(
+                    "no --config given, so this run fine-tunes the bundled {}, which was not found (looked in $ODISP_HOME, the current folder and above the executable); pass --init MODEL, --from-scratch or --config FILE",
+                    crate::models::BUNDLED_MODEL
+                )
+            })?;
+            eprintln!(
+                "fine-tuning {} with the fine-tune recipe (configs/finetune.toml); --from-scratch or --config FILE for another",
+                p.display()
+            );
+            Some(p)
+        }
+        (None, _) => None,
+    };
     let run = TrainRun {
         data_dir: a.data.clone(),
         out: out.clone(),
@@ -244,7 +291,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         resume: a.resume,
         command,
         max_steps: a.max_steps,
-        init: a.init.clone(),
+        init,
         device: odisp_net::device::parse_device(&a.device).map_err(anyhow::Error::msg)?,
     };
     let bars = Bars::new();

@@ -23,7 +23,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 pub use render::SynthObject;
-pub use scene::CLASSES;
+pub use scene::{CLASSES, DEFAULT_CLASSES};
 pub use style::{PhotoSet, SynthStyle};
 
 /// Everything `odisp synth` needs.
@@ -57,7 +57,7 @@ impl Default for SynthConfig {
             seed: 1,
             eye_width: 640,
             eye_height: 320,
-            classes: CLASSES.iter().map(|s| s.to_string()).collect(),
+            classes: DEFAULT_CLASSES.iter().map(|s| s.to_string()).collect(),
             max_objects: 10,
             dy_max: 0.0,
             supersample: 2,

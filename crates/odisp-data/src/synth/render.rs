@@ -129,6 +129,48 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
             }
             Some(Part::Body)
         }
+        Shape::BusSide => {
+            // two axles, a row of side windows under the roof, a door near the front
+            let r = 0.11;
+            for cu in [0.14, 0.8] {
+                if in_circle(u, v, cu, 1.0 - r, r, aspect) {
+                    return Some(Part::Wheel);
+                }
+            }
+            if v >= 0.9 {
+                return None;
+            }
+            if (0.12..0.45).contains(&v) && (0.03..0.97).contains(&u) {
+                let k = (u * 9.0).fract();
+                return Some(if k > 0.08 { Part::Window } else { Part::Body });
+            }
+            if (0.9..0.97).contains(&u) && (0.45..0.88).contains(&v) {
+                return Some(Part::Frame); // the door
+            }
+            if (0.5..0.58).contains(&v) {
+                return Some(Part::Shirt); // a band in the second colour
+            }
+            Some(Part::Body)
+        }
+        Shape::BusRear => {
+            if v >= 0.92 {
+                if (0.06..0.26).contains(&u) || (0.74..0.94).contains(&u) {
+                    return Some(Part::Wheel);
+                }
+                return None;
+            }
+            if (0.08..0.42).contains(&v) && (0.08..0.92).contains(&u) {
+                return Some(Part::Window);
+            }
+            if (0.74..0.84).contains(&v) && ((0.05..0.17).contains(&u) || (0.83..0.95).contains(&u))
+            {
+                return Some(Part::Light);
+            }
+            if (0.62..0.7).contains(&v) && (0.38..0.62).contains(&u) {
+                return Some(Part::Plate);
+            }
+            Some(Part::Body)
+        }
         Shape::Pedestrian => {
             if in_circle(u, v, 0.5, 0.075, 0.075, aspect) {
                 return Some(Part::Skin);

@@ -20,6 +20,8 @@ pub enum Shape {
     CarRear,
     TruckSide,
     TruckRear,
+    BusSide,
+    BusRear,
     Pedestrian,
     Cyclist,
     // unlabelled distractors
@@ -84,10 +86,14 @@ pub struct Sensor {
 }
 
 /// The classes `odisp synth` can draw, with their shapes and physical sizes (height, width in m).
-pub const CLASSES: [&str; 4] = ["car", "pedestrian", "cyclist", "truck"];
+pub const CLASSES: [&str; 5] = ["car", "pedestrian", "cyclist", "truck", "bus"];
+
+/// The classes drawn unless others are asked for (`bus` is drawn only on request, so that the
+/// default draws stay those of the four-class generator).
+pub const DEFAULT_CLASSES: [&str; 4] = ["car", "pedestrian", "cyclist", "truck"];
 
 /// Relative frequency of each class in [`CLASSES`].
-const CLASS_WEIGHTS: [f32; 4] = [0.5, 0.22, 0.13, 0.15];
+const CLASS_WEIGHTS: [f32; 5] = [0.5, 0.22, 0.13, 0.15, 0.15];
 
 #[derive(Debug, Clone)]
 pub struct SceneObject {
@@ -180,6 +186,8 @@ fn shape_size(shape: Shape) -> (f32, f32) {
         Shape::CarRear => (1.5, 1.8),
         Shape::TruckSide => (3.2, 7.5),
         Shape::TruckRear => (3.2, 2.5),
+        Shape::BusSide => (3.0, 11.0),
+        Shape::BusRear => (3.0, 2.5),
         Shape::Pedestrian => (1.75, 0.6),
         Shape::Cyclist => (1.75, 1.8),
         Shape::Block => (1.0, 1.2),
@@ -351,6 +359,13 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
                     Shape::TruckSide
                 } else {
                     Shape::TruckRear
+                }
+            }
+            "bus" => {
+                if rng.gen_bool(0.5) {
+                    Shape::BusSide
+                } else {
+                    Shape::BusRear
                 }
             }
             "pedestrian" => Shape::Pedestrian,
