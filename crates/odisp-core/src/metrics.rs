@@ -15,8 +15,8 @@
 
 use crate::detection::Detection;
 use crate::dispmap::DispMap;
-use crate::outcomes::{outcomes, DetKind};
 use crate::geometry::BBox;
+use crate::outcomes::{outcomes, DetKind};
 use serde::Serialize;
 use std::collections::BTreeMap;
 

@@ -219,11 +219,7 @@ pub fn outcomes(images: &[EvalImage<'_>], cfg: &EvalConfig) -> Outcomes {
                 })
         })
         .collect();
-    Outcomes {
-        classes,
-        dets,
-        gts,
-    }
+    Outcomes { classes, dets, gts }
 }
 
 /// A class's precision-recall curve: (recall, precision) after each detection in descending score
@@ -319,11 +315,11 @@ mod tests {
         ];
         g[3].difficult = true;
         let d = vec![
-            det("car", 0.9, [0.0, 0.0, 10.0, 10.0], 10.5),    // TP of gt 0
-            det("car", 0.8, [0.5, 0.0, 10.0, 10.0], 10.0),    // duplicate
-            det("car", 0.3, [51.0, 0.0, 61.0, 40.0], 23.0),   // TP of gt 1, below the threshold
-            det("car", 0.7, [101.0, 0.0, 140.0, 40.0], 8.0),  // on the truck
-            det("car", 0.6, [300.0, 0.0, 310.0, 10.0], 2.0),  // on the difficult car
+            det("car", 0.9, [0.0, 0.0, 10.0, 10.0], 10.5), // TP of gt 0
+            det("car", 0.8, [0.5, 0.0, 10.0, 10.0], 10.0), // duplicate
+            det("car", 0.3, [51.0, 0.0, 61.0, 40.0], 23.0), // TP of gt 1, below the threshold
+            det("car", 0.7, [101.0, 0.0, 140.0, 40.0], 8.0), // on the truck
+            det("car", 0.6, [300.0, 0.0, 310.0, 10.0], 2.0), // on the difficult car
             det("truck", 0.6, [500.0, 0.0, 540.0, 9.0], 1.0), // background
         ];
         let images = [EvalImage {
@@ -334,8 +330,11 @@ mod tests {
         }];
         let o = outcomes(&images, &EvalConfig::default());
         assert_eq!(o.classes, vec!["car", "truck"]);
-        let kinds: Vec<(usize, DetKind, bool)> =
-            o.dets.iter().map(|x| (x.det, x.kind, x.at_threshold)).collect();
+        let kinds: Vec<(usize, DetKind, bool)> = o
+            .dets
+            .iter()
+            .map(|x| (x.det, x.kind, x.at_threshold))
+            .collect();
         assert_eq!(
             kinds,
             vec![
@@ -348,8 +347,7 @@ mod tests {
             ]
         );
         // the difficult car is not listed; the car found below the threshold is a miss
-        let found: Vec<(usize, Option<usize>)> =
-            o.gts.iter().map(|x| (x.gt, x.found_by)).collect();
+        let found: Vec<(usize, Option<usize>)> = o.gts.iter().map(|x| (x.gt, x.found_by)).collect();
         assert_eq!(found, vec![(0, Some(0)), (1, None), (2, None)]);
         assert_eq!(o.dx_errors(&images), vec![0.5]);
         let s = o.scored_by_class(&images);

@@ -52,9 +52,9 @@ fn buses_are_drawn_on_request_only() {
     assert!(!SynthConfig::default().classes.contains(&"bus".to_string()));
     let c = SynthConfig {
         classes: vec!["bus".into(), "car".into()],
-        ..cfg(30, 12)
+        ..cfg(50, 12)
     };
-    let buses: usize = (0..30)
+    let buses: usize = (0..50)
         .map(|i| {
             generate(&c, i)
                 .annotation
@@ -64,7 +64,7 @@ fn buses_are_drawn_on_request_only() {
                 .count()
         })
         .sum();
-    assert!(buses >= 10, "{buses} buses in 30 images");
+    assert!(buses >= 20, "{buses} buses in 50 images");
     check_annotations_against_dense_map(c);
 }
 

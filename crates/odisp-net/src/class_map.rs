@@ -28,22 +28,13 @@ impl ClassMap {
                 .iter()
                 .map(|c| model.iter().position(|m| m == c))
                 .collect(),
-            dropped: model
-                .iter()
-                .filter(|m| !run.contains(m))
-                .cloned()
-                .collect(),
+            dropped: model.iter().filter(|m| !run.contains(m)).cloned().collect(),
         }
     }
 
     /// Whether the run's classes are the model's, in the same order.
     pub fn is_identity(&self) -> bool {
-        self.dropped.is_empty()
-            && self
-                .from
-                .iter()
-                .enumerate()
-                .all(|(i, f)| *f == Some(i))
+        self.dropped.is_empty() && self.from.iter().enumerate().all(|(i, f)| *f == Some(i))
     }
 
     /// The classes the model does not know.
@@ -87,7 +78,11 @@ impl ClassMap {
     pub fn apply(&self, model: OdSsd, fresh: &OdSsd) -> OdSsd {
         let mut net = model;
         let (a, old_nc, new_nc) = (net.anchors, net.num_classes + 1, self.classes.len() + 1);
-        assert_eq!(fresh.num_classes + 1, new_nc, "a fresh network of the run's classes");
+        assert_eq!(
+            fresh.num_classes + 1,
+            new_nc,
+            "a fresh network of the run's classes"
+        );
         // the row of (prior p, class c) of the new layout in the old one, if it has one
         let source = |p: usize, c: usize| -> Option<usize> {
             match c {

@@ -430,7 +430,10 @@ mod tests {
     #[test]
     fn automatic_epochs_follow_the_training_set_size() {
         let auto = TrainConfig::finetune();
-        assert_eq!(auto.epochs, 0, "the fine-tune recipe sizes its own schedule");
+        assert_eq!(
+            auto.epochs, 0,
+            "the fine-tune recipe sizes its own schedule"
+        );
         assert!(auto.validate().is_ok());
         assert!(auto.classes.is_empty(), "classes come from the data");
         assert_eq!(auto.epochs_for(400), 8);
@@ -438,10 +441,7 @@ mod tests {
         assert_eq!(auto.epochs_for(50), 30);
         assert_eq!(auto.epochs_for(130), 25);
         assert_eq!(auto.epochs_for(0), 30);
-        let fixed = TrainConfig {
-            epochs: 5,
-            ..auto
-        };
+        let fixed = TrainConfig { epochs: 5, ..auto };
         assert_eq!(fixed.epochs_for(400), 5);
     }
 }

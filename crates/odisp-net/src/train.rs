@@ -707,11 +707,7 @@ struct RunData<'a> {
     classes: Vec<String>,
 }
 
-fn run_data<'a>(
-    ds: &'a Dataset,
-    run: &TrainRun,
-    progress: &dyn Progress,
-) -> Result<RunData<'a>> {
+fn run_data<'a>(ds: &'a Dataset, run: &TrainRun, progress: &dyn Progress) -> Result<RunData<'a>> {
     let cfg = &run.cfg;
     let (train_items, val_items, val_source) =
         train_and_val_items(ds, &cfg.train_split, &cfg.val_split)?;
@@ -1018,7 +1014,10 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
                 "loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}, {rate:.1} img/s",
                 t.positives
             ),
-            None => format!("loss {avg:.3} lr {lr:.1e} pos {}, {rate:.1} img/s", t.positives),
+            None => format!(
+                "loss {avg:.3} lr {lr:.1e} pos {}, {rate:.1} img/s",
+                t.positives
+            ),
         });
         if state.step % 10 == 0 || state.step == end_step {
             let mut line = serde_json::json!({"step": state.step, "loss": avg, "lr": lr});

@@ -166,13 +166,20 @@ fn bad_data_is_refused_before_training() {
     let out = tmp.path().join("run");
     let mut unknown = cfg.clone();
     unknown.classes = vec!["bus".into(), "tram".into()];
-    let e = run(&data, &out, &unknown, false, Some(1)).unwrap_err().to_string();
-    assert!(e.contains("none of the classes") && e.contains("car"), "{e}");
+    let e = run(&data, &out, &unknown, false, Some(1))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("none of the classes") && e.contains("car"),
+        "{e}"
+    );
     let mut empty = cfg.clone();
     empty.train_split = "test".into();
     std::fs::create_dir_all(data.join("ImageSets/Main")).unwrap();
     std::fs::write(data.join("ImageSets/Main/test.txt"), "").unwrap();
-    let e = run(&data, &out, &empty, false, Some(1)).unwrap_err().to_string();
+    let e = run(&data, &out, &empty, false, Some(1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("has no images"), "{e}");
     // a folder of pairs with no annotation
     let bare = tmp.path().join("bare");
@@ -183,7 +190,9 @@ fn bad_data_is_refused_before_training() {
     }
     let mut flat = cfg.clone();
     flat.classes.clear();
-    let e = run(&bare, &out, &flat, false, Some(1)).unwrap_err().to_string();
+    let e = run(&bare, &out, &flat, false, Some(1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no annotated object"), "{e}");
     assert!(!out.exists(), "nothing written for refused data");
 }
@@ -243,11 +252,17 @@ fn killed_and_resumed_continues_from_its_checkpoint() {
         "state.json",
         "last.odisp",
         "best.odisp",
-        "epoch-001.odisp",
-        "epoch-002.odisp",
     ] {
         assert!(straight.join(f).exists(), "{f} missing");
     }
+    // by default no per-epoch copies, and only the checkpoint --resume needs
+    let names: Vec<String> = std::fs::read_dir(&straight)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(!names.iter().any(|n| n.starts_with("epoch-")), "{names:?}");
+    let ckpts: Vec<&String> = names.iter().filter(|n| n.starts_with("ckpt-")).collect();
+    assert_eq!(ckpts.len(), 2, "one model + optimiser pair: {ckpts:?}");
     let log = std::fs::read_to_string(straight.join("log.jsonl")).unwrap();
     assert_eq!(log.lines().count(), 2, "one line per epoch");
 

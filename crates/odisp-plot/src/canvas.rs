@@ -52,7 +52,10 @@ where
         f(&root)?;
         root.present().map_err(|e| draw_error(what, e))?;
     }
-    save(path, RgbImage::from_raw(w, h, buf).expect("buffer of w*h*3"))
+    save(
+        path,
+        RgbImage::from_raw(w, h, buf).expect("buffer of w*h*3"),
+    )
 }
 
 /// Save a picture as PNG (or the format its extension names).

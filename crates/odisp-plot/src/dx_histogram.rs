@@ -54,7 +54,9 @@ pub fn draw(path: &Path, errors: &[f64]) -> Result<()> {
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_desc(format!("|dx error| (px; the last bar: {OUTLIER_PX} px and more)"))
+            .x_desc(format!(
+                "|dx error| (px; the last bar: {OUTLIER_PX} px and more)"
+            ))
             .y_desc("objects")
             .x_label_formatter(&|v| format!("{v:.1}"))
             .x_labels(11)

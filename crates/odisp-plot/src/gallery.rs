@@ -37,7 +37,13 @@ fn window(b: &BBox, w: u32, h: u32) -> (u32, u32, u32, u32) {
 fn eye_crop(eye: &RgbImage, b: &BBox, colour: [u8; 3]) -> RgbImage {
     let (x, y, w, h) = window(b, eye.width(), eye.height());
     let mut crop = imageops::crop_imm(eye, x, y, w, h).to_image();
-    rect(&mut crop, &b.translate(-(x as f32), -(y as f32)), 0.0, 1, colour);
+    rect(
+        &mut crop,
+        &b.translate(-(x as f32), -(y as f32)),
+        0.0,
+        1,
+        colour,
+    );
     let s = (EYE_H as f32 / h as f32).min(TILE_W as f32 / w as f32);
     let (nw, nh) = (
         ((w as f32 * s).round() as u32).max(1),
@@ -47,14 +53,27 @@ fn eye_crop(eye: &RgbImage, b: &BBox, colour: [u8; 3]) -> RgbImage {
 }
 
 /// A tile: the left eye around `left`, the right eye around `right`, and up to two caption lines.
-pub fn tile(pair: &StereoPair, left: &BBox, right: &BBox, caption: &[String], colour: [u8; 3]) -> RgbImage {
+pub fn tile(
+    pair: &StereoPair,
+    left: &BBox,
+    right: &BBox,
+    caption: &[String],
+    colour: [u8; 3],
+) -> RgbImage {
     let l = eye_crop(&pair.left, left, colour);
     let r = eye_crop(&pair.right, right, colour);
     let mut t = RgbImage::from_pixel(TILE_W, 2 * EYE_H + CAPTION_H, Rgb([32, 32, 32]));
     imageops::replace(&mut t, &l, ((TILE_W - l.width()) / 2) as i64, 0);
     imageops::replace(&mut t, &r, ((TILE_W - r.width()) / 2) as i64, EYE_H as i64);
     for (k, line) in caption.iter().take(2).enumerate() {
-        label(&mut t, 3.0, (2 * EYE_H + 2 + 14 * k as u32) as f32, 12.0, line, [255, 255, 255]);
+        label(
+            &mut t,
+            3.0,
+            (2 * EYE_H + 2 + 14 * k as u32) as f32,
+            12.0,
+            line,
+            [255, 255, 255],
+        );
     }
     t
 }
@@ -70,7 +89,14 @@ pub fn draw(path: &Path, title: &str, tiles: &[RgbImage]) -> Result<()> {
     let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
     label(&mut img, GAP as f32, 6.0, 16.0, title, [0, 0, 0]);
     if tiles.is_empty() {
-        label(&mut img, GAP as f32, (TITLE_H + 8) as f32, 14.0, "(none)", [80, 80, 80]);
+        label(
+            &mut img,
+            GAP as f32,
+            (TITLE_H + 8) as f32,
+            14.0,
+            "(none)",
+            [80, 80, 80],
+        );
     }
     for (i, t) in tiles.iter().enumerate() {
         let (c, r) = (i as u32 % COLUMNS, i as u32 / COLUMNS);

@@ -87,7 +87,13 @@ mod tests {
 
     #[test]
     fn eight_pixel_bins_and_one_for_tall_objects() {
-        let b = bins(&[(3.0, true), (7.9, false), (8.0, true), (130.0, true), (500.0, false)]);
+        let b = bins(&[
+            (3.0, true),
+            (7.9, false),
+            (8.0, true),
+            (130.0, true),
+            (500.0, false),
+        ]);
         assert_eq!(b.len(), 17);
         assert_eq!(b[0], (2, 1));
         assert_eq!(b[1], (1, 1));

@@ -135,7 +135,13 @@ pub fn write(
             format!("{} {:.2} {}", det.class, det.score, kind_name(d.kind)),
             format!("{} dx {:.1}", im.id, det.dx),
         ];
-        tiles.push(gallery::tile(&p, &det.left, &det.right, &caption, FALSE_ALARM));
+        tiles.push(gallery::tile(
+            &p,
+            &det.left,
+            &det.right,
+            &caption,
+            FALSE_ALARM,
+        ));
     }
     gallery::draw(
         &files[4],

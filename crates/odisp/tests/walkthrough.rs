@@ -83,7 +83,14 @@ fn label_fine_tune_evaluate_export_detect() {
     // 2. label them through the label server's API: cars as cars, pedestrians as `person`,
     // nothing else
     let server = Command::new(env!("CARGO_BIN_EXE_odisp"))
-        .args(["label", pairs.to_str().unwrap(), "--port", "0", "--classes", "car,person"])
+        .args([
+            "label",
+            pairs.to_str().unwrap(),
+            "--port",
+            "0",
+            "--classes",
+            "car,person",
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -94,9 +101,11 @@ fn label_fine_tune_evaluate_export_detect() {
         .by_ref()
         .map_while(Result::ok)
         .find_map(|l| {
-            l.split("http://127.0.0.1:")
-                .nth(1)
-                .and_then(|r| r.trim_end_matches(|c: char| !c.is_ascii_digit()).parse().ok())
+            l.split("http://127.0.0.1:").nth(1).and_then(|r| {
+                r.trim_end_matches(|c: char| !c.is_ascii_digit())
+                    .parse()
+                    .ok()
+            })
         })
         .expect("the server prints its address");
     let mut labelled = (0, 0);
@@ -124,7 +133,10 @@ fn label_fine_tune_evaluate_export_detect() {
         assert_eq!(status, 200, "{reply}");
     }
     drop(server);
-    assert!(labelled.0 > 0 && labelled.1 > 0, "{labelled:?} cars and persons");
+    assert!(
+        labelled.0 > 0 && labelled.1 > 0,
+        "{labelled:?} cars and persons"
+    );
 
     // 3. fine-tune the bundled model: no config, two steps
     let run = tmp.path().join("run");
@@ -148,9 +160,11 @@ fn label_fine_tune_evaluate_export_detect() {
     assert_eq!(meta.classes, vec!["car", "person"]);
     assert_eq!(meta.training["class_map"]["new"][0], "person");
     assert!(
-        !std::fs::read_dir(&run)
+        !std::fs::read_dir(&run).unwrap().any(|e| e
             .unwrap()
-            .any(|e| e.unwrap().file_name().to_string_lossy().starts_with("epoch-")),
+            .file_name()
+            .to_string_lossy()
+            .starts_with("epoch-")),
         "no per-epoch copies by default"
     );
 
