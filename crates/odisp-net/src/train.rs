@@ -90,11 +90,6 @@ pub struct EpochLog {
     pub seconds: f64,
 }
 
-/// Classes found in a set of annotations, sorted.
-pub fn dataset_classes(ds: &Dataset, split: &str) -> Result<Vec<String>> {
-    Ok(class_counts(&ds.split(split)?)?.into_keys().collect())
-}
-
 /// The annotated objects of these items, counted per class (sorted by name).
 pub fn class_counts(items: &[&DatasetItem]) -> Result<BTreeMap<String, usize>> {
     let mut counts = BTreeMap::new();
