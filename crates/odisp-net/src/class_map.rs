@@ -1,8 +1,10 @@
 //! Starting a run from a model that knows other classes: each class of the run keeps the class-score
-//! weights the model learned for it, a class the model does not know gets freshly initialised
-//! weights, and the model's classes the run does not list are dropped. Only the class-score
-//! convolutions of the heads change; everything else (base, extras, box and dx regression) is the
-//! model's own.
+//! weights the model learned for it, and the model's classes the run does not list are dropped. A
+//! class the model does not know starts from the known class the model mistakes its training
+//! objects for most often (its rows copied: the new class starts as likely as that one, and
+//! training tells the two apart), or from freshly initialised rows when the model sees too few of
+//! them. Only the class-score convolutions of the heads change; everything else (base, extras, box
+//! and dx regression) is the model's own.
 
 use burn::module::Param;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -18,6 +20,28 @@ pub struct ClassMap {
     pub from: Vec<Option<usize>>,
     /// The model's classes the run leaves out.
     pub dropped: Vec<String>,
+    /// For a new class, the model's class whose rows it starts from (see [`nearest_known`]);
+    /// `None`: fresh rows. Always `None` for known classes.
+    pub start: Vec<Option<usize>>,
+}
+
+/// The known class a new class starts from: the one most of `votes` name (one vote per training
+/// object of the new class: the model's class of its best-overlapping detection, if any), with at
+/// least `min_votes` votes and a fifth of the objects; with its vote count.
+pub fn nearest_known(
+    votes: &[Option<usize>],
+    n_known: usize,
+    min_votes: usize,
+) -> Option<(usize, usize)> {
+    let mut counts = vec![0usize; n_known];
+    for v in votes.iter().flatten() {
+        counts[*v] += 1;
+    }
+    let (best, n) = counts
+        .iter()
+        .enumerate()
+        .max_by_key(|(i, n)| (**n, std::cmp::Reverse(*i)))?;
+    (*n >= min_votes && *n * 5 >= votes.len()).then_some((best, *n))
 }
 
 impl ClassMap {
@@ -29,6 +53,7 @@ impl ClassMap {
                 .map(|c| model.iter().position(|m| m == c))
                 .collect(),
             dropped: model.iter().filter(|m| !run.contains(m)).cloned().collect(),
+            start: vec![None; run.len()],
         }
     }
 
@@ -47,13 +72,18 @@ impl ClassMap {
             .collect()
     }
 
-    /// One line: `truck (kept), bus (new), car (kept); dropped: cyclist`.
-    pub fn describe(&self) -> String {
+    /// One line: `truck (kept), bus (new, from truck), car (kept); dropped: cyclist`, with the
+    /// model's class names `model`.
+    pub fn describe(&self, model: &[String]) -> String {
         let kept: Vec<String> = self
             .classes
             .iter()
-            .zip(&self.from)
-            .map(|(c, f)| format!("{c} ({})", if f.is_some() { "kept" } else { "new" }))
+            .zip(self.from.iter().zip(&self.start))
+            .map(|(c, (f, s))| match (f, s) {
+                (Some(_), _) => format!("{c} (kept)"),
+                (None, Some(s)) => format!("{c} (new, from {})", model[*s]),
+                (None, None) => format!("{c} (new)"),
+            })
             .collect();
         let mut s = kept.join(", ");
         if !self.dropped.is_empty() {
@@ -63,18 +93,26 @@ impl ClassMap {
     }
 
     /// The mapping as JSON for a model file's training record.
-    pub fn to_json(&self) -> serde_json::Value {
+    pub fn to_json(&self, model: &[String]) -> serde_json::Value {
+        let starts: serde_json::Map<String, serde_json::Value> = self
+            .classes
+            .iter()
+            .zip(&self.start)
+            .filter_map(|(c, s)| s.map(|s| (c.clone(), serde_json::json!(model[s]))))
+            .collect();
         serde_json::json!({
             "classes": self.classes,
             "new": self.new_classes(),
             "dropped": self.dropped,
+            "new_started_from": starts,
         })
     }
 
     /// `model`'s network with its class-score rows rearranged for the run's classes. A new
-    /// class's rows come from `fresh` (a newly initialised network with the run's classes), its
-    /// biases set to the mean of the known classes' biases of the same prior, so that it starts
-    /// as rare as they are; background keeps its rows.
+    /// class's rows are those of its `start` class, or else come from `fresh` (a newly
+    /// initialised network with the run's classes) with biases set to the mean of the known
+    /// classes' biases of the same prior, so that it starts as rare as they are; background keeps
+    /// its rows.
     pub fn apply(&self, model: OdSsd, fresh: &OdSsd) -> OdSsd {
         let mut net = model;
         let (a, old_nc, new_nc) = (net.anchors, net.num_classes + 1, self.classes.len() + 1);
@@ -87,7 +125,9 @@ impl ClassMap {
         let source = |p: usize, c: usize| -> Option<usize> {
             match c {
                 0 => Some(p * old_nc),
-                c => self.from[c - 1].map(|m| p * old_nc + m + 1),
+                c => self.from[c - 1]
+                    .or(self.start[c - 1])
+                    .map(|m| p * old_nc + m + 1),
             }
         };
         for (h, f) in net.heads.iter_mut().zip(&fresh.heads) {
@@ -154,13 +194,35 @@ mod tests {
         assert_eq!(m.from, vec![Some(3), None, Some(0)]);
         assert_eq!(m.dropped, names(&["cyclist", "pedestrian"]));
         assert_eq!(m.new_classes(), vec!["bus"]);
+        let model = names(&["car", "cyclist", "pedestrian", "truck"]);
         assert_eq!(
-            m.describe(),
+            m.describe(&model),
             "truck (kept), bus (new), car (kept); dropped: cyclist, pedestrian"
         );
+        let mut started = m.clone();
+        started.start[1] = Some(3);
+        assert_eq!(
+            started.describe(&model),
+            "truck (kept), bus (new, from truck), car (kept); dropped: cyclist, pedestrian"
+        );
+        assert_eq!(started.to_json(&model)["new_started_from"]["bus"], "truck");
         assert!(!m.is_identity());
         assert!(ClassMap::between(&names(&["a", "b"]), &names(&["a", "b"])).is_identity());
         assert!(!ClassMap::between(&names(&["a", "b"]), &names(&["b", "a"])).is_identity());
+    }
+
+    #[test]
+    fn a_new_class_starts_from_the_class_most_of_its_objects_are_taken_for() {
+        // 10 buses: 6 detected as truck (3), 2 as car (0), 2 not at all
+        let mut votes = vec![Some(3); 6];
+        votes.extend([Some(0), Some(0), None, None]);
+        assert_eq!(nearest_known(&votes, 4, 3), Some((3, 6)));
+        // too few votes, too small a share, or none: fresh rows
+        assert_eq!(nearest_known(&votes[..2], 4, 3), None);
+        let mut spread = vec![None; 40];
+        spread.extend([Some(1); 5]);
+        assert_eq!(nearest_known(&spread, 4, 3), None);
+        assert_eq!(nearest_known(&[], 4, 3), None);
     }
 
     /// The class logits of every (prior, cell) of every map for one input, `nc` per entry.
@@ -205,6 +267,15 @@ mod tests {
                 assert!((a[new_k] - b[old_k]).abs() < 1e-4, "{a:?} {b:?}");
             }
             assert!(a[2].is_finite());
+        }
+        // started from truck instead: the bus logits are the truck's
+        let old = OdSsd::new(&NetConfig::new(Preset::od320(), 4), &device);
+        let before2 = logits(&old, 5);
+        let mut from_truck = map.clone();
+        from_truck.start[1] = Some(3);
+        let started = from_truck.apply(old, &fresh);
+        for (b, a) in before2.iter().zip(&logits(&started, 4)) {
+            assert!((a[2] - b[4]).abs() < 1e-4, "{a:?} {b:?}");
         }
         // the bus rows are the fresh network's weights
         for (h, f) in net.heads.iter().zip(&fresh.heads) {

@@ -733,14 +733,15 @@ fn run_data<'a>(ds: &'a Dataset, run: &TrainRun, progress: &dyn Progress) -> Res
 }
 
 /// The network a new run starts from: fresh weights, or `--init`'s with its class-score rows
-/// mapped to the run's classes (`ClassMap`), which is returned when it changed anything.
+/// mapped to the run's classes (`ClassMap`), whose record is returned when it changed anything.
 fn initial_net(
     run: &TrainRun,
     cfg: &TrainConfig,
     meta: &ModelMeta,
+    data: &[TrainSample],
     device: &Device,
     progress: &dyn Progress,
-) -> Result<(OdSsd, Option<ClassMap>)> {
+) -> Result<(OdSsd, Option<serde_json::Value>)> {
     // The fresh weights follow the run's seed, so two runs of one config start alike.
     device.seed(cfg.seed);
     let mut fresh = OdSsd::new(&meta.net_config(), device);
@@ -781,16 +782,82 @@ fn initial_net(
                 .to_string(),
         );
     }
-    let map = ClassMap::between(&m.meta.classes, &meta.classes);
+    let mut map = ClassMap::between(&m.meta.classes, &meta.classes);
     if map.is_identity() {
         return Ok((m.net, None));
     }
+    if !map.new_classes().is_empty() {
+        choose_starts(&mut map, &m, data, run.device.clone(), progress);
+    }
     progress.println(format!(
         "classes: {} (the model knew {:?})",
-        map.describe(),
+        map.describe(&m.meta.classes),
         m.meta.classes
     ));
-    Ok((map.apply(m.net, &fresh), Some(map)))
+    let record = map.to_json(&m.meta.classes);
+    Ok((map.apply(m.net, &fresh), Some(record)))
+}
+
+/// Training images the starting model looks at to choose where new classes start.
+const START_IMAGES: usize = 100;
+/// Score from which a detection of the starting model votes (IoU 0.5 with the object).
+const START_SCORE: f32 = 0.3;
+
+/// For each new class: the known class the starting model takes most of its training objects for
+/// (its best detection at IoU >= 0.5 and score >= [`START_SCORE`], in the first
+/// [`START_IMAGES`] training images holding the class), set as the class's `start`.
+fn choose_starts(
+    map: &mut ClassMap,
+    model: &modelfile::Model,
+    data: &[TrainSample],
+    device: Device,
+    progress: &dyn Progress,
+) {
+    let new: Vec<usize> = (0..map.classes.len())
+        .filter(|&c| map.from[c].is_none())
+        .collect();
+    let images: Vec<&TrainSample> = data
+        .iter()
+        .filter(|s| s.objects.iter().any(|o| new.contains(&o.class)))
+        .take(START_IMAGES)
+        .collect();
+    let mut det = Detector::from_training(&model.meta, &model.net, device);
+    det.decode.score_threshold = START_SCORE;
+    let mut votes: Vec<Vec<Option<usize>>> = vec![Vec::new(); map.classes.len()];
+    progress.stage("where new classes start", images.len() as u64);
+    for s in &images {
+        let dets = det.detect(&s.pair).0;
+        for o in s.objects.iter().filter(|o| new.contains(&o.class)) {
+            let best = dets
+                .iter()
+                .filter(|d| d.left.iou(&o.left) >= 0.5)
+                .max_by(|a, b| a.score.total_cmp(&b.score));
+            votes[o.class]
+                .push(best.and_then(|d| model.meta.classes.iter().position(|c| *c == d.class)));
+        }
+        progress.tick();
+    }
+    progress.finish();
+    for &c in &new {
+        let v = &votes[c];
+        let found = crate::class_map::nearest_known(v, model.meta.classes.len(), 3);
+        map.start[c] = found.map(|(k, _)| k);
+        progress.println(match found {
+            Some((k, n)) => format!(
+                "new class {}: the starting model detects {n} of its {} training objects (first {} images) as {}; it starts from {}'s class scores",
+                map.classes[c],
+                v.len(),
+                images.len(),
+                model.meta.classes[k],
+                model.meta.classes[k]
+            ),
+            None => format!(
+                "new class {}: the starting model takes too few of its {} training objects for one known class; it starts from fresh class scores",
+                map.classes[c],
+                v.len()
+            ),
+        });
+    }
 }
 
 pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
@@ -846,7 +913,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         // the checkpoint's weights replace these below
         (OdSsd::new(&meta.net_config(), &device), None)
     } else {
-        initial_net(run, &cfg, &meta, &device, progress)?
+        initial_net(run, &cfg, &meta, &data, &device, progress)?
     };
     let mut optim: ModuleOptimizer = cfg.optimizer();
     let mut state = RunState {
@@ -857,7 +924,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         seconds: 0.0,
         checkpoint: None,
         init: run.init.as_ref().map(|p| p.display().to_string()),
-        class_map: class_map.map(|m| m.to_json()),
+        class_map,
         stale: 0,
         stopped_early: false,
     };

@@ -150,8 +150,10 @@ fn label_fine_tune_evaluate_export_detect() {
         "2",
     ]));
     assert!(err.contains("fine-tuning"), "{err}");
+    // person starts fresh or from the class the bundled model takes its objects for
     assert!(
-        err.contains("car (kept), person (new); dropped: cyclist, pedestrian, truck"),
+        err.contains("classes: car (kept), person (new")
+            && err.contains("; dropped: cyclist, pedestrian, truck"),
         "{err}"
     );
     assert!(out.contains("trained 2 steps"), "{out}");
