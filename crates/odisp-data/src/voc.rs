@@ -458,9 +458,26 @@ fn push_box(out: &mut String, tag: &str, b: &BBox, y_off: f32) {
     ));
 }
 
-/// Serialise to labelImg-style XML (tab-indented, as labelImg writes it).
+/// Whether XML 1.0 allows `c` in text: tab, newline, carriage return, and everything from space
+/// on except the surrogates (which a `char` cannot be) and U+FFFE, U+FFFF.
+pub fn is_xml_char(c: char) -> bool {
+    matches!(c, '\t' | '\n' | '\r') || (c >= ' ' && c != '\u{FFFE}' && c != '\u{FFFF}')
+}
+
+/// `s` without the characters XML 1.0 does not allow (NUL and the other control characters), so
+/// that every XML reader can read what odisp writes.
+pub fn xml_text(s: &str) -> std::borrow::Cow<'_, str> {
+    if s.chars().all(is_xml_char) {
+        std::borrow::Cow::Borrowed(s)
+    } else {
+        std::borrow::Cow::Owned(s.chars().filter(|&c| is_xml_char(c)).collect())
+    }
+}
+
+/// Serialise to labelImg-style XML (tab-indented, as labelImg writes it). Characters XML 1.0 does
+/// not allow are left out ([`xml_text`]).
 pub fn to_xml(a: &Annotation) -> String {
-    let e = |s: &str| escape(s).into_owned();
+    let e = |s: &str| escape(xml_text(s).as_ref()).into_owned();
     let mut out = String::from(if a.verified {
         "<annotation verified=\"yes\">\n"
     } else {
@@ -699,5 +716,21 @@ mod tests {
         // a consistent delta gives no warning
         let ok = xml.replace("<dx>9</dx>", "<dx>5.2</dx>");
         assert!(parse(&ok, Path::new("d.xml")).unwrap().warnings.is_empty());
+    }
+
+    /// NUL and other control characters in text fields never reach the file: other XML readers
+    /// (Python's ElementTree among them) refuse them.
+    #[test]
+    fn characters_xml_does_not_allow_are_left_out() {
+        let mut a = sample();
+        a.objects[0].pose = "Left\u{0}ish\u{1b}".into();
+        a.folder = "f\u{7}older".into();
+        let xml = to_xml(&a);
+        assert!(xml.chars().all(is_xml_char), "{xml:?}");
+        assert!(xml.contains("<pose>Leftish</pose>") && xml.contains("<folder>folder</folder>"));
+        let back = parse(&xml, Path::new("a.xml")).unwrap().annotation;
+        assert_eq!(back.objects[0].pose, "Leftish");
+        assert!(is_xml_char('\t') && is_xml_char('é') && !is_xml_char('\u{0}'));
+        assert!(!is_xml_char('\u{FFFE}'));
     }
 }

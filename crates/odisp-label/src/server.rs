@@ -14,12 +14,16 @@
 //!
 //! Boxes are `[x0, y0, x1, y1]` in per-eye pixels (0-based, continuous), the right box in the
 //! right eye's own coordinates. Every error is JSON `{"error": message}` with a 4xx/5xx status.
+//!
+//! Other web sites are kept out ([`same_site_only`]): a request whose `Host` is neither
+//! `localhost` nor an IP address (a DNS-rebinding page's own name) is refused with 403, and so is
+//! a state-changing request (PUT, POST) whose `Origin` is not the server's own address.
 
 use std::sync::Arc;
 
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path as UrlPath, State as AxState};
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderMap, Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
@@ -317,6 +321,58 @@ async fn not_found() -> ApiError {
     )
 }
 
+/// The host name of a `Host` header value (`name:port`, `[v6]:port`, or a bare name).
+fn host_name(host: &str) -> &str {
+    if let Some(rest) = host.strip_prefix('[') {
+        return rest.split(']').next().unwrap_or("");
+    }
+    match host.rsplit_once(':') {
+        Some((name, port)) if port.chars().all(|c| c.is_ascii_digit()) => name,
+        _ => host,
+    }
+}
+
+/// Whether a `Host` value names this machine the way a page of the server itself does:
+/// `localhost` or an IP address. A domain name is what a DNS-rebinding page would send.
+pub fn is_own_host(host: &str) -> bool {
+    let name = host_name(host);
+    name.eq_ignore_ascii_case("localhost") || name.parse::<std::net::IpAddr>().is_ok()
+}
+
+/// Why a request is refused, if it is: a foreign `Host`, or a state-changing request from
+/// another origin. Requests without those headers (non-browser clients) pass.
+pub fn foreign_request(method: &Method, headers: &HeaderMap) -> Option<String> {
+    let host = headers.get(header::HOST).map(|v| v.to_str().unwrap_or(""));
+    if let Some(h) = host {
+        if !is_own_host(h) {
+            return Some(format!(
+                "Host `{h}` refused: the label server answers only to localhost or an IP address (this keeps other web sites out)"
+            ));
+        }
+    }
+    let reads = matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS);
+    if !reads {
+        if let Some(o) = headers.get(header::ORIGIN) {
+            let o = o.to_str().unwrap_or("");
+            let own = host.is_some_and(|h| o == format!("http://{h}"));
+            if !own {
+                return Some(format!(
+                    "Origin `{o}` refused: only the label page itself may change annotations"
+                ));
+            }
+        }
+    }
+    None
+}
+
+/// Middleware: refuse foreign requests ([`foreign_request`]) with 403.
+async fn same_site_only(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    match foreign_request(req.method(), req.headers()) {
+        Some(why) => ApiError(StatusCode::FORBIDDEN, json!({ "error": why })).into_response(),
+        None => next.run(req).await,
+    }
+}
+
 /// The router of the label tool over `store`.
 pub fn router(store: Arc<Store>, settings: PageSettings) -> Router {
     let app = App { store, settings };
@@ -332,6 +388,7 @@ pub fn router(store: Arc<Store>, settings: PageSettings) -> Router {
         .route("/api/disparity", post(disparity_of))
         .route("/api/classes", post(add_class))
         .fallback(not_found)
+        .layer(axum::middleware::from_fn(same_site_only))
         .with_state(app)
 }
 

@@ -497,6 +497,12 @@ impl Store {
                 },
             };
             p.pose = o.pose.clone().unwrap_or_else(|| "Unspecified".into());
+            if let Some(c) = p.pose.chars().find(|c| c.is_control()) {
+                return Err(StoreError::Invalid(format!(
+                    "object {n} ({}): pose holds the control character U+{:04X}; XML files cannot hold it",
+                    o.name, c as u32
+                )));
+            }
             p.truncated = o.truncated;
             p.difficult = o.difficult;
             a.objects.push(p);

@@ -493,3 +493,78 @@ async fn voc_layout_and_plain_labelimg_files() {
         "<annotation><size>"
     );
 }
+
+/// A DNS-rebinding page reaches the server under its own host name and sends its own origin:
+/// both are refused, and the annotation stays as it was; the page of the server itself passes.
+#[tokio::test]
+async fn other_sites_cannot_read_or_rewrite_annotations() {
+    let dir = tempfile::tempdir().unwrap();
+    folder(dir.path(), 1);
+    let app = app(dir.path());
+    let id = "000000";
+    let send = |method: &'static str, host: &'static str, origin: Option<&'static str>| {
+        let app = app.clone();
+        async move {
+            let mut req = Request::builder()
+                .method(method)
+                .uri(format!("/api/annotation/{id}"))
+                .header("host", host)
+                .header("content-type", "application/json");
+            if let Some(o) = origin {
+                req = req.header("origin", o);
+            }
+            let body = if method == "PUT" {
+                save_body(
+                    "none",
+                    json!([{"name": "car", "left": [1.0, 1.0, 20.0, 20.0]}]),
+                )
+            } else {
+                String::new()
+            };
+            let resp = app
+                .oneshot(req.body(Body::from(body)).unwrap())
+                .await
+                .unwrap();
+            resp.status()
+        }
+    };
+    assert_eq!(
+        send("GET", "evil.example:8321", None).await,
+        StatusCode::FORBIDDEN
+    );
+    assert_eq!(
+        send("PUT", "evil.example:8321", Some("http://evil.example:8321")).await,
+        StatusCode::FORBIDDEN
+    );
+    assert_eq!(
+        send("PUT", "127.0.0.1:8321", Some("http://evil.example:8321")).await,
+        StatusCode::FORBIDDEN
+    );
+    assert!(
+        !dir.path().join(format!("{id}.xml")).exists(),
+        "nothing written by a refused request"
+    );
+    assert_eq!(send("GET", "localhost:8321", None).await, StatusCode::OK);
+    assert_eq!(send("GET", "[::1]:8321", None).await, StatusCode::OK);
+    assert_eq!(
+        send("PUT", "127.0.0.1:8321", Some("http://127.0.0.1:8321")).await,
+        StatusCode::OK
+    );
+    assert!(dir.path().join(format!("{id}.xml")).exists());
+}
+
+/// A text field with a control character would make an XML file other tools cannot read: refused.
+#[tokio::test]
+async fn control_characters_in_text_fields_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    folder(dir.path(), 1);
+    let app = app(dir.path());
+    let body = save_body(
+        "none",
+        json!([{"name": "car", "left": [1.0, 1.0, 20.0, 20.0], "pose": "Left\u{0}"}]),
+    );
+    let (status, v, _) = call(&app, "PUT", "/api/annotation/000000", Some(&body)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("pose"), "{v}");
+    assert!(!dir.path().join("000000.xml").exists());
+}
