@@ -1,7 +1,7 @@
 //! The training-curve picture of a run folder: training loss per step (top panel, log scale) and
 //! the validation figures per epoch (bottom panel: precision green, recall blue, mean |dx error|
-//! red on a 0..4 px scale). Light grey lines mark decades of the loss and quarters of the bottom
-//! scale.
+//! red on a 0..4 px scale; a run that has not validated yet says so). Light grey lines mark
+//! decades of the loss and quarters of the bottom scale.
 
 use std::path::Path;
 
@@ -174,6 +174,16 @@ pub fn draw(dir: &Path, out: &Path) -> Result<()> {
         "mean |dx err| (top = 4 px)",
         [220, 0, 0],
     );
+    if epochs.is_empty() {
+        label(
+            &mut img,
+            l + 40.0,
+            (bot.0 + bot.1) / 2.0 - 8.0,
+            14.0,
+            "no validation yet (it runs at the end of each epoch)",
+            [90, 90, 90],
+        );
+    }
     label(&mut img, 2.0, bot.0 - 6.0, 11.0, "1.0", [90, 90, 90]);
     label(&mut img, 2.0, bot.1 - 6.0, 11.0, "0", [90, 90, 90]);
     label(

@@ -16,7 +16,8 @@ The run folder gets config.toml, log.jsonl (per validation: train loss, validati
 Examples:\n  odisp train --data my-pairs --out runs/mine\n  odisp train --data my-pairs --out runs/mine --resume\n  odisp train --data my-pairs --preview preview/\n  odisp synth --out data/train --count 4000 --seed 1 --val-fraction 0.05 --test-fraction 0\n  odisp train --data data/train --from-scratch --out runs/scratch\n  odisp train --data data/train --config configs/od320.toml --out runs/od320"
 )]
 pub struct Args {
-    /// Dataset folder (VOC layout with ImageSets/Main/{train,val}.txt, or a flat folder with --train-split all)
+    /// Dataset folder: VOC layout with ImageSets/Main/{train,val}.txt, or a flat folder of stacked
+    /// images beside their .xml files (all of them train; validation is carved when missing)
     #[arg(long)]
     pub data: PathBuf,
     /// Run folder for checkpoints, logs and the curve
