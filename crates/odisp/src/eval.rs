@@ -242,10 +242,27 @@ fn rig_of(it: &odisp_data::dataset::Item) -> Result<Option<String>> {
     })
 }
 
-/// Evaluate detections against a dataset split.
-pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<Scored> {
+/// Evaluate detections against a dataset split. `measured`: the detections' eye sizes are the
+/// images' own (the model ran on them), so each annotation's `<size>` is checked against them.
+pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Result<Scored> {
     let ds = Dataset::open(&a.data)?;
     let items = ds.split(&a.split)?;
+    if items.is_empty() {
+        bail!(
+            "{}: split `{}` has no images (splits: {}); choose one with --split",
+            a.data.display(),
+            a.split,
+            if ds.splits.is_empty() {
+                "none: a flat folder, use --split all".to_string()
+            } else {
+                ds.splits
+                    .iter()
+                    .map(|(k, v)| format!("{k} {}", v.len()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
+        );
+    }
     let mut notes = Vec::new();
     let rigs: Vec<Option<String>> = items.iter().map(|it| rig_of(it)).collect::<Result<_>>()?;
     let mut gts: Vec<Vec<GtObject>> = Vec::new();
@@ -264,6 +281,19 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str) -> Result<Scored> {
                 Vec::new()
             }
             Some(im) => {
+                if measured && (im.eye_width, im.eye_height) != (ew, eh) {
+                    bail!(
+                        "{}: its <size> says {}x{} ({ew}x{eh} per eye), but the image {} is {}x{} ({}x{} per eye); fix the <size> (or re-save the file with `odisp label`)",
+                        it.annotation.as_ref().map_or(it.id.clone(), |p| p.display().to_string()),
+                        l.annotation.width,
+                        l.annotation.height,
+                        it.image.display(),
+                        im.eye_width,
+                        2 * im.eye_height,
+                        im.eye_width,
+                        im.eye_height
+                    );
+                }
                 let (sx, sy) = (
                     ew as f32 / im.eye_width as f32,
                     eh as f32 / im.eye_height as f32,
@@ -410,7 +440,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         network,
         per_rig,
         notes,
-    } = eval_dets(&a, &by_id, &source)?;
+    } = eval_dets(&a, &by_id, &source, a.detections.is_none())?;
     for n in &notes {
         eprintln!("note: {n}");
     }

@@ -504,3 +504,34 @@ fn out_of_range_training_configs_are_refused_naming_the_field() {
         "no run folder for a refused config"
     );
 }
+
+/// An annotation whose `<size>` is not its image's would silently shift every box: `eval` refuses
+/// it naming the file, and an empty split is an error rather than a report of zeros.
+#[test]
+fn eval_refuses_a_wrong_size_and_an_empty_split() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("d");
+    let d = data.to_str().unwrap();
+    let o = odisp(&[
+        "synth",
+        "--out",
+        d,
+        "--count",
+        "2",
+        "--seed",
+        "3",
+        "--val-fraction",
+        "0",
+        "--test-fraction",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let o = odisp(&["eval", "--data", d, "--split", "val"]);
+    assert_one_line_error(&o, d, "split `val` has no images");
+    let xml = data.join("Annotations/000001.xml");
+    let t = std::fs::read_to_string(&xml).unwrap();
+    assert!(t.contains("<width>640</width>"));
+    std::fs::write(&xml, t.replace("<width>640</width>", "<width>700</width>")).unwrap();
+    let o = odisp(&["eval", "--data", d, "--split", "test"]);
+    assert_one_line_error(&o, "000001.xml", "<size> says 700x640");
+}
