@@ -171,7 +171,7 @@ impl Dataset {
         }
         let Some(ids) = self.splits.get(name) else {
             if self.splits.is_empty() {
-                return Err(invalid(&self.root, format!("has no split files (ImageSets/Main/{name}.txt); use --split all to take every image")));
+                return Err(invalid(&self.root, format!("has no split files (ImageSets/Main/{name}.txt); the split `all` takes every image (`--split all` in eval, `--train-split all` in train)")));
             }
             let have: Vec<&str> = self.splits.keys().map(String::as_str).collect();
             return Err(invalid(
