@@ -164,6 +164,19 @@ impl Dataset {
         }
     }
 
+    /// The splits and their sizes for messages: `train 450, val 0, test 120`, or `none (a flat
+    /// folder: `all` is every image)`.
+    pub fn describe_splits(&self) -> String {
+        if self.splits.is_empty() {
+            return "none (a flat folder: `all` is every image)".to_string();
+        }
+        self.splits
+            .iter()
+            .map(|(k, v)| format!("{k} {}", v.len()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
     /// The items of a split; `all` (or a dataset without split files) gives every item.
     pub fn split(&self, name: &str) -> Result<Vec<&Item>> {
         if name == "all" {

@@ -711,15 +711,7 @@ fn run_data<'a>(ds: &'a Dataset, run: &TrainRun, progress: &dyn Progress) -> Res
             "{}: the training split `{}` has no images (splits: {})",
             run.data_dir.display(),
             cfg.train_split,
-            if ds.splits.is_empty() {
-                "none; a flat folder of all its images".to_string()
-            } else {
-                ds.splits
-                    .iter()
-                    .map(|(k, v)| format!("{k} {}", v.len()))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            }
+            ds.describe_splits()
         );
     }
     let counts = class_counts(&train_items)?;

@@ -252,15 +252,7 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Re
             "{}: split `{}` has no images (splits: {}); choose one with --split",
             a.data.display(),
             a.split,
-            if ds.splits.is_empty() {
-                "none: a flat folder, use --split all".to_string()
-            } else {
-                ds.splits
-                    .iter()
-                    .map(|(k, v)| format!("{k} {}", v.len()))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            }
+            ds.describe_splits()
         );
     }
     let mut notes = Vec::new();
