@@ -354,10 +354,11 @@ fn dense_report(images: &[EvalImage<'_>], score_thr: f32) -> Option<DenseReport>
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn gt(class: &str, b: [f32; 4], dx: f32) -> GtObject {
+    /// A ground-truth object with its right box `dx` to the left (shared with `outcomes`' tests).
+    pub(crate) fn gt(class: &str, b: [f32; 4], dx: f32) -> GtObject {
         GtObject {
             class: class.into(),
             left: b.into(),
@@ -368,7 +369,7 @@ mod tests {
         }
     }
 
-    fn det(class: &str, score: f32, b: [f32; 4], dx: f32) -> Detection {
+    pub(crate) fn det(class: &str, score: f32, b: [f32; 4], dx: f32) -> Detection {
         Detection::from_disparity(class, score, b.into(), dx, 0.0)
     }
 

@@ -288,22 +288,7 @@ impl Outcomes {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::BBox;
-
-    fn gt(class: &str, b: [f32; 4], dx: f32) -> GtObject {
-        GtObject {
-            class: class.into(),
-            left: b.into(),
-            right: Some(BBox::from(b).translate(-dx, 0.0)),
-            dx: Some(dx),
-            dy: Some(0.0),
-            difficult: false,
-        }
-    }
-
-    fn det(class: &str, score: f32, b: [f32; 4], dx: f32) -> Detection {
-        Detection::from_disparity(class, score, b.into(), dx, 0.0)
-    }
+    use crate::metrics::tests::{det, gt};
 
     #[test]
     fn every_detection_and_object_has_its_outcome() {

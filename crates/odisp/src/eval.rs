@@ -242,6 +242,27 @@ fn rig_of(it: &odisp_data::dataset::Item) -> Result<Option<String>> {
     })
 }
 
+/// The split's images `keep` selects, as the metrics see them.
+fn eval_images<'a>(
+    items: &[&odisp_data::dataset::Item],
+    gts: &'a [Vec<GtObject>],
+    dets: &'a [Vec<Detection>],
+    dense: &'a [Option<DispMap>],
+    keep: &dyn Fn(usize) -> bool,
+) -> Vec<EvalImage<'a>> {
+    items
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| keep(*i))
+        .map(|(i, it)| EvalImage {
+            id: it.id.clone(),
+            gt: &gts[i],
+            detections: &dets[i],
+            dense: dense[i].as_ref(),
+        })
+        .collect()
+}
+
 /// Evaluate detections against a dataset split. `measured`: the detections' eye sizes are the
 /// images' own (the model ran on them), so each annotation's `<size>` is checked against them.
 pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Result<Scored> {
@@ -330,32 +351,12 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Re
         score_threshold: a.score_threshold,
     };
     let score_where = |dets: &[Vec<Detection>], keep: &dyn Fn(usize) -> bool| {
-        let images: Vec<EvalImage> = items
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| keep(*i))
-            .map(|(i, it)| EvalImage {
-                id: it.id.clone(),
-                gt: &gts[i],
-                detections: &dets[i],
-                dense: dense[i].as_ref(),
-            })
-            .collect();
-        evaluate(&images, &cfg)
+        evaluate(&eval_images(&items, &gts, dets, &dense, keep), &cfg)
     };
     let score = |dets: &[Vec<Detection>]| score_where(dets, &|_| true);
     let report = score(&ds_dets);
     if let Some(dir) = &a.plots {
-        let images: Vec<EvalImage> = items
-            .iter()
-            .enumerate()
-            .map(|(i, it)| EvalImage {
-                id: it.id.clone(),
-                gt: &gts[i],
-                detections: &ds_dets[i],
-                dense: dense[i].as_ref(),
-            })
-            .collect();
+        let images = eval_images(&items, &gts, &ds_dets, &dense, &|_| true);
         let load = |i: usize| StereoPair::load_stacked(&items[i].image).map_err(|e| e.to_string());
         let files = odisp_plot::report::write(dir, &images, &cfg, &load)?;
         notes.push(format!(
