@@ -5,7 +5,8 @@
 
 CALIB_DIR holds prepared network inputs, one `*.f32` file per frame (little-endian float32,
 [1, 3, 2H, W], exactly what odisp feeds the network; `odisp export --int8 --calib DATASET` writes
-them from real frames of a dataset). The output is QDQ format with u8 activations and per-channel s8
+them from real frames of a dataset), and optionally `shape.txt` with that shape as four numbers (needed
+where the graph's input size is free, `odisp export --any-size`). The output is QDQ format with u8 activations and per-channel s8
 weights (ONNX Runtime's s8 activations left most convolutions in FP32 and were slower), MinMax
 calibration. Needs `pip install onnxruntime onnx numpy`. `odisp export` runs this script itself.
 """
@@ -32,6 +33,15 @@ def main():
     sess = ort.InferenceSession(src, providers=["CPUExecutionProvider"])
     inp = sess.get_inputs()[0]
     files = sorted(glob.glob(os.path.join(calib, "*.f32")))
+    shape_file = os.path.join(calib, "shape.txt")
+    if os.path.exists(shape_file):
+        with open(shape_file) as f:
+            shape = [int(v) for v in f.read().split()]
+    elif all(isinstance(d, int) for d in inp.shape):
+        shape = inp.shape
+    else:
+        print(f"{calib}: the model's input size is free ({inp.shape}); write the frames' shape to shape.txt", file=sys.stderr)
+        return 2
     if not files:
         print(f"{calib}: no *.f32 calibration inputs", file=sys.stderr)
         return 2
@@ -44,7 +54,7 @@ def main():
             f = next(self.it, None)
             if f is None:
                 return None
-            return {inp.name: np.fromfile(f, dtype="<f4").reshape(inp.shape)}
+            return {inp.name: np.fromfile(f, dtype="<f4").reshape(shape)}
 
     quantize_static(src, dst, Reader(), quant_format=QuantFormat.QDQ,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,

@@ -141,11 +141,22 @@ pub struct Luma {
 
 impl Luma {
     pub fn from_rgb(img: &RgbImage) -> Luma {
+        Luma::from_rgb_rows(img, 0..img.height() as usize)
+    }
+
+    /// The luma of `rows` only (clamped to the image), the other rows left 0: the refinement reads
+    /// only the rows of the boxes it matches.
+    pub fn from_rgb_rows(img: &RgbImage, rows: std::ops::Range<usize>) -> Luma {
         let (width, height) = (img.width() as usize, img.height() as usize);
-        let data = img
-            .pixels()
-            .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
-            .collect();
+        let mut data = vec![0f32; width * height];
+        let (y0, y1) = (rows.start.min(height), rows.end.min(height));
+        let src = &img.as_raw()[y0 * width * 3..y1 * width * 3];
+        for (v, p) in data[y0 * width..y1 * width]
+            .iter_mut()
+            .zip(src.chunks_exact(3))
+        {
+            *v = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
+        }
         Luma {
             width,
             height,
@@ -248,47 +259,226 @@ impl Grid {
     }
 }
 
-/// How well the left box matches the right eye at offset `(d, dy)`: the average correlation of its
-/// cells, each normalised on its own, so that one high-contrast part (an occluder's edge) cannot
-/// outvote the rest of the object; the whole box's correlation where it has one cell.
-fn match_score(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Option<f64> {
+/// The sums of one cell at one offset: those over the right samples (`sb`, `sbb`, `sab`) in f32
+/// lanes, so that the one loop over the samples vectorises, and the left side's (`sa`, `saa`)
+/// from prefix sums ([`Samples`]), which do not depend on the offset. Samples are centred on grey
+/// 128.
+#[derive(Debug, Clone, Copy, Default)]
+struct CellSums {
+    right: [[f32; LANES]; 3],
+    left: [f64; 2],
+    n: usize,
+}
+
+const LANES: usize = 4;
+
+/// `sum r[i]`, `sum r[i]^2` and `sum l[i] * r[i]` over `i < n`, in lanes.
+#[inline]
+fn right_lanes(acc: &mut [[f32; LANES]; 3], l: &[f32], r: &[f32], n: usize) {
+    let (l, r) = (&l[..n], &r[..n]);
+    let [mut sb, mut sbb, mut sab] = *acc;
+    let (lc, rc) = (l.chunks_exact(LANES), r.chunks_exact(LANES));
+    let (lt, rt) = (lc.remainder(), rc.remainder());
+    for (a, b) in lc.zip(rc) {
+        let a: &[f32; LANES] = a.try_into().expect("a chunk");
+        let b: &[f32; LANES] = b.try_into().expect("a chunk");
+        sb = std::array::from_fn(|i| sb[i] + b[i]);
+        sbb = std::array::from_fn(|i| sbb[i] + b[i] * b[i]);
+        sab = std::array::from_fn(|i| sab[i] + a[i] * b[i]);
+    }
+    for (i, (&a, &b)) in lt.iter().zip(rt).enumerate() {
+        sb[i] += b;
+        sbb[i] += b * b;
+        sab[i] += a * b;
+    }
+    *acc = [sb, sbb, sab];
+}
+
+impl CellSums {
+    fn sums(&self) -> Sums {
+        let t = |k: usize| self.right[k].iter().map(|&v| v as f64).sum::<f64>();
+        Sums {
+            n: self.n as f64,
+            sa: self.left[0],
+            saa: self.left[1],
+            sb: t(0),
+            sbb: t(1),
+            sab: t(2),
+        }
+    }
+}
+
+/// A box's samples laid out for [`match_score`] at one row offset `dy`, centred on grey 128 (the
+/// correlation does not change; the f32 products keep their precision): the left eye's sampled
+/// pixels of each sampled row gathered into one contiguous run, and the right eye's row `y - dy`
+/// of each sampled row `y` split into `step` decimated copies (column `x` at copy `x % step`,
+/// index `x / step`), so that the right samples of any offset `d` are contiguous too; with f64
+/// prefix sums of the left runs' values and squares, which do not depend on the offset.
+struct Samples<'a> {
+    grid: &'a Grid,
+    width: i64,
+    /// Sampled columns per row: `k` in `0..nk` at `x0 + k * step`.
+    nk: usize,
+    left: Vec<f32>,
+    /// Per sampled row, `nk + 1` prefix sums of `(a, a * a)`.
+    left_prefix: Vec<[f64; 2]>,
+    /// Per sampled row (whose right row lies in the image), `step` copies of `wd` values.
+    right: Vec<f32>,
+    /// Per sampled row, its index among those with a right row, or `None`.
+    right_row: Vec<Option<usize>>,
+    wd: usize,
+}
+
+/// The grey level the samples are centred on.
+const CENTRE: f32 = 128.0;
+
+/// Prefix sums of `(v, v * v)` of `run`, appended to `out` (`run.len() + 1` entries).
+fn push_prefix(run: &[f32], out: &mut Vec<[f64; 2]>) {
+    let mut acc = [0f64; 2];
+    out.push(acc);
+    for &v in run {
+        let v = v as f64;
+        acc = [acc[0] + v, acc[1] + v * v];
+        out.push(acc);
+    }
+}
+
+impl<'a> Samples<'a> {
+    fn new(left: &Luma, right: &Luma, grid: &'a Grid, dy: i64) -> Self {
+        let (w, h) = (left.width as i64, left.height as i64);
+        let step = grid.step as usize;
+        let nk = grid.cols.iter().map(|c| c.end).max().unwrap_or(0).max(0) as usize;
+        let wd = (w as usize).div_ceil(step);
+        let rows = grid.ys.len();
+        let mut lsamples = Vec::with_capacity(rows * nk);
+        let mut left_prefix = Vec::with_capacity(rows * (nk + 1));
+        let mut rsamples = vec![0f32; rows * step * wd];
+        let mut right_row = Vec::with_capacity(rows);
+        let mut used = 0;
+        for &(y, _) in &grid.ys {
+            let row = &left.data[(y * w) as usize..((y + 1) * w) as usize];
+            let at = lsamples.len();
+            lsamples.extend((0..nk).map(|k| row[grid.x0 as usize + k * step] - CENTRE));
+            push_prefix(&lsamples[at..], &mut left_prefix);
+            let yr = y.saturating_sub(dy);
+            if !(0..h).contains(&yr) {
+                right_row.push(None);
+                continue;
+            }
+            let src = &right.data[(yr * w) as usize..((yr + 1) * w) as usize];
+            for res in 0..step {
+                let at = (used * step + res) * wd;
+                let dst = &mut rsamples[at..at + wd];
+                for (d, &v) in dst.iter_mut().zip(src[res..].iter().step_by(step)) {
+                    *d = v - CENTRE;
+                }
+            }
+            right_row.push(Some(used));
+            used += 1;
+        }
+        rsamples.truncate(used * step * wd);
+        Samples {
+            grid,
+            width: w,
+            nk,
+            left: lsamples,
+            left_prefix,
+            right: rsamples,
+            right_row,
+            wd,
+        }
+    }
+}
+
+/// How well the left box matches the right eye at offset `d` (at the row offset of `s`): the average
+/// correlation of its cells, each normalised on its own, so that one high-contrast part (an
+/// occluder's edge) cannot outvote the rest of the object; the whole box's correlation where it
+/// has one cell. `cells` is scratch space of `grid.g * grid.g` entries.
+fn match_score(s: &Samples, d: i64, cells: &mut [CellSums]) -> Option<f64> {
+    let grid = s.grid;
+    let (w, step) = (s.width, grid.step);
+    // Sampled columns whose right-eye column `x - d` lies inside the image: `k` in `k_lo..k_hi`.
+    let k_lo = (d - grid.x0 + step - 1).div_euclid(step).max(0);
+    let k_hi = (w + d - grid.x0 + step - 1).div_euclid(step);
+    cells.fill(CellSums::default());
+    let lp_row = s.nk + 1;
+    for (i, &(_, cy)) in grid.ys.iter().enumerate() {
+        // The left pixel (x, y) shows in the right eye at (x - dx, y - dy) (docs/FORMAT.md).
+        let Some(ri) = s.right_row[i] else {
+            continue;
+        };
+        let lrow = &s.left[i * s.nk..(i + 1) * s.nk];
+        let lpre = &s.left_prefix[i * lp_row..(i + 1) * lp_row];
+        for (j, c) in grid.cols.iter().enumerate() {
+            let (k0, k1) = (c.start.max(k_lo), c.end.min(k_hi));
+            if k1 <= k0 {
+                continue;
+            }
+            let (k0, n) = (k0 as usize, (k1 - k0) as usize);
+            // right column x - d, at copy (x - d) % step, index (x - d) / step
+            let xr = grid.x0 + k0 as i64 * step - d;
+            let copy = ri * step as usize + (xr % step) as usize;
+            let at = (xr / step) as usize;
+            let cell = &mut cells[cy * grid.g + j];
+            right_lanes(
+                &mut cell.right,
+                &lrow[k0..],
+                &s.right[copy * s.wd + at..],
+                n,
+            );
+            let (la, lb) = (lpre[k0], lpre[k0 + n]);
+            cell.left[0] += lb[0] - la[0];
+            cell.left[1] += lb[1] - la[1];
+            cell.n += n;
+        }
+    }
+    let mut whole = Sums::default();
+    let (mut sum, mut count) = (0.0, 0usize);
+    for c in cells.iter() {
+        let c = c.sums();
+        whole.merge(&c);
+        if let Some(v) = c.ncc() {
+            sum += v;
+            count += 1;
+        }
+    }
+    let whole = whole.ncc()?;
+    if grid.g == 1 || count == 0 {
+        return Some(whole);
+    }
+    Some(sum / count as f64)
+}
+
+/// [`match_score`] computed sample by sample in f64, without laying the samples out first: for
+/// the few offsets of the row search, where the layout would cost more than it saves (and the
+/// reference the laid-out sums are tested against).
+fn match_score_direct(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Option<f64> {
     let (w, h) = (left.width as i64, left.height as i64);
-    // Sampled columns whose right-eye column `x - d` lies inside the image: `k` in `ks`.
-    let k_lo = (d - grid.x0 + grid.step - 1).div_euclid(grid.step).max(0);
-    let k_hi = (w + d - grid.x0 + grid.step - 1).div_euclid(grid.step);
-    let cols: Vec<std::ops::Range<i64>> = grid
-        .cols
-        .iter()
-        .map(|c| c.start.max(k_lo)..c.end.min(k_hi))
-        .collect();
     let mut cells = vec![Sums::default(); grid.g * grid.g];
     for &(y, cy) in &grid.ys {
-        // The left pixel (x, y) shows in the right eye at (x - dx, y - dy) (docs/FORMAT.md).
         let yr = y - dy;
         if yr < 0 || yr >= h {
             continue;
         }
-        let lrow = &left.data[(y * w) as usize..((y + 1) * w) as usize];
-        let rrow = &right.data[(yr * w) as usize..((yr + 1) * w) as usize];
-        for (j, ks) in cols.iter().enumerate() {
-            let mut acc = Sums::default();
-            for k in ks.clone() {
+        for (j, c) in grid.cols.iter().enumerate() {
+            let cell = &mut cells[cy * grid.g + j];
+            for k in c.clone() {
                 let x = grid.x0 + k * grid.step;
-                acc.add(lrow[x as usize] as f64, rrow[(x - d) as usize] as f64);
+                if x - d < 0 || x - d >= w {
+                    continue;
+                }
+                cell.add(
+                    left.data[(y * w + x) as usize] as f64,
+                    right.data[(yr * w + x - d) as usize] as f64,
+                );
             }
-            cells[cy * grid.g + j].merge(&acc);
         }
     }
     let mut whole = Sums::default();
-    for c in &cells {
-        whole.merge(c);
-    }
+    cells.iter().for_each(|c| whole.merge(c));
     let whole = whole.ncc()?;
-    if grid.g == 1 {
-        return Some(whole);
-    }
     let per_cell: Vec<f64> = cells.iter().filter_map(Sums::ncc).collect();
-    if per_cell.is_empty() {
+    if grid.g == 1 || per_cell.is_empty() {
         return Some(whole);
     }
     Some(per_cell.iter().sum::<f64>() / per_cell.len() as f64)
@@ -377,14 +567,18 @@ pub fn refine_disparity(
     // The distance penalty ranks offsets within the radius; beyond it (the wide search) the
     // highest correlation wins, on every row searched.
     let pen = cfg.distance_penalty as f64 / r.max(1) as f64;
+    let row = dy.round() as i64;
+    let cells = std::cell::RefCell::new(vec![CellSums::default(); g * g]);
+    // offsets along one row, each scored on the samples laid out for that row
     let along_x = |dxs: &[i64], row: i64, pen: f64| -> Option<(f64, f64, usize)> {
+        let samples = Samples::new(left, right, &grid, row);
+        let mut cells = cells.borrow_mut();
         let scores: Vec<Option<f64>> = dxs
             .iter()
-            .map(|&d| match_score(left, right, &grid, d, row))
+            .map(|&d| match_score(&samples, d, &mut cells))
             .collect();
         peak(dxs, &scores, |d, s| s - pen * (d as f64 - dx as f64).abs())
     };
-    let row = dy.round() as i64;
     let mut best = along_x(&dxs, row, pen);
     let (mut dxs, mut pen) = (dxs, pen);
     // The wide search: where nothing within the radius correlates well, look further along the row.
@@ -407,7 +601,7 @@ pub fn refine_disparity(
         let dys: Vec<i64> = (row - cfg.dy_radius as i64..=row + cfg.dy_radius as i64).collect();
         let scores: Vec<Option<f64>> = dys
             .iter()
-            .map(|&v| match_score(left, right, &grid, dxs[bi], v))
+            .map(|&v| match_score_direct(left, right, &grid, dxs[bi], v))
             .collect();
         if let Some((vy, _, yi)) = peak(&dys, &scores, |_, s| s) {
             fy = vy;
@@ -426,6 +620,34 @@ pub fn refine_disparity(
         dy: fy as f32,
         correlation: score as f32,
     })
+}
+
+/// Both eyes' luma over the rows the refinement of `dets` reads: the left boxes' rows, and in the
+/// right eye those rows moved by each detection's dy and the dy search (the two eyes converted on
+/// two threads).
+fn box_rows_luma(pair: &StereoPair, dets: &[Detection], cfg: &RefineConfig) -> (Luma, Luma) {
+    let (mut l, mut r) = (usize::MAX, 0usize);
+    let (mut rl, mut rr) = (usize::MAX, 0usize);
+    for d in dets.iter().filter(|d| d.score >= cfg.min_score) {
+        if !(d.left.is_valid() && d.dy.is_finite()) {
+            continue;
+        }
+        let y0 = (d.left.y0.round().max(0.0) as usize).saturating_sub(1);
+        let y1 = d.left.y1.round().max(0.0) as usize + 1;
+        // the right eye's row of left row y is y - dy, dy within round(dy) +- dy_radius
+        let reach = (d.dy.abs().ceil() as usize).saturating_add(cfg.dy_radius + 1);
+        l = l.min(y0);
+        r = r.max(y1);
+        rl = rl.min(y0.saturating_sub(reach));
+        rr = rr.max(y1.saturating_add(reach));
+    }
+    if l > r {
+        (l, r, rl, rr) = (0, 0, 0, 0);
+    }
+    rayon::join(
+        || Luma::from_rgb_rows(&pair.left, l..r),
+        || Luma::from_rgb_rows(&pair.right, rl..rr),
+    )
 }
 
 /// Refine every detection of a pair in place (boxes and disparities in the pair's own pixels):
@@ -448,8 +670,7 @@ pub fn refine_detections_with(
     if !dets.iter().any(|d| d.score >= cfg.min_score) {
         return;
     }
-    let left = Luma::from_rgb(&pair.left);
-    let right = Luma::from_rgb(&pair.right);
+    let (left, right) = box_rows_luma(pair, dets, cfg);
     let (w, h) = (pair.width() as f32, pair.height() as f32);
     // Each detection is matched on its own: spread them over the worker threads.
     dets.par_iter_mut()
@@ -792,5 +1013,79 @@ mod tests {
         let whole = RefineConfig { cells: 1, ..cfg };
         let got = refine_disparity(&l, &r, &b, 17.0, 0.0, &whole).expect("a match");
         assert!((got.dx - 12.0).abs() > 3.0, "whole box: {got:?}");
+    }
+
+    #[test]
+    fn the_lane_summed_score_equals_the_sample_by_sample_reference() {
+        let p = pair(13.4);
+        let (l, r) = (Luma::from_rgb(&p.left), Luma::from_rgb(&p.right));
+        let mut worst = 0f64;
+        let mut compared = 0;
+        // boxes inside, at the left edge (offsets push samples out of the right eye) and at the
+        // bottom (rows out of range); one cell and 3 x 3; every sample and every 2nd / 3rd
+        for (b, step, g) in [
+            ((60, 20, 140, 70), 1, 3),
+            ((60, 20, 140, 70), 2, 3),
+            ((0, 5, 37, 40), 1, 1),
+            ((0, 5, 37, 40), 3, 3),
+            ((150, 60, 200, 80), 1, 3),
+            ((3, 0, 200, 80), 2, 3),
+        ] {
+            let grid = Grid::new(b, step, g);
+            let mut cells = vec![CellSums::default(); g * g];
+            for dy in [-3i64, 0, 2] {
+                let samples = Samples::new(&l, &r, &grid, dy);
+                for d in [0i64, 3, 9, 13, 14, 40, 120] {
+                    let want = match_score_direct(&l, &r, &grid, d, dy);
+                    let got = match_score(&samples, d, &mut cells);
+                    assert_eq!(want.is_some(), got.is_some(), "box {b:?} d {d} dy {dy}");
+                    if let (Some(a), Some(b)) = (want, got) {
+                        worst = worst.max((a - b).abs());
+                        compared += 1;
+                    }
+                }
+            }
+        }
+        assert!(compared > 100, "{compared} scores compared");
+        assert!(worst < 1e-5, "largest difference {worst:e}");
+    }
+
+    #[test]
+    fn only_the_rows_the_boxes_reach_are_converted_and_they_suffice() {
+        // the pair moved down 2 rows in the right eye, the network one row off (dy -1)
+        let p = pair(12.0);
+        let mut right = RgbImage::new(200, 80);
+        for (x, y, px) in p.right.enumerate_pixels() {
+            if y + 2 < 80 {
+                right.put_pixel(x, y + 2, *px);
+            }
+        }
+        let shifted = StereoPair {
+            left: p.left.clone(),
+            right,
+        };
+        let mut d =
+            Detection::from_disparity("car", 0.9, BBox::new(60.0, 20.0, 140.0, 50.0), 15.0, -1.0);
+        let (l, r) = box_rows_luma(&shifted, std::slice::from_ref(&d), &RefineConfig::default());
+        let full_l = Luma::from_rgb(&shifted.left);
+        assert!(
+            l.data[..19 * 200].iter().all(|&v| v == 0.0),
+            "rows above the box left out"
+        );
+        assert_eq!(l.data[19 * 200..51 * 200], full_l.data[19 * 200..51 * 200]);
+        let cfg = RefineConfig::default();
+        let want = refine_disparity(
+            &full_l,
+            &Luma::from_rgb(&shifted.right),
+            &d.left,
+            15.0,
+            -1.0,
+            &cfg,
+        );
+        assert_eq!(refine_disparity(&l, &r, &d.left, 15.0, -1.0, &cfg), want);
+        refine_detections(&shifted, std::slice::from_mut(&mut d), &cfg);
+        let want = want.expect("a match");
+        assert_eq!((d.dx, d.dy), (want.dx, want.dy));
+        assert!((d.dy + 2.0).abs() < 0.25, "{d:?}");
     }
 }

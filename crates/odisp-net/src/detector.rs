@@ -9,7 +9,7 @@ use odisp_core::detection::Detection;
 use odisp_core::flip;
 use odisp_core::refine::{refine_detections, refine_detections_with, RefineConfig};
 use odisp_core::stereo::{Scale, StereoPair};
-use odisp_ssd::input::prepare;
+use odisp_ssd::input::{prepare, prepare_into};
 use odisp_ssd::raw::{heads_to_priors, RawMap};
 use odisp_ssd::{decode_detections, DecodeConfig, Prior};
 
@@ -139,6 +139,9 @@ pub struct Detector {
     pub flip: bool,
     /// A second pass at a larger input size for small objects (see [`Zoom`]).
     zoom: Option<ZoomPass>,
+    /// The prepared inputs of the last frame (first pass, zoomed pass), reused by the next so
+    /// that a frame allocates no input buffers (a call finding them in use makes its own).
+    inputs: std::sync::Mutex<[Vec<f32>; 2]>,
 }
 
 /// Multi-scale inference: the same network also runs over the pair at `factor` times the preset's
@@ -150,8 +153,8 @@ pub struct Detector {
 /// scoring down to [`ZOOM_ALT_SCORE`]), whichever matches better: at factor 2 the zoomed pass sees
 /// disparities twice as large in its own pixels, beyond what training showed the network (the
 /// shift probe's k = 60 px is 60 of its pixels), where the first pass still follows them.
-/// `factor * factor` times the inference of the first pass; burn engine only (an exported ONNX
-/// graph has one input size).
+/// `factor * factor` times the inference of the first pass; on ONNX Runtime it needs a graph of
+/// free input size (`odisp export --any-size`, as the bundled one is).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Zoom {
     pub factor: u32,
@@ -214,6 +217,7 @@ impl Detector {
             refine: Some(RefineConfig::default()),
             flip: false,
             zoom: None,
+            inputs: Default::default(),
         }
     }
 
@@ -238,7 +242,7 @@ impl Detector {
         }
         if !self.engine.any_size() {
             return Err(format!(
-                "the zoomed pass needs an engine that runs other input sizes than the model's; {} runs one (use --engine burn with the .odisp model)",
+                "the zoomed pass needs an engine that runs other input sizes than the model's; {} runs a graph of one size (export one of any size with `odisp export MODEL.odisp --any-size --onnx OUT.onnx`, or use --engine burn with the .odisp model)",
                 self.engine.describe()
             ));
         }
@@ -379,7 +383,13 @@ impl Detector {
     pub fn detect(&self, pair: &StereoPair) -> (Vec<Detection>, Timing) {
         let t0 = Instant::now();
         let norm = self.meta.normalisation;
-        let (input, scale) = prepare(pair, &self.meta.preset, norm.mean, norm.scale);
+        let mut reused = self.inputs.try_lock();
+        let mut own: [Vec<f32>; 2] = Default::default();
+        let [input, zin] = match reused.as_deref_mut() {
+            Ok(bufs) => bufs,
+            Err(_) => &mut own,
+        };
+        let scale = prepare_into(pair, &self.meta.preset, norm.mean, norm.scale, input);
         let flipped = self.flip.then(|| {
             let f = flip::flip_pair(pair);
             let input = prepare(&f, &self.meta.preset, norm.mean, norm.scale).0;
@@ -387,8 +397,8 @@ impl Detector {
         });
         let t1 = Instant::now();
         let mut raw = match &flipped {
-            Some((_, f)) => self.raw(&[input, f.clone()]),
-            None => self.raw(std::slice::from_ref(&input)),
+            Some((_, f)) => self.raw(&[std::mem::take(input), f.clone()]),
+            None => self.raw(std::slice::from_ref(input)),
         };
         let t2 = Instant::now();
         let back = |dets: Vec<Detection>| to_pair_pixels(dets, &scale);
@@ -441,12 +451,12 @@ impl Detector {
         let mut zoom_time = (Duration::ZERO, Duration::ZERO);
         if let Some(z) = &self.zoom {
             let tz0 = Instant::now();
-            let (zin, zscale) = prepare(pair, &z.preset, norm.mean, norm.scale);
+            let zscale = prepare_into(pair, &z.preset, norm.mean, norm.scale, zin);
             let tz1 = Instant::now();
             let mut zraw = self
                 .engine
                 .raw_at(
-                    std::slice::from_ref(&zin),
+                    std::slice::from_ref(zin),
                     z.preset.eye_width as usize,
                     z.preset.eye_height as usize,
                 )

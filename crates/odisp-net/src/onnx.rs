@@ -1,6 +1,6 @@
 //! ONNX export of a (BatchNorm-folded) OD-SSD, written directly from the weights.
 //!
-//! The network has five operator types (Conv, Relu, MaxPool, Concat, Slice for the fold), so the
+//! The network has five operator types (Conv, Relu, MaxPool, Concat, Split for the fold), so the
 //! graph is emitted here node by node with a small protobuf writer for the few ONNX messages it
 //! needs (ModelProto, GraphProto, NodeProto, AttributeProto, TensorProto, ValueInfoProto; field
 //! numbers from `onnx.proto`, IR version 8, opset 13). The graph stops at the raw per-map head
@@ -8,7 +8,9 @@
 //! `odisp_ssd::heads_to_priors` + `decode`, shared by every engine so that they decode identically.
 //! The whole [`ModelMeta`] (preset, classes, priors, variances, normalisation, training record) is
 //! stored as the metadata entry `odisp`, with readable copies under `preset`, `classes` and
-//! `normalisation`. Shapes are static: one file per preset, batch 1.
+//! `normalisation`. Batch 1. The input's height and width are the preset's ([`export`]: static
+//! shapes, as NPU toolchains want them) or free ([`export_any_size`]: the same graph at any eye
+//! size whose sides are multiples of 16, so that one file also runs the zoomed pass at 2x).
 
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
@@ -51,7 +53,6 @@ impl Msg {
 }
 
 const FLOAT: i64 = 1;
-const INT64: i64 = 7;
 
 fn tensor_proto(name: &str, dims: &[usize], elem: i64, raw: &[u8]) -> Msg {
     let mut t = Msg::default();
@@ -64,11 +65,25 @@ fn tensor_proto(name: &str, dims: &[usize], elem: i64, raw: &[u8]) -> Msg {
     t
 }
 
+/// One dimension of a value's shape: a number, or a name for a size fixed only at run time.
+enum Dim<'a> {
+    Fixed(usize),
+    Free(&'a str),
+}
+
 fn value_info(name: &str, dims: &[usize]) -> Msg {
+    let dims: Vec<Dim> = dims.iter().map(|&d| Dim::Fixed(d)).collect();
+    value_info_dims(name, &dims)
+}
+
+fn value_info_dims(name: &str, dims: &[Dim]) -> Msg {
     let mut shape = Msg::default();
-    for &d in dims {
+    for d in dims {
         let mut dim = Msg::default();
-        dim.int(1, d as i64);
+        match d {
+            Dim::Fixed(v) => dim.int(1, *v as i64),
+            Dim::Free(p) => dim.str(2, p),
+        }
         shape.msg(1, dim);
     }
     let mut tt = Msg::default();
@@ -135,11 +150,17 @@ impl Graph {
     }
 
     fn node(&mut self, op: &str, inputs: &[&str], output: &str, attrs: Vec<Msg>) {
+        self.node_outputs(op, inputs, &[output], attrs)
+    }
+
+    fn node_outputs(&mut self, op: &str, inputs: &[&str], outputs: &[&str], attrs: Vec<Msg>) {
         let mut n = Msg::default();
         for i in inputs {
             n.str(1, i);
         }
-        n.str(2, output);
+        for o in outputs {
+            n.str(2, o);
+        }
         let name = self.name(&op.to_ascii_lowercase());
         n.str(3, &name);
         n.str(4, op);
@@ -248,27 +269,18 @@ impl Graph {
         out
     }
 
-    fn int64_const(&mut self, v: i64) -> String {
-        let n = self.name("const");
-        self.inits
-            .push(tensor_proto(&n, &[1], INT64, &v.to_le_bytes()));
-        n
-    }
-
-    /// The fold: top half's channels, then the bottom half's.
+    /// The fold: top half's channels, then the bottom half's (a Split into two equal halves along
+    /// the height, so that it holds at any input size).
     fn fold(&mut self, x: &str, s: Shape) -> (String, Shape) {
         assert!(s[1] % 2 == 0, "fold needs an even map height, got {}", s[1]);
         let h = s[1] / 2;
-        let axis = self.int64_const(2);
-        let (zero, half, full) = (
-            self.int64_const(0),
-            self.int64_const(h as i64),
-            self.int64_const(s[1] as i64),
+        let (top, bottom) = (self.name("top"), self.name("bottom"));
+        self.node_outputs(
+            "Split",
+            &[x],
+            &[&top, &bottom],
+            vec![attribute("axis", Attr::Int(2))],
         );
-        let top = self.name("top");
-        self.node("Slice", &[x, &zero, &half, &axis], &top, vec![]);
-        let bottom = self.name("bottom");
-        self.node("Slice", &[x, &half, &full, &axis], &bottom, vec![]);
         let shape = [2 * s[0], h, s[2]];
         self.info(&top, [s[0], h, s[2]]);
         self.info(&bottom, [s[0], h, s[2]]);
@@ -285,8 +297,22 @@ pub fn loc_name(k: usize) -> String {
     format!("loc_{k}")
 }
 
-/// Serialise `net` (BatchNorm folded: [`OdSsd::fuse_batchnorm`]) as an ONNX model.
+/// Serialise `net` (BatchNorm folded: [`OdSsd::fuse_batchnorm`]) as an ONNX model of the preset's
+/// input size.
 pub fn export(net: &OdSsd, meta: &ModelMeta) -> Vec<u8> {
+    export_sized(net, meta, false)
+}
+
+/// [`export`] with the input's height and width left free (`height` = twice the eye height,
+/// `width`), for the zoomed pass on ONNX Runtime; the head outputs' sizes are free too.
+pub fn export_any_size(net: &OdSsd, meta: &ModelMeta) -> Vec<u8> {
+    export_sized(net, meta, true)
+}
+
+/// The metadata entry that says an exported graph takes any input size.
+pub const ANY_SIZE_KEY: &str = "input_size";
+
+fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
     let p = &meta.preset;
     let mut g = Graph {
         nodes: Vec::new(),
@@ -337,8 +363,18 @@ pub fn export(net: &OdSsd, meta: &ModelMeta) -> Vec<u8> {
         let (_, co) = g.conv(&c, cs, &h.conf, Some(&cname));
         let (l, ls) = g.conv_bn(m, *ms, &h.loc_dw);
         let (_, lo) = g.conv(&l, ls, &h.loc, Some(&lname));
-        outputs.push(value_info(&cname, &[1, co[0], co[1], co[2]]));
-        outputs.push(value_info(&lname, &[1, lo[0], lo[1], lo[2]]));
+        if any_size {
+            let (mh, mw) = (format!("map{k}_height"), format!("map{k}_width"));
+            for (n, c) in [(&cname, co[0]), (&lname, lo[0])] {
+                outputs.push(value_info_dims(
+                    n,
+                    &[Dim::Fixed(1), Dim::Fixed(c), Dim::Free(&mh), Dim::Free(&mw)],
+                ));
+            }
+        } else {
+            outputs.push(value_info(&cname, &[1, co[0], co[1], co[2]]));
+            outputs.push(value_info(&lname, &[1, lo[0], lo[1], lo[2]]));
+        }
     }
     // output names are also in value_info from conv(); drop those duplicates
     let out_names: Vec<String> = (0..maps.len())
@@ -356,11 +392,23 @@ pub fn export(net: &OdSsd, meta: &ModelMeta) -> Vec<u8> {
         10,
         "OD-SSD (Object Disparity SSD): input the stacked stereo pair (left eye on top), normalised as (x - mean) / scale; outputs per feature map: class scores conf_K [1, anchors*(classes+1), h, w] and regression loc_K [1, anchors*6, h, w] (cx, cy, w, h, dx, dy per anchor), before softmax and decoding",
     );
-    graph.msg(11, value_info(INPUT, &[1, s0[0], s0[1], s0[2]]));
+    if any_size {
+        let dims = [
+            Dim::Fixed(1),
+            Dim::Fixed(s0[0]),
+            Dim::Free("height"),
+            Dim::Free("width"),
+        ];
+        graph.msg(11, value_info_dims(INPUT, &dims));
+    } else {
+        graph.msg(11, value_info(INPUT, &[1, s0[0], s0[1], s0[2]]));
+    }
     for o in outputs {
         graph.msg(12, o);
     }
-    for v in g.infos {
+    // the intermediate shapes hold at the preset's size only
+    let infos = if any_size { Vec::new() } else { g.infos };
+    for v in infos {
         // value_info for intermediate values only
         let is_output = out_names.iter().any(|n| {
             let mut probe = Msg::default();
@@ -397,6 +445,10 @@ pub fn export(net: &OdSsd, meta: &ModelMeta) -> Vec<u8> {
                 "(x - {}) / {}",
                 meta.normalisation.mean, meta.normalisation.scale
             ),
+        ),
+        (
+            ANY_SIZE_KEY,
+            if any_size { "any" } else { "fixed" }.to_string(),
         ),
     ] {
         let mut e = Msg::default();

@@ -12,7 +12,7 @@ use std::sync::{Mutex, OnceLock};
 use ort::environment::Environment;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
-use ort::value::Tensor;
+use ort::value::TensorRef;
 
 use crate::detector::{Detector, Engine, RawOutputs};
 use crate::modelfile::ModelMeta;
@@ -93,8 +93,9 @@ pub fn library_path() -> Option<PathBuf> {
 pub struct OrtEngine {
     session: Mutex<Session>,
     outputs: Vec<(String, String)>,
-    input_len: usize,
-    input_shape: [usize; 4],
+    eye: (usize, usize),
+    /// Whether the graph's height and width are free ([`crate::onnx::export_any_size`]).
+    any_size: bool,
     label: String,
 }
 
@@ -117,6 +118,10 @@ impl OrtEngine {
             .with_intra_threads(threads.max(1))
             .map_err(|e| err(&e))?
             .with_inter_threads(1)
+            .map_err(|e| err(&e))?
+            // ONNX Runtime's workers otherwise spin after each run, taking the cores from the
+            // stages around the network (the dx refinement ran 1.7x slower beside them)
+            .with_intra_op_spinning(std::env::var_os("ODISP_ORT_SPIN").is_some())
             .map_err(|e| err(&e))?
             .commit_from_file(model)
             .map_err(|e| {
@@ -148,7 +153,13 @@ impl OrtEngine {
             }
         }
         let p = &meta.preset;
-        let input_shape = [1, 3, 2 * p.eye_height as usize, p.eye_width as usize];
+        // a free height or width shows as a negative dimension
+        let any_size = session
+            .inputs()
+            .iter()
+            .find(|i| i.name() == INPUT)
+            .and_then(|i| i.dtype().tensor_shape())
+            .is_some_and(|s| s.iter().skip(2).any(|&d| d < 0));
         // QDQ models carry QuantizeLinear nodes (the file name is only a hint)
         let int8 = is_quantized(model);
         drop(md);
@@ -156,8 +167,8 @@ impl OrtEngine {
             OrtEngine {
                 session: Mutex::new(session),
                 outputs,
-                input_len: input_shape.iter().product(),
-                input_shape,
+                eye: (p.eye_width as usize, p.eye_height as usize),
+                any_size,
                 label: format!(
                     "onnxruntime CPU {} ({threads} threads)",
                     if int8 { "INT8" } else { "FP32" }
@@ -181,12 +192,32 @@ impl Engine for OrtEngine {
     }
 
     fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {
+        self.run(inputs, self.eye.0, self.eye.1)
+    }
+
+    fn raw_at(&self, inputs: &[Vec<f32>], eye_w: usize, eye_h: usize) -> Option<Vec<RawOutputs>> {
+        self.any_size.then(|| self.run(inputs, eye_w, eye_h))
+    }
+
+    fn any_size(&self) -> bool {
+        self.any_size
+    }
+}
+
+impl OrtEngine {
+    fn run(&self, inputs: &[Vec<f32>], eye_w: usize, eye_h: usize) -> Vec<RawOutputs> {
+        let shape = [1, 3, 2 * eye_h, eye_w];
         let mut session = self.session.lock().expect("session lock");
         inputs
             .iter()
             .map(|x| {
-                assert_eq!(x.len(), self.input_len, "prepared input size");
-                let t = Tensor::from_array((self.input_shape, x.clone())).expect("input tensor");
+                assert_eq!(
+                    x.len(),
+                    shape.iter().product::<usize>(),
+                    "prepared input size"
+                );
+                // a view of the prepared input: no copy
+                let t = TensorRef::from_array_view((shape, x.as_slice())).expect("input tensor");
                 let out = session
                     .run(ort::inputs![INPUT => t])
                     .expect("ONNX Runtime run");

@@ -76,8 +76,14 @@ fn column_taps(w: usize) -> Vec<Taps> {
     (0..w / 2).map(|x| taps(x, w)).collect()
 }
 
+/// A filtered value as the nearest level (non-negative after the clamp, so adding one half and
+/// truncating rounds it, without a call to `roundf`).
+#[inline]
+fn level(t: f32) -> u8 {
+    (t.clamp(0.0, 255.0) + 0.5) as u8
+}
+
 fn half_cols(v: &[f32], cols: &[Taps], mut put: impl FnMut(usize, usize, u8)) {
-    let level = |t: f32| t.clamp(0.0, 255.0).round() as u8;
     for (x, &(idx, wt, k)) in cols.iter().enumerate() {
         if k == 4 {
             let b = 3 * idx[0];
@@ -120,67 +126,102 @@ pub fn half(src: &RgbImage) -> RgbImage {
     RgbImage::from_raw(w2 as u32, h2 as u32, out).expect("buffer size")
 }
 
-/// [`half`] of both eyes and [`push_normalised`] in one pass, without intermediate images: the
-/// same values, bit for bit.
+/// One eye of [`push_half_normalised`]: each output row filtered vertically into `v`, then
+/// horizontally, and each level's normalised value written to the eye's three channel planes.
+fn half_normalised_eye(raw: &[u8], w: usize, h: usize, lut: &[f32; 256], planes: [&mut [f32]; 3]) {
+    let (w2, h2) = (w / 2, h / 2);
+    let row = w * 3;
+    let mut v = vec![0f32; row];
+    let cols = column_taps(w);
+    let [r, g, b] = planes;
+    for y in 0..h2 {
+        half_rows(raw, row, h, y, &mut v);
+        let o = y * w2;
+        let (r, g, b) = (&mut r[o..o + w2], &mut g[o..o + w2], &mut b[o..o + w2]);
+        for (x, &(idx, wt, k)) in cols.iter().enumerate() {
+            let mut t = [0f32; 3];
+            if k == 4 {
+                let s = &v[3 * idx[0]..3 * idx[0] + 12];
+                for (c, t) in t.iter_mut().enumerate() {
+                    *t =
+                        0.0 + s[c] * wt[0] + s[3 + c] * wt[1] + s[6 + c] * wt[2] + s[9 + c] * wt[3];
+                }
+            } else {
+                for (c, t) in t.iter_mut().enumerate() {
+                    for j in 0..k {
+                        *t += v[idx[j] * 3 + c] * wt[j];
+                    }
+                }
+            }
+            r[x] = lut[level(t[0]) as usize];
+            g[x] = lut[level(t[1]) as usize];
+            b[x] = lut[level(t[2]) as usize];
+        }
+    }
+}
+
+/// [`half`] of both eyes and [`push_normalised`] in one pass, without intermediate images, the
+/// two eyes on two threads: the same values, bit for bit.
 pub fn push_half_normalised(pair: &StereoPair, mean: f32, scale: f32, out: &mut Vec<f32>) {
     let (w, h) = (pair.width() as usize, pair.height() as usize);
     let (w2, h2) = (w / 2, h / 2);
     let start = out.len();
     out.resize(start + 3 * 2 * h2 * w2, 0.0);
-    let plane = 2 * h2 * w2;
+    let eye = h2 * w2;
     let inv = 1.0 / scale;
-    let row = w * 3;
-    let mut v = vec![0f32; row];
-    let cols = column_taps(w);
     // the normalised value of each level, looked up instead of computed
-    let lut: Vec<f32> = (0..256).map(|l| (l as f32 - mean) * inv).collect();
-    let dst = &mut out[start..];
-    for (e, eye) in [&pair.left, &pair.right].into_iter().enumerate() {
-        let raw = eye.as_raw();
-        for y in 0..h2 {
-            half_rows(raw, row, h, y, &mut v);
-            let base = e * h2 * w2 + y * w2;
-            let (r, rest) = dst.split_at_mut(plane);
-            let (g, b) = rest.split_at_mut(plane);
-            let (r, g, b) = (
-                &mut r[base..base + w2],
-                &mut g[base..base + w2],
-                &mut b[base..base + w2],
-            );
-            half_cols(&v, &cols, |x, c, l| {
-                let t = lut[l as usize];
-                match c {
-                    0 => r[x] = t,
-                    1 => g[x] = t,
-                    _ => b[x] = t,
-                }
-            });
-        }
+    let mut lut = [0f32; 256];
+    for (l, v) in lut.iter_mut().enumerate() {
+        *v = (l as f32 - mean) * inv;
     }
+    // channel-major planes, each the left eye's rows then the right eye's
+    let (r, rest) = out[start..].split_at_mut(2 * eye);
+    let (g, b) = rest.split_at_mut(2 * eye);
+    let ((rl, rr), (gl, gr), (bl, br)) = (
+        r.split_at_mut(eye),
+        g.split_at_mut(eye),
+        b.split_at_mut(eye),
+    );
+    rayon::join(
+        || half_normalised_eye(pair.left.as_raw(), w, h, &lut, [rl, gl, bl]),
+        || half_normalised_eye(pair.right.as_raw(), w, h, &lut, [rr, gr, br]),
+    );
 }
 
 /// Resize to the preset (when needed) and normalise. Returns the input and the scale from the
 /// original eye size to the network's, for mapping detections back.
 pub fn prepare(pair: &StereoPair, preset: &Preset, mean: f32, scale: f32) -> (Vec<f32>, Scale) {
     let mut out = Vec::new();
+    let s = prepare_into(pair, preset, mean, scale, &mut out);
+    (out, s)
+}
+
+/// [`prepare`] into a buffer that is reused from frame to frame (cleared first).
+pub fn prepare_into(
+    pair: &StereoPair,
+    preset: &Preset,
+    mean: f32,
+    scale: f32,
+    out: &mut Vec<f32>,
+) -> Scale {
+    out.clear();
     if pair.width() == preset.eye_width && pair.height() == preset.eye_height {
-        push_normalised(pair, mean, scale, &mut out);
-        return (out, Scale::default());
+        push_normalised(pair, mean, scale, out);
+        return Scale::default();
     }
     if pair.width() == 2 * preset.eye_width && pair.height() == 2 * preset.eye_height {
         // the common case (640x320 frames into od320): the same filter, several times faster
-        push_half_normalised(pair, mean, scale, &mut out);
-        let s = Scale::between(
+        push_half_normalised(pair, mean, scale, out);
+        return Scale::between(
             pair.width(),
             pair.height(),
             preset.eye_width,
             preset.eye_height,
         );
-        return (out, s);
     }
     let (small, s) = pair.resize(preset.eye_width, preset.eye_height);
-    push_normalised(&small, mean, scale, &mut out);
-    (out, s)
+    push_normalised(&small, mean, scale, out);
+    s
 }
 
 #[cfg(test)]

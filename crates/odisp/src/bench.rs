@@ -75,40 +75,40 @@ pub fn run(a: Args) -> Result<ExitCode> {
         return crate::bench_train::run(&a);
     }
     let device = a.engine.device()?;
-    let (det, source) = match (&a.model, &a.preset) {
-        (Some(m), p) => (
-            crate::models::detector_on(Some(m), p.as_deref(), &a.engine)?,
-            m.display().to_string(),
-        ),
-        (None, p) => {
-            let bundled = crate::models::model_path(None)
+    // The model and engine detect would use (the bundled model on ONNX Runtime when found), or
+    // fresh weights of a preset the bundled model is not.
+    let other_preset = a.model.is_none()
+        && a.preset.as_deref().is_some_and(|p| {
+            crate::models::model_path(None)
                 .ok()
-                .and_then(|path| modelfile::load(&path, &device).ok().map(|m| (path, m)));
-            match bundled {
-                Some((path, m)) if p.as_deref().map_or(true, |p| p == m.meta.preset.name) => {
-                    (Detector::new(m, device.clone()), path.display().to_string())
-                }
-                _ => {
-                    let name = p.clone().unwrap_or_else(|| "od320".into());
-                    let Some(preset) = Preset::by_name(&name) else {
-                        bail!("--preset `{name}`: expected od320 or od640");
-                    };
-                    let classes: Vec<String> = ["car", "cyclist", "pedestrian", "truck"]
-                        .map(String::from)
-                        .to_vec();
-                    let meta = ModelMeta::new(preset, classes);
-                    let net = OdSsd::new(&meta.net_config(), &device);
-                    (
-                        Detector::new(Model { meta, net }, device.clone()),
-                        "freshly initialised weights".to_string(),
-                    )
-                }
-            }
-        }
-    };
-    // (detector_on has applied --no-refine already; the bundled and fresh-weights paths have not.)
-    let mut det = det;
-    a.engine.apply_refine(&mut det)?;
+                .and_then(|path| modelfile::load(&path, &device).ok())
+                .is_some_and(|m| m.meta.preset.name != p)
+        });
+    let (det, source, model_file) =
+        if !other_preset && (a.model.is_some() || crate::models::model_path(None).is_ok()) {
+            let (det, choice) =
+                crate::models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
+            let source = choice.describe(&det);
+            let file = choice
+                .model
+                .clone()
+                .or_else(|| crate::models::model_path(None).ok());
+            (det, source, file)
+        } else {
+            let name = a.preset.clone().unwrap_or_else(|| "od320".into());
+            let Some(preset) = Preset::by_name(&name) else {
+                bail!("--preset `{name}`: expected od320 or od640");
+            };
+            let classes: Vec<String> = ["car", "cyclist", "pedestrian", "truck"]
+                .map(String::from)
+                .to_vec();
+            let meta = ModelMeta::new(preset, classes);
+            let net = OdSsd::new(&meta.net_config(), &device);
+            let mut det = Detector::new(Model { meta, net }, device.clone());
+            a.engine.apply_refine(&mut det)?;
+            (det, "freshly initialised weights on burn".to_string(), None)
+        };
+
     let sample = generate(&SynthConfig::default(), 7);
     let pair = sample.pair;
     for _ in 0..a.warmup {
@@ -125,8 +125,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         t.3.push(tm.refine);
         t.4.push(tm.total());
     }
-    let file_bytes = a
-        .model
+    let file_bytes = model_file
         .as_ref()
         .and_then(|m| std::fs::metadata(m).ok())
         .map(|m| m.len());

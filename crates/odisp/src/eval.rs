@@ -414,7 +414,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let (by_id, source, det) = match &a.detections {
         Some(p) => (load_detections(p)?, p.display().to_string(), None),
         None => {
-            let mut det = crate::models::detector_on(a.model.as_deref(), None, &a.engine)?;
+            let (mut det, choice) =
+                crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
+            eprintln!("model {}", choice.describe(&det));
             // AP needs the low-scoring detections too; the operating point applies --score-threshold.
             det.decode.score_threshold = 0.01f32.min(a.score_threshold);
             // Disparities are scored at the operating point only: refine just those detections.

@@ -17,9 +17,9 @@ const QUANTIZE_SCRIPT: &str = include_str!("../../../scripts/quantize_int8.py");
 #[derive(clap::Args)]
 #[command(
     after_help = "Export a model to ONNX for ONNX Runtime, TensorRT (trtexec) or Rockchip's converter.\n\n\
-The graph ends at the raw per-map head outputs (conf_K [1, anchors*(classes+1), h, w] and loc_K [1, anchors*6, h, w], NCHW); decoding and NMS stay in odisp (`odisp detect --engine ort`), identical for every engine. The input `image` is the stacked pair [1, 3, 2H, W], normalised as (x - 127) / 128; shapes are static (one file per preset). The model's preset, classes, priors, variances and normalisation are stored in the ONNX metadata (key `odisp`).\n\n\
+The graph ends at the raw per-map head outputs (conf_K [1, anchors*(classes+1), h, w] and loc_K [1, anchors*6, h, w], NCHW); decoding and NMS stay in odisp (`odisp detect --engine ort`), identical for every engine. The input `image` is the stacked pair [1, 3, 2H, W], normalised as (x - 127) / 128; shapes are static (one file per preset, as NPU toolchains want), or with --any-size the height and width are free (the same file then also runs `detect --zoom 2` on ONNX Runtime; the bundled models/od320*.onnx are made so). The model's preset, classes, priors, variances and normalisation are stored in the ONNX metadata (key `odisp`).\n\n\
 --int8 writes QDQ INT8 (u8 activations, per-channel s8 weights) calibrated on real frames of --calib DATASET with ONNX Runtime's quantiser; it needs python3 with `pip install onnxruntime onnx numpy`.\n\n\
-Examples:\n  odisp export models/od320.odisp --onnx models/od320.onnx\n  odisp export models/od320.odisp --onnx models/od320-int8.onnx --int8 --calib data/synth-train --calib-count 300"
+Examples:\n  odisp export models/od320.odisp --onnx od320.onnx\n  odisp export models/od320.odisp --onnx od320-any.onnx --any-size\n  odisp export models/od320.odisp --onnx od320-int8.onnx --int8 --calib data/synth-train --calib-count 300"
 )]
 pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
@@ -45,6 +45,11 @@ pub struct Args {
     /// Python interpreter with onnxruntime and onnx
     #[arg(long, default_value = "python3")]
     pub python: String,
+    /// Leave the input's height and width free (`height`, `width` in the graph): one file runs
+    /// the preset's size and the zoomed pass's (`detect --zoom 2` on ONNX Runtime). Sides must be
+    /// multiples of 16 at run time
+    #[arg(long)]
+    pub any_size: bool,
     /// Replace OUT if it exists
     #[arg(long)]
     pub force: bool,
@@ -78,17 +83,25 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut meta = det.meta.clone();
     meta.training["exported_from"] = path.display().to_string().into();
     let net = det.net().expect("a burn model");
-    let fp32 = onnx::export(net, &meta);
+    let fp32 = if a.any_size {
+        onnx::export_any_size(net, &meta)
+    } else {
+        onnx::export(net, &meta)
+    };
+    let (h2, w) = (2 * meta.preset.eye_height, meta.preset.eye_width);
+    let input = if a.any_size {
+        format!("input image [1, 3, height, width], any size ({h2}x{w} at the preset's)")
+    } else {
+        format!("input image [1, 3, {h2}, {w}]")
+    };
     if !a.int8 {
         std::fs::write(&a.onnx, &fp32)
             .with_context(|| format!("cannot write {}", a.onnx.display()))?;
         println!(
-            "wrote {} ({} bytes, FP32, preset {}, input image [1, 3, {}, {}], {} outputs)",
+            "wrote {} ({} bytes, FP32, preset {}, {input}, {} outputs)",
             a.onnx.display(),
             fp32.len(),
             meta.preset.name,
-            2 * meta.preset.eye_height,
-            meta.preset.eye_width,
             2 * meta.preset.feature_maps().len()
         );
         return Ok(ExitCode::SUCCESS);
@@ -107,6 +120,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     std::fs::write(&src, &fp32)?;
     let frames = tmp.path().join("calib");
     std::fs::create_dir(&frames)?;
+    // the frames' shape, for a graph whose own input shape is free
+    std::fs::write(frames.join("shape.txt"), format!("1 3 {h2} {w}\n"))?;
     let bar = progress::bar(n as u64, "calibration frames");
     let norm = &meta.normalisation;
     for k in 0..n {
@@ -140,7 +155,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     std::fs::copy(&out, &a.onnx).with_context(|| format!("cannot write {}", a.onnx.display()))?;
     let size = std::fs::metadata(&a.onnx)?.len();
     println!(
-        "wrote {} ({size} bytes, INT8 QDQ: u8 activations, per-channel s8 weights; FP32 was {} bytes)",
+        "wrote {} ({size} bytes, INT8 QDQ: u8 activations, per-channel s8 weights, {input}; FP32 was {} bytes)",
         a.onnx.display(),
         fp32.len()
     );

@@ -41,7 +41,10 @@ pub fn model_path(model: Option<&Path>) -> Result<PathBuf> {
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct EngineArgs {
     /// Inference engine: burn (odisp's own, `.odisp` files) or ort (ONNX Runtime, `.onnx` files from
-    /// `odisp export`) [default: ort for a .onnx --model, else burn]
+    /// `odisp export`) [default: with no --model, ort on the bundled models/od320.onnx when ONNX
+    /// Runtime is found (INT8 models/od320-int8.onnx where the CPU has VNNI dot products, which
+    /// INT8 needs to be faster), else burn on models/od320.odisp; ort for a .onnx --model, burn
+    /// for a .odisp one]
     #[arg(long, value_enum)]
     pub engine: Option<EngineKind>,
     /// ONNX Runtime shared library (default: $ORT_DYLIB_PATH, else the onnxruntime pip package of python3)
@@ -172,26 +175,124 @@ impl EngineArgs {
         Ok(())
     }
 
-    pub fn kind(&self, model: Option<&Path>) -> EngineKind {
-        self.engine.unwrap_or(
-            if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
-                EngineKind::Ort
-            } else {
-                EngineKind::Burn
+    /// The engine for `model` (see `--engine`), with the reason in words for the header line.
+    pub fn choose(&self, model: Option<&Path>) -> Choice {
+        let onnx_file = model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx"));
+        let given = |kind, why: &str| Choice {
+            kind,
+            model: model.map(Path::to_path_buf),
+            why: why.to_string(),
+        };
+        if let Some(kind) = self.engine {
+            return given(kind, "--engine");
+        }
+        if onnx_file {
+            return given(EngineKind::Ort, "an ONNX model file");
+        }
+        if model.is_some() {
+            return given(
+                EngineKind::Burn,
+                "a .odisp model file; `odisp export` makes an ONNX file for ONNX Runtime, several times faster",
+            );
+        }
+        if self.device != "cpu" {
+            return given(EngineKind::Burn, "--device");
+        }
+        let lib = match odisp_net::ort_engine::find_library(self.ort_lib.as_deref()) {
+            Ok(lib) => lib,
+            Err(_) => {
+                return given(
+                    EngineKind::Burn,
+                    "ONNX Runtime not found; `pip install onnxruntime` gives a faster engine (--engine ort)",
+                )
+            }
+        };
+        let int8 = int8_is_faster();
+        let file = if int8 { BUNDLED_INT8 } else { BUNDLED_ONNX };
+        match bundled(file) {
+            Some(path) => Choice {
+                kind: EngineKind::Ort,
+                model: Some(path),
+                why: format!(
+                    "ONNX Runtime found ({}); {}",
+                    lib.display(),
+                    if int8 {
+                        "INT8: this CPU has VNNI dot products"
+                    } else {
+                        "FP32: INT8 is slower without VNNI dot products on this CPU"
+                    }
+                ),
             },
-        )
+            None => given(
+                EngineKind::Burn,
+                &format!("the bundled {file} was not found"),
+            ),
+        }
+    }
+}
+
+/// Whether this CPU runs ONNX Runtime's INT8 convolutions faster than FP32: where it has 8-bit
+/// dot-product instructions (x86 VNNI, AVX-512 or AVX; Arm's dot product). Without them INT8 was
+/// slower (README, Deploy: 18.3 against 16.3 ms on a 2-core AVX2 machine).
+pub fn int8_is_faster() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512vnni")
+            || std::arch::is_x86_feature_detected!("avxvnni")
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        std::arch::is_aarch64_feature_detected!("dotprod")
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    {
+        false
+    }
+}
+
+/// Which engine runs which file, and why (the header line of detect, eval and bench).
+#[derive(Debug, Clone)]
+pub struct Choice {
+    pub kind: EngineKind,
+    /// The model file; `None`: the bundled default of that engine.
+    pub model: Option<PathBuf>,
+    pub why: String,
+}
+
+impl Choice {
+    /// `engine burn on models/od320.odisp (why)`, for the header line.
+    pub fn describe(&self, det: &Detector) -> String {
+        let file = match &self.model {
+            Some(m) => m.display().to_string(),
+            None => BUNDLED_MODEL.to_string(),
+        };
+        format!("{file} on {} ({})", det.engine(), self.why)
     }
 }
 
 pub const BUNDLED_ONNX: &str = "models/od320.onnx";
+pub const BUNDLED_INT8: &str = "models/od320-int8.onnx";
 
-/// Load a model on the chosen engine; `preset`, when given, must match the file's.
-pub fn detector_on(
+/// Load a model on the engine `engine` chooses (see [`EngineArgs::choose`]); `preset`, when given,
+/// must match the file's. Returns the choice too, for the header line.
+pub fn detector_chosen(
+    model: Option<&Path>,
+    preset: Option<&str>,
+    engine: &EngineArgs,
+) -> Result<(Detector, Choice)> {
+    let choice = engine.choose(model);
+    let model = choice.model.as_deref();
+    let det = load_on(choice.kind, model, preset, engine)?;
+    Ok((det, choice))
+}
+
+fn load_on(
+    kind: EngineKind,
     model: Option<&Path>,
     preset: Option<&str>,
     engine: &EngineArgs,
 ) -> Result<Detector> {
-    if engine.kind(model) == EngineKind::Burn {
+    if kind == EngineKind::Burn {
         if model.is_some_and(|m| m.extension().is_some_and(|e| e == "onnx")) {
             bail!("--engine burn runs .odisp model files; for an ONNX file use --engine ort");
         }
