@@ -3,7 +3,8 @@
 
     python3 scripts/onnx_check.py MODEL.onnx DIR [--tol 1e-4]
 
-DIR holds `input.f32` (the prepared input, [1, 3, 2H, W] little-endian float32) and, for every
+DIR holds `input.f32` (the prepared input, [1, 3, 2H, W] little-endian float32; where the model's
+input size is free, `input.shape` gives it as four numbers) and, for every
 graph output NAME, `NAME.f32` with burn's raw output for that input. The script runs the model on
 CPU, compares every output element-wise and prints one JSON line: the largest absolute difference
 per output and overall, and the ONNX metadata keys. Exit status 1 when any difference exceeds
@@ -34,10 +35,18 @@ def main():
     sess = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
     inp = sess.get_inputs()[0]
     x = np.fromfile(os.path.join(d, "input.f32"), dtype="<f4")
-    if x.size != int(np.prod(inp.shape)):
-        print(f"input.f32 has {x.size} values, the model's input {inp.name} is {inp.shape}", file=sys.stderr)
+    shape = inp.shape
+    shape_file = os.path.join(d, "input.shape")
+    if not all(isinstance(v, int) for v in shape):
+        if not os.path.exists(shape_file):
+            print(f"the model's input {inp.name} is {shape} (free size): write the input's shape to input.shape", file=sys.stderr)
+            return 2
+        with open(shape_file) as f:
+            shape = [int(v) for v in f.read().split()]
+    if x.size != int(np.prod(shape)):
+        print(f"input.f32 has {x.size} values, the model's input {inp.name} is {shape}", file=sys.stderr)
         return 2
-    outs = sess.run(None, {inp.name: x.reshape(inp.shape)})
+    outs = sess.run(None, {inp.name: x.reshape(shape)})
     report = {"input": inp.name, "outputs": {}, "max_abs": 0.0, "max_scaled": 0.0}
     for meta, got in zip(sess.get_outputs(), outs):
         ref = np.fromfile(os.path.join(d, meta.name + ".f32"), dtype="<f4")

@@ -328,6 +328,17 @@ impl Detector {
         self.engine.raw(inputs)
     }
 
+    /// Forward prepared inputs of another eye size (each `[3, 2 * eye_h, eye_w]`); `None` where
+    /// the engine runs the preset's size only.
+    pub fn raw_at(
+        &self,
+        inputs: &[Vec<f32>],
+        eye_w: usize,
+        eye_h: usize,
+    ) -> Option<Vec<RawOutputs>> {
+        self.engine.raw_at(inputs, eye_w, eye_h)
+    }
+
     /// Decode one image's raw outputs into detections in network (preset) pixels.
     pub fn decode_raw(&self, raw: &RawOutputs) -> Vec<Detection> {
         self.decode_raw_with(raw, &self.decode)

@@ -119,10 +119,6 @@ impl OrtEngine {
             .map_err(|e| err(&e))?
             .with_inter_threads(1)
             .map_err(|e| err(&e))?
-            // ONNX Runtime's workers otherwise spin after each run, taking the cores from the
-            // stages around the network (the dx refinement ran 1.7x slower beside them)
-            .with_intra_op_spinning(std::env::var_os("ODISP_ORT_SPIN").is_some())
-            .map_err(|e| err(&e))?
             .commit_from_file(model)
             .map_err(|e| {
                 format!(

@@ -1,5 +1,6 @@
-//! The exported ONNX model against burn: the bundled model is exported, burn's raw head outputs
-//! for a fixed input (a synthetic pair) are written beside it, and ONNX Runtime (PyPI
+//! The exported ONNX model against burn: the bundled model is exported (fixed size, and free size
+//! at the preset's size and at twice it), burn's raw head outputs for a fixed input (a synthetic
+//! pair) are written beside it, and ONNX Runtime (PyPI
 //! `onnxruntime`, run by `scripts/onnx_check.py`, an independent implementation of every layer)
 //! must reproduce them within 1e-4 (absolute, on values scaled by max(1, |burn|)).
 //! `.ci/run` installs onnxruntime; without it the test fails and says how to get it
@@ -43,11 +44,6 @@ fn onnx_export_matches_burn_in_onnx_runtime() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let model = modelfile::load(&root.join("models/od320.odisp"), &Device::flex()).unwrap();
     let det = Detector::new(model, Device::flex());
-    let bytes = onnx::export(det.net().unwrap(), &det.meta);
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("od320.onnx");
-    std::fs::write(&path, &bytes).unwrap();
-
     let s = generate(
         &SynthConfig {
             seed: 77,
@@ -58,9 +54,51 @@ fn onnx_export_matches_burn_in_onnx_runtime() {
         0,
     );
     let n = &det.meta.normalisation;
-    let (input, _) = prepare(&s.pair, &det.meta.preset, n.mean, n.scale);
-    f32_file(&dir.path().join("input.f32"), &input);
-    let raw = det.raw(std::slice::from_ref(&input)).remove(0);
+    let preset = det.meta.preset.clone();
+    let fixed = onnx::export(det.net().unwrap(), &det.meta);
+    let any = onnx::export_any_size(det.net().unwrap(), &det.meta);
+    // the fixed graph at the preset's size; the free-size graph at that size and at twice it (the
+    // zoomed pass: the 640x320 pair at its own pixels)
+    check(
+        &root,
+        &det,
+        &fixed,
+        &prepare(&s.pair, &preset, n.mean, n.scale).0,
+        None,
+    );
+    check(
+        &root,
+        &det,
+        &any,
+        &prepare(&s.pair, &preset, n.mean, n.scale).0,
+        None,
+    );
+    let zoomed = odisp_ssd::Preset {
+        eye_width: 2 * preset.eye_width,
+        eye_height: 2 * preset.eye_height,
+        ..preset.clone()
+    };
+    let input = prepare(&s.pair, &zoomed, n.mean, n.scale).0;
+    check(&root, &det, &any, &input, Some((640, 320)));
+}
+
+/// Run `bytes` on `input` in ONNX Runtime and compare with burn's raw outputs (at `eye` (w, h),
+/// or the preset's size).
+fn check(root: &Path, det: &Detector, bytes: &[u8], input: &[f32], eye: Option<(usize, usize)>) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("od320.onnx");
+    std::fs::write(&path, bytes).unwrap();
+    f32_file(&dir.path().join("input.f32"), input);
+    let inputs = [input.to_vec()];
+    let raw = match eye {
+        Some((w, h)) => {
+            std::fs::write(dir.path().join("input.shape"), format!("1 3 {} {w}", 2 * h)).unwrap();
+            det.raw_at(&inputs, w, h)
+                .expect("burn runs any size")
+                .remove(0)
+        }
+        None => det.raw(&inputs).remove(0),
+    };
     for (k, (conf, loc)) in raw.iter().enumerate() {
         f32_file(
             &dir.path().join(format!("{}.f32", onnx::conf_name(k))),
@@ -89,11 +127,11 @@ fn onnx_export_matches_burn_in_onnx_runtime() {
         .map(|v| v.as_str().unwrap())
         .collect();
     assert!(
-        keys.contains(&"odisp") && keys.contains(&"classes"),
+        keys.contains(&"odisp") && keys.contains(&"classes") && keys.contains(&"input_size"),
         "{keys:?}"
     );
     println!(
-        "ONNX file {} bytes; max |onnxruntime - burn| {}",
+        "ONNX file {} bytes, eye {eye:?}; max |onnxruntime - burn| {}",
         bytes.len(),
         report["max_abs"]
     );

@@ -88,7 +88,8 @@ pub struct EngineArgs {
     /// into od320 at its own pixels), so that small objects are seen F times larger; the zoomed
     /// pass's detections in --zoom-heights join the first pass's (per-class NMS over both), and
     /// each detection's dx is refined from both passes' estimates. F x F times the first pass's
-    /// inference; burn engine only
+    /// inference; on ONNX Runtime it needs a graph of free input size (`odisp export --any-size`,
+    /// as the bundled models/od320*.onnx are)
     #[arg(long, value_name = "F")]
     pub zoom: Option<u32>,
     /// With --zoom: heights as fractions of the eye height, MIN,MAX[,FIRST]: the zoomed pass keeps
@@ -260,13 +261,13 @@ pub struct Choice {
 }
 
 impl Choice {
-    /// `engine burn on models/od320.odisp (why)`, for the header line.
+    /// `models/od320.odisp on burn ... FP32: why`, for the header line.
     pub fn describe(&self, det: &Detector) -> String {
         let file = match &self.model {
             Some(m) => m.display().to_string(),
             None => BUNDLED_MODEL.to_string(),
         };
-        format!("{file} on {} ({})", det.engine(), self.why)
+        format!("{file} on {}: {}", det.engine(), self.why)
     }
 }
 

@@ -55,6 +55,8 @@ fn ort_engine_detects_what_burn_detects() {
     let burn: DetectionsFile = serde_json::from_str(&ok(&odisp(&[
         "detect",
         sample,
+        "--engine",
+        "burn",
         "--json",
         "-",
         "--score-threshold",
@@ -122,7 +124,7 @@ fn ort_engine_detects_what_burn_detects() {
         onnx.to_str().unwrap(),
     ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--engine ort"));
-    // an exported graph has one input size: no zoomed pass
+    // a graph of the preset's size has no zoomed pass, and says how to get one
     let o = odisp(&[
         "detect",
         sample,
@@ -134,7 +136,83 @@ fn ort_engine_detects_what_burn_detects() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("--zoom") && err.contains("--engine burn"),
+        err.contains("--zoom") && err.contains("--any-size") && err.contains("--engine burn"),
+        "{err}"
+    );
+    // a free-size graph runs it, with burn's detections
+    let any = tmp.path().join("od320-any.onnx");
+    let out = ok(&odisp(&[
+        "export",
+        "models/od320.odisp",
+        "--any-size",
+        "--onnx",
+        any.to_str().unwrap(),
+    ]));
+    assert!(out.contains("any size"), "{out}");
+    let zoomed = |engine: &[&str]| -> DetectionsFile {
+        let mut args = vec![
+            "detect",
+            sample,
+            "--zoom",
+            "2",
+            "--json",
+            "-",
+            "--score-threshold",
+            "0.3",
+        ];
+        args.extend_from_slice(engine);
+        serde_json::from_str(&ok(&odisp(&args))).unwrap()
+    };
+    let a = zoomed(&["--engine", "burn"]);
+    let b = zoomed(&["--model", any.to_str().unwrap()]);
+    let (a, b) = (&a.images[0].detections, &b.images[0].detections);
+    assert!(!a.is_empty());
+    assert_eq!(a.len(), b.len(), "burn {a:?}\nort {b:?}");
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.class, y.class);
+        assert!((x.score - y.score).abs() < 1e-4, "{x:?} vs {y:?}");
+        assert!((x.dx - y.dx).abs() < 1e-3, "{x:?} vs {y:?}");
+    }
+}
+
+#[test]
+fn with_no_model_the_bundled_onnx_model_runs_on_onnx_runtime_and_the_header_says_so() {
+    if std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some() {
+        eprintln!("ODISP_SKIP_ONNX_TEST is set: skipped");
+        return;
+    }
+    let sample = "samples/synth-000000.png";
+    let o = odisp(&["detect", sample, "--json", "-"]);
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("models/od320")
+            && err.contains(".onnx on onnxruntime")
+            && err.contains("ONNX Runtime found"),
+        "{err}"
+    );
+    // --engine burn, a .odisp model and an unknown library choose burn, each saying why
+    for (args, why) in [
+        (vec!["--engine", "burn"], "--engine"),
+        (vec!["--model", "models/od320.odisp"], "a .odisp model file"),
+    ] {
+        let mut all = vec!["detect", sample, "--json", "-"];
+        all.extend(args);
+        let o = odisp(&all);
+        ok(&o);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("on burn") && err.contains(why), "{err}");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .args(["detect", sample, "--json", "-"])
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .current_dir(root())
+        .output()
+        .unwrap();
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("on burn") && err.contains("ONNX Runtime not found"),
         "{err}"
     );
 }
