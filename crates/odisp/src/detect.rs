@@ -220,8 +220,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let (mut det, choice): (Detector, _) =
         models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
-    // the header: which file runs on which engine, and why (stderr, so that --json - stays JSON)
-    eprintln!("model {}", choice.describe(&det));
+    // the header: which file runs on which engine, and why (not with --json -: stdout is JSON)
+    if a.json.as_deref() != Some(Path::new("-")) {
+        println!("model {}", choice.describe(&det));
+    }
     det.decode.score_threshold = a.score_threshold.max(1e-4);
     let default_run = a.inputs.is_empty() && a.left.is_none();
     let mut draw = a.draw.clone();

@@ -416,7 +416,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         None => {
             let (mut det, choice) =
                 crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
-            eprintln!("model {}", choice.describe(&det));
             // AP needs the low-scoring detections too; the operating point applies --score-threshold.
             det.decode.score_threshold = 0.01f32.min(a.score_threshold);
             // Disparities are scored at the operating point only: refine just those detections.
@@ -426,10 +425,24 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let ds = Dataset::open(&a.data)?;
             let items = ds.split(&a.split)?;
             let by_id = run_model(&det, &items)?;
-            (by_id, "the model's detections".to_string(), Some(det))
+            (
+                by_id,
+                "the model's detections".to_string(),
+                Some((det, choice)),
+            )
         }
     };
-    let settings = det.as_ref().map(Detector::settings);
+    // the Detector line: which file, on which engine and why, and the passes that are on
+    let settings = det.as_ref().map(|(d, c)| {
+        let file = c
+            .model
+            .as_ref()
+            .map_or(crate::models::BUNDLED_MODEL.into(), |m| {
+                m.display().to_string()
+            });
+        format!("{file}: {} (engine: {})", d.settings(), c.why)
+    });
+    let det = det.map(|(d, _)| d);
     let Scored {
         report: r,
         network,

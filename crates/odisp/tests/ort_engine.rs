@@ -182,37 +182,64 @@ fn with_no_model_the_bundled_onnx_model_runs_on_onnx_runtime_and_the_header_says
         return;
     }
     let sample = "samples/synth-000000.png";
-    let o = odisp(&["detect", sample, "--json", "-"]);
-    ok(&o);
-    let err = String::from_utf8_lossy(&o.stderr);
+    // the header is the first line of the output
+    let header = |o: &Output| -> String { ok(o).lines().next().unwrap_or_default().to_string() };
+    let h = header(&odisp(&["detect", sample]));
     assert!(
-        err.contains("models/od320")
-            && err.contains(".onnx on onnxruntime")
-            && err.contains("ONNX Runtime found"),
-        "{err}"
+        h.starts_with("model ")
+            && h.contains("models/od320")
+            && h.contains(".onnx on onnxruntime")
+            && h.contains("ONNX Runtime found"),
+        "{h}"
     );
-    // --engine burn, a .odisp model and an unknown library choose burn, each saying why
+    // --engine burn and a .odisp model choose burn, each saying why
     for (args, why) in [
-        (vec!["--engine", "burn"], "--engine"),
-        (vec!["--model", "models/od320.odisp"], "a .odisp model file"),
+        (["--engine", "burn"], "--engine"),
+        (["--model", "models/od320.odisp"], "a .odisp model file"),
     ] {
-        let mut all = vec!["detect", sample, "--json", "-"];
+        let mut all = vec!["detect", sample];
         all.extend(args);
-        let o = odisp(&all);
-        ok(&o);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.contains("on burn") && err.contains(why), "{err}");
+        let h = header(&odisp(&all));
+        assert!(h.contains("on burn") && h.contains(why), "{h}");
     }
+    // without ONNX Runtime, burn, saying what to install
     let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
-        .args(["detect", sample, "--json", "-"])
+        .args(["detect", sample])
         .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
         .current_dir(root())
         .output()
         .unwrap();
-    ok(&o);
-    let err = String::from_utf8_lossy(&o.stderr);
+    let h = header(&o);
     assert!(
-        err.contains("on burn") && err.contains("ONNX Runtime not found"),
-        "{err}"
+        h.contains("on burn")
+            && h.contains("ONNX Runtime not found")
+            && h.contains("pip install onnxruntime"),
+        "{h}"
+    );
+    // eval's Detector line says the same
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    ok(&odisp(&[
+        "synth",
+        "--out",
+        data.to_str().unwrap(),
+        "--count",
+        "2",
+        "--seed",
+        "3",
+    ]));
+    let v: serde_json::Value = serde_json::from_str(&ok(&odisp(&[
+        "eval",
+        "--data",
+        data.to_str().unwrap(),
+        "--split",
+        "all",
+        "--json",
+    ])))
+    .unwrap();
+    let d = v["detector"].as_str().unwrap();
+    assert!(
+        d.contains(".onnx: onnxruntime") && d.contains("ONNX Runtime found"),
+        "{d}"
     );
 }
