@@ -90,13 +90,15 @@ fn check(root: &Path, det: &Detector, bytes: &[u8], input: &[f32], eye: Option<(
     std::fs::write(&path, bytes).unwrap();
     f32_file(&dir.path().join("input.f32"), input);
     let inputs = [input.to_vec()];
+    let p = &det.meta.preset;
+    let (w, h) = eye.unwrap_or((p.eye_width as usize, p.eye_height as usize));
+    // the input's shape, for a graph whose own is free
+    std::fs::write(dir.path().join("input.shape"), format!("1 3 {} {w}", 2 * h)).unwrap();
     let raw = match eye {
-        Some((w, h)) => {
-            std::fs::write(dir.path().join("input.shape"), format!("1 3 {} {w}", 2 * h)).unwrap();
-            det.raw_at(&inputs, w, h)
-                .expect("burn runs any size")
-                .remove(0)
-        }
+        Some(_) => det
+            .raw_at(&inputs, w, h)
+            .expect("burn runs any size")
+            .remove(0),
         None => det.raw(&inputs).remove(0),
     };
     for (k, (conf, loc)) in raw.iter().enumerate() {
