@@ -8,6 +8,8 @@
 //! * [`nms`]: per-class hard non-maximum suppression.
 //! * [`metrics`]: precision, recall, AP, disparity-error statistics, dense percentile comparison.
 //! * [`outcomes`]: the matching behind the metrics, per detection and per object.
+//! * [`pair_check`]: whether two eye images look like two views of one scene (inputs read the
+//!   wrong way).
 //! * [`refine`]: a detection's dx refined by matching its left box in the right eye.
 //! * [`flip`]: test-time stereo flip, detections of a pair and of its mirror image merged.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
@@ -24,6 +26,7 @@ pub mod geometry;
 pub mod metrics;
 pub mod nms;
 pub mod outcomes;
+pub mod pair_check;
 pub mod refine;
 pub mod stereo;
 

@@ -378,6 +378,19 @@ fn check_item(item: &Item) -> ItemFindings {
     f
 }
 
+/// One line on the annotation warnings met while reading a dataset's files for a run: how many,
+/// the first, and the command that lists them all; `None` without warnings.
+pub fn warnings_note(warnings: &[String], root: &Path) -> Option<String> {
+    let first = warnings.first()?;
+    let n = warnings.len();
+    Some(format!(
+        "{n} annotation warning{} (first: {first}); `odisp dataset check {}` lists {}",
+        if n == 1 { "" } else { "s" },
+        root.display(),
+        if n == 1 { "it" } else { "them all" }
+    ))
+}
+
 /// Validate every file of a dataset. `tick` is called once per image (for a progress bar).
 pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
     let mut r = CheckReport {
@@ -473,9 +486,28 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
             }
         }
         if ds.splits.is_empty() {
+            let sets = ds.root.join("ImageSets/Main");
+            if sets.is_dir() {
+                // the folder the writers create first and fill last: a run that stopped halfway
+                r.problems.push(format!(
+                    "{}: holds no split files (train.txt, val.txt, test.txt): an import or synth run that wrote this dataset stopped before its end; run it again, or remove ImageSets/ to use every image",
+                    sets.display()
+                ));
+            } else {
+                r.warnings.push(format!(
+                    "{}: no ImageSets/Main/*.txt split files (`--split all` in eval and `--train-split all` in train take every image)",
+                    ds.root.display()
+                ));
+            }
+        }
+        let unannotated = ds.items.iter().filter(|i| i.annotation.is_none()).count();
+        if unannotated > 0 && unannotated < ds.items.len() {
+            let first = ds.items.iter().find(|i| i.annotation.is_none()).unwrap();
             r.warnings.push(format!(
-                "{}: no ImageSets/Main/*.txt split files",
-                ds.root.display()
+                "{}: {unannotated} of {} images have no annotation in Annotations/ (first: {}); they count as images without objects",
+                ds.root.display(),
+                ds.items.len(),
+                first.image.display()
             ));
         }
     }
@@ -483,25 +515,99 @@ pub fn check(ds: &Dataset, tick: &(dyn Fn() + Sync)) -> CheckReport {
 }
 
 /// Writes a dataset in the VOC layout; refuses to touch a non-empty folder unless `overwrite`.
+///
+/// Everything is written into a hidden staging folder beside the target
+/// (`.NAME.writing-PID`) and moved into place by [`DatasetWriter::commit`], so a run that fails
+/// (a broken input file, a full disk) leaves no half dataset behind: dropping an uncommitted
+/// writer removes the staging folder. With `overwrite`, the new files replace same-named ones in
+/// the existing folder and its other files stay.
 pub struct DatasetWriter {
+    /// Where files are written now: the staging folder until the commit.
     pub root: PathBuf,
+    target: PathBuf,
+    committed: bool,
+}
+
+/// The staging folder of a dataset being written to `target`.
+fn staging_dir(target: &Path) -> PathBuf {
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "dataset".into());
+    let parent = target.parent().filter(|p| !p.as_os_str().is_empty());
+    let dir = format!(".{name}.writing-{}", std::process::id());
+    match parent {
+        Some(p) => p.join(dir),
+        None => PathBuf::from(dir),
+    }
+}
+
+/// Move every file under `from` into the same place under `to` (replacing same-named files),
+/// creating folders as needed.
+fn merge_into(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).map_err(io(to))?;
+    for e in std::fs::read_dir(from).map_err(io(from))? {
+        let e = e.map_err(io(from))?;
+        let (src, dst) = (e.path(), to.join(e.file_name()));
+        if e.file_type().map_err(io(&src))?.is_dir() {
+            merge_into(&src, &dst)?;
+        } else {
+            std::fs::rename(&src, &dst).map_err(io(&dst))?;
+        }
+    }
+    Ok(())
 }
 
 impl DatasetWriter {
     pub fn create(root: &Path, overwrite: bool) -> Result<Self> {
         if root.exists() {
+            if !root.is_dir() {
+                return Err(invalid(
+                    root,
+                    "exists and is not a folder; choose another --out",
+                ));
+            }
             let non_empty = std::fs::read_dir(root).map_err(io(root))?.next().is_some();
             if non_empty && !overwrite {
                 return Err(invalid(root, "exists and is not empty; choose another --out or pass --force to write into it"));
             }
         }
+        let staging = staging_dir(root);
+        if staging.exists() {
+            std::fs::remove_dir_all(&staging).map_err(io(&staging))?;
+        }
         for sub in ["JPEGImages", "Annotations", "ImageSets/Main"] {
-            let d = root.join(sub);
+            let d = staging.join(sub);
             std::fs::create_dir_all(&d).map_err(io(&d))?;
         }
         Ok(DatasetWriter {
-            root: root.to_path_buf(),
+            root: staging,
+            target: root.to_path_buf(),
+            committed: false,
         })
+    }
+
+    /// The folder the dataset will be in once committed.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Move the written dataset into place: a rename when the target does not exist or is empty,
+    /// else (with `overwrite`) file by file over the existing folder.
+    pub fn commit(mut self) -> Result<()> {
+        let t = self.target.clone();
+        let empty = t.is_dir() && std::fs::read_dir(&t).map_err(io(&t))?.next().is_none();
+        if empty {
+            std::fs::remove_dir(&t).map_err(io(&t))?;
+        }
+        if !t.exists() {
+            std::fs::rename(&self.root, &t).map_err(io(&t))?;
+        } else {
+            merge_into(&self.root, &t)?;
+            std::fs::remove_dir_all(&self.root).map_err(io(&self.root))?;
+        }
+        self.committed = true;
+        Ok(())
     }
 
     pub fn image_path(&self, id: &str, ext: &str) -> PathBuf {
@@ -550,6 +656,15 @@ impl DatasetWriter {
             text.push('\n');
         }
         std::fs::write(&p, text).map_err(io(&p))
+    }
+}
+
+impl Drop for DatasetWriter {
+    /// An uncommitted writer (a failed run) removes what it staged.
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_dir_all(&self.root);
+        }
     }
 }
 

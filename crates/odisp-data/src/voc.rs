@@ -176,11 +176,69 @@ pub fn read(path: &Path) -> Result<Loaded> {
     parse(&text, path)
 }
 
+/// What the element structure holds that the field-by-field reading does not see: the root
+/// element's name, a second root element and `<object>`s nested in an `<object>` (both of which
+/// that reading would skip without a word, so they are errors). Syntax errors are left to it.
+fn check_structure(text: &str, path: &Path, warnings: &mut Vec<String>) -> Result<()> {
+    use quick_xml::events::Event;
+    let mut reader = quick_xml::Reader::from_str(text);
+    let (mut depth, mut roots, mut objects) = (0usize, 0usize, 0usize);
+    // the index of each open <object>, innermost last
+    let mut open: Vec<usize> = Vec::new();
+    loop {
+        let (start, empty) = match reader.read_event() {
+            Ok(Event::Start(e)) => (e.local_name().as_ref().to_vec(), false),
+            Ok(Event::Empty(e)) => (e.local_name().as_ref().to_vec(), true),
+            Ok(Event::End(e)) => {
+                depth = depth.saturating_sub(1);
+                if e.local_name().as_ref() == b"object" {
+                    open.pop();
+                }
+                continue;
+            }
+            Ok(Event::Eof) | Err(_) => return Ok(()),
+            Ok(_) => continue,
+        };
+        let name = String::from_utf8_lossy(&start).into_owned();
+        if depth == 0 {
+            roots += 1;
+            if roots == 2 {
+                return Err(invalid(path, format!("a second root element <{name}> follows the first: a VOC file holds one <annotation>, and what the second holds would be ignored")));
+            }
+            if name != "annotation" {
+                warnings.push(format!(
+                    "{}: the root element is <{name}>, not <annotation>; read as an annotation",
+                    path.display()
+                ));
+            }
+        }
+        if name == "object" {
+            if depth == 1 {
+                objects += 1;
+            } else if let Some(outer) = open.last() {
+                return Err(invalid(path, format!("object {outer} holds a nested <object>, which would be ignored: each <object> is a child of <annotation>")));
+            }
+            if !empty {
+                open.push(objects.saturating_sub(1));
+            }
+        }
+        if !empty {
+            depth += 1;
+        }
+    }
+}
+
+/// The first control character of a class name, for the refusal.
+fn control_char(name: &str) -> Option<char> {
+    name.chars().find(|c| c.is_control())
+}
+
 /// Parse annotation text; `path` only names the source in messages.
 pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
+    let mut warnings = Vec::new();
+    check_structure(text, path, &mut warnings)?;
     let raw: RawAnnotation = quick_xml::de::from_str(text)
         .map_err(|e| invalid(path, format!("not a valid Pascal VOC XML file: {e}")))?;
-    let mut warnings = Vec::new();
     let size = raw.size.ok_or_else(|| {
         invalid(
             path,
@@ -248,6 +306,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
         };
         if name.is_empty() {
             return Err(err("missing <name> (the class)".into()));
+        }
+        if let Some(c) = control_char(&name) {
+            return Err(err(format!(
+                "<name> holds the control character U+{:04X}; a class name is printable text",
+                c as u32
+            )));
         }
         let read_box = |b: &RawBox, tag: &str| -> Result<[f32; 4]> {
             let mut v = [0f32; 4];
@@ -393,6 +457,19 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
             delta,
         });
     }
+    let before = objects.len();
+    let mut seen = std::collections::HashSet::new();
+    objects.retain(|o| {
+        let bits = |b: &BBox| [b.x0, b.y0, b.x1, b.y1].map(f32::to_bits);
+        seen.insert((o.name.clone(), bits(&o.left), o.right.as_ref().map(bits)))
+    });
+    if objects.len() < before {
+        warnings.push(format!(
+            "{}: {} objects repeat an earlier object (same class and boxes) and were read once",
+            path.display(),
+            before - objects.len()
+        ));
+    }
     if mono > 0 {
         warnings.push(format!(
             "{}: {mono} of {} objects have no <bndbox2> (plain VOC): they have no disparity",
@@ -440,8 +517,10 @@ fn fmt_box(v: &[f32; 4]) -> String {
 /// Integers as integers, other values with at most two decimals (trailing zeros dropped).
 pub fn fmt_num(v: f32) -> String {
     let r = (v as f64 * 100.0).round() / 100.0;
-    if r.fract() == 0.0 {
-        format!("{}", r as i64)
+    if r == 0.0 {
+        "0".to_string() // and not `-0`
+    } else if r.fract() == 0.0 {
+        format!("{r}") // the whole number, however large (no cast to a bounded integer)
     } else {
         let s = format!("{r:.2}");
         s.trim_end_matches('0').to_string()
@@ -639,6 +718,10 @@ mod tests {
         assert_eq!(fmt_num(12.256), "12.26");
         assert_eq!(fmt_num(-0.0), "0");
         assert_eq!(fmt_num(-3.1), "-3.1");
+        // large values are written as themselves, not clamped to an integer type's range
+        for v in [1e30f32, -1e30, 3e12] {
+            assert_eq!(fmt_num(v).parse::<f32>().unwrap(), v, "{}", fmt_num(v));
+        }
     }
 
     const LABELIMG: &str = r#"<annotation>
@@ -716,6 +799,65 @@ mod tests {
         // a consistent delta gives no warning
         let ok = xml.replace("<dx>9</dx>", "<dx>5.2</dx>");
         assert!(parse(&ok, Path::new("d.xml")).unwrap().warnings.is_empty());
+    }
+
+    const ONE_OBJECT: &str = "<object><name>car</name><bndbox><xmin>10</xmin><ymin>4</ymin><xmax>30</xmax><ymax>20</ymax></bndbox></object>";
+
+    #[test]
+    fn a_second_root_element_and_a_nested_object_are_refused_and_another_root_name_warned() {
+        let e = err_of(&format!("{LABELIMG}<annotation></annotation>"));
+        assert!(
+            e.starts_with("bad.xml: a second root element <annotation>"),
+            "{e}"
+        );
+        let nested = LABELIMG.replace("</bndbox>", &format!("</bndbox>{ONE_OBJECT}"));
+        let e = err_of(&nested);
+        assert!(e.contains("object 0 holds a nested <object>"), "{e}");
+        let other = LABELIMG
+            .replace("<annotation>", "<labels>")
+            .replace("</annotation>", "</labels>");
+        let l = parse(&other, Path::new("o.xml")).unwrap();
+        assert_eq!(l.annotation.objects.len(), 1);
+        assert!(
+            l.warnings
+                .iter()
+                .any(|w| w.contains("root element is <labels>")),
+            "{:?}",
+            l.warnings
+        );
+        // comments and a declaration before the root are not a second root
+        let ok = format!("<?xml version=\"1.0\"?><!-- c -->{LABELIMG}<!-- end -->");
+        assert!(parse(&ok, Path::new("ok.xml")).is_ok());
+    }
+
+    #[test]
+    fn control_characters_in_a_class_name_are_refused() {
+        for bad in ["car\u{0}", "c&#1;ar", "ca\tr"] {
+            let e = err_of(&LABELIMG.replace("<name>car</name>", &format!("<name>{bad}</name>")));
+            assert!(
+                e.contains("object 0") && e.contains("control character U+00"),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn repeated_objects_are_read_once_with_a_warning() {
+        let many = ONE_OBJECT.repeat(500);
+        let xml = LABELIMG.replace("</annotation>", &format!("{many}</annotation>"));
+        let l = parse(&xml, Path::new("r.xml")).unwrap();
+        assert_eq!(
+            l.annotation.objects.len(),
+            2,
+            "the first object and one copy of the other"
+        );
+        assert!(
+            l.warnings
+                .iter()
+                .any(|w| w.contains("499 objects repeat an earlier object")),
+            "{:?}",
+            l.warnings
+        );
     }
 
     /// NUL and other control characters in text fields never reach the file: other XML readers

@@ -184,3 +184,87 @@ fn flat_labelimg_folder() {
         .to_string()
         .contains("no images"));
 }
+
+#[test]
+fn a_voc_folder_whose_split_files_are_missing_is_a_problem_and_one_without_imagesets_a_warning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("s");
+    make(&d, 3);
+    for s in ["train", "val", "test"] {
+        std::fs::remove_file(d.join(format!("ImageSets/Main/{s}.txt"))).unwrap();
+    }
+    let r = check(&Dataset::open(&d).unwrap(), &|| {});
+    assert!(
+        r.problems
+            .iter()
+            .any(|m| m.contains("ImageSets/Main") && m.contains("no split files")),
+        "{:?}",
+        r.problems
+    );
+    std::fs::remove_dir_all(d.join("ImageSets")).unwrap();
+    let r = check(&Dataset::open(&d).unwrap(), &|| {});
+    assert!(r.problems.is_empty(), "{:?}", r.problems);
+    assert!(
+        r.warnings.iter().any(|m| m.contains("--split all")),
+        "{:?}",
+        r.warnings
+    );
+}
+
+#[test]
+fn images_without_annotations_beside_annotated_ones_are_a_warning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("s");
+    make(&d, 3);
+    std::fs::remove_file(d.join("Annotations/000001.xml")).unwrap();
+    let r = check(&Dataset::open(&d).unwrap(), &|| {});
+    assert!(
+        r.warnings
+            .iter()
+            .any(|m| m.contains("1 of 3 images have no annotation") && m.contains("000001")),
+        "{:?}",
+        r.warnings
+    );
+}
+
+/// The folders in `dir` (names), sorted.
+fn entries(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn a_dataset_appears_only_when_complete_and_a_forced_rewrite_keeps_other_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("s");
+    // a failing write (an uncommitted writer dropped) leaves nothing, not even its staging folder
+    {
+        let w = odisp_data::dataset::DatasetWriter::create(&d, false).unwrap();
+        w.write_split("train", &["x".into()]).unwrap();
+        assert!(!d.exists(), "files are staged, not written in place");
+    }
+    assert!(!d.exists());
+    assert!(entries(tmp.path()).is_empty(), "{:?}", entries(tmp.path()));
+    // a finished write moves everything into place
+    make(&d, 2);
+    assert_eq!(entries(tmp.path()), ["s"]);
+    assert!(d.join("ImageSets/Main/train.txt").is_file());
+    // --force over an existing dataset: same-named files replaced, the user's own kept
+    std::fs::write(d.join("notes.txt"), "mine").unwrap();
+    std::fs::write(d.join("Annotations/000000.xml"), "stale").unwrap();
+    write_dataset(&small(2), &d, true, &|| {}).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(d.join("notes.txt")).unwrap(),
+        "mine"
+    );
+    assert!(std::fs::read_to_string(d.join("Annotations/000000.xml"))
+        .unwrap()
+        .contains("<annotation>"));
+    assert_eq!(entries(tmp.path()), ["s"]);
+    let r = check(&Dataset::open(&d).unwrap(), &|| {});
+    assert!(r.problems.is_empty(), "{:?}", r.problems);
+}

@@ -169,3 +169,79 @@ fn missing_root_is_a_clear_error() {
     .to_string();
     assert!(e.contains("image_2") && e.contains("not found"), "{e}");
 }
+
+#[test]
+fn a_failed_import_leaves_no_half_dataset_and_a_forced_one_leaves_the_old_dataset_as_it_was() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("object");
+    copy_dir(&fixtures().join("object"), &root);
+    let t = root.join("training");
+    std::fs::create_dir_all(t.join("image_2")).unwrap();
+    std::fs::create_dir_all(t.join("image_3")).unwrap();
+    for id in ["000000", "000001", "000002"] {
+        eye(1).save(t.join(format!("image_2/{id}.png"))).unwrap();
+        eye(2).save(t.join(format!("image_3/{id}.png"))).unwrap();
+        if id != "000000" {
+            std::fs::copy(
+                t.join("calib/000000.txt"),
+                t.join(format!("calib/{id}.txt")),
+            )
+            .unwrap();
+            std::fs::copy(
+                t.join("label_2/000000.txt"),
+                t.join(format!("label_2/{id}.txt")),
+            )
+            .unwrap();
+        }
+    }
+    // the last image's label file is broken: the import fails after writing the others
+    std::fs::write(t.join("label_2/000002.txt"), "Car 0 0 0 1 2 3\n").unwrap();
+    let out = tmp.path().join("out");
+    let e = object::import(&root, &out, false, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("000002.txt") && e.contains("line 1"), "{e}");
+    assert!(!out.exists(), "a failed import left {}", out.display());
+    let mut left: Vec<String> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(left, ["object"], "a staging folder was left behind");
+
+    // a good import, then a failing forced re-import: the good dataset stays whole
+    std::fs::copy(t.join("label_2/000000.txt"), t.join("label_2/000002.txt")).unwrap();
+    let s = object::import(&root, &out, false, &|_| {}).unwrap();
+    assert_eq!(s.images, 3);
+    let before = std::fs::read(out.join("Annotations/000002.xml")).unwrap();
+    std::fs::write(t.join("label_2/000002.txt"), "Car 0 0 0 1 2 3\n").unwrap();
+    assert!(object::import(&root, &out, true, &|_| {}).is_err());
+    assert_eq!(
+        std::fs::read(out.join("Annotations/000002.xml")).unwrap(),
+        before
+    );
+    let r = check(&Dataset::open(&out).unwrap(), &|| {});
+    assert!(r.problems.is_empty(), "{:?}", r.problems);
+    assert_eq!(r.images, 3);
+}
+
+#[test]
+fn a_projection_line_holding_text_is_named_with_its_line_not_reported_missing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("calib.txt");
+    std::fs::write(
+        &p,
+        "P2: 1 0 0 0 0 1 0 0 0 0 1 0\nP3: 1 0 0 x 0 1 0 0 0 0 1 0\nP4: 1 0 0 nan 0 1 0 0 0 0 1 0\n",
+    )
+    .unwrap();
+    let c = odisp_data::kitti::calib::CalibFile::load(&p).unwrap();
+    let e = c.p34(&["P3"], &p).unwrap_err().to_string();
+    assert!(
+        e.contains("line 2") && e.contains("`P3` holds `x`") && !e.contains("no `P3`"),
+        "{e}"
+    );
+    let e = c.p34(&["P4"], &p).unwrap_err().to_string();
+    assert!(e.contains("NaN") && e.contains("finite"), "{e}");
+    let e = c.p34(&["P5"], &p).unwrap_err().to_string();
+    assert!(e.contains("no `P5` line"), "{e}");
+}

@@ -92,15 +92,24 @@ pub struct EpochLog {
 
 /// The annotated objects of these items, counted per class (sorted by name).
 pub fn class_counts(items: &[&DatasetItem]) -> Result<BTreeMap<String, usize>> {
+    Ok(class_counts_and_warnings(items)?.0)
+}
+
+/// [`class_counts`] and the warnings met reading the annotations.
+pub fn class_counts_and_warnings(
+    items: &[&DatasetItem],
+) -> Result<(BTreeMap<String, usize>, Vec<String>)> {
     let mut counts = BTreeMap::new();
+    let mut warnings = Vec::new();
     for it in items {
         if let Some(l) = it.load_annotation()? {
             for o in &l.annotation.objects {
                 *counts.entry(o.name.clone()).or_insert(0) += 1;
             }
+            warnings.extend(l.warnings);
         }
     }
-    Ok(counts)
+    Ok((counts, warnings))
 }
 
 /// `car 120, bus 3`.
@@ -690,6 +699,13 @@ fn check_run_folder(run: &TrainRun) -> Result<()> {
             "{} already holds a training run; pass --resume to continue it or choose another --out",
             run.out.display()
         );
+    } else if run.out.exists() && !run.out.is_dir() {
+        bail!("--out {}: exists and is not a folder", run.out.display());
+    } else if run.out.is_dir() && std::fs::read_dir(&run.out)?.next().is_some() {
+        bail!(
+            "--out {}: the folder is not empty and holds no training run; a run writes its own folder, so choose a new or empty --out",
+            run.out.display()
+        );
     }
     Ok(())
 }
@@ -714,7 +730,10 @@ fn run_data<'a>(ds: &'a Dataset, run: &TrainRun, progress: &dyn Progress) -> Res
             ds.describe_splits()
         );
     }
-    let counts = class_counts(&train_items)?;
+    let (counts, warnings) = class_counts_and_warnings(&train_items)?;
+    if let Some(note) = odisp_data::dataset::warnings_note(&warnings, &run.data_dir) {
+        progress.println(format!("note: {note}"));
+    }
     let classes = run_classes(cfg, &counts, train_items.len(), &run.data_dir, progress)?;
     Ok(RunData {
         train_items,

@@ -1,5 +1,6 @@
 //! `odisp detect [INPUT...]`: objects, their disparity and distance in stereo pairs.
 
+use crate::pair_check::Reading;
 use anyhow::{bail, Context, Result};
 use odisp_core::calib::Calibration;
 use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
@@ -23,6 +24,10 @@ const MARKER: &str = ".odisp-detect";
 with --left/--right; a folder means every image in it, sorted by name (the frames of a video exported\n\
 as an image sequence). Without inputs the bundled model runs on the bundled sample pairs (samples/)\n\
 and draws them into ./odisp-detect/.\n\n\
+The first pair of each input is checked to look like two views of one scene (its eyes' row\n\
+derivatives matched band by band at small offsets); one picture taken for a stacked pair, a\n\
+side-by-side frame without --sbs, or two unrelated images stop with an error that names the\n\
+reading that fits. Flat, textureless pairs are not judged; --no-pair-check skips the check.\n\n\
 The network gives each object's class, left box and (dx, dy). Its dx is then refined by matching the\n\
 left box's pixels in the right eye at whole-pixel offsets within dx +- (dx + 4) px (at most 96, never\n\
 below 0), and its dy within +- 2 rows (mean normalised cross-correlation of the box's 3 x 3 cells, sub-pixel\n\
@@ -79,6 +84,9 @@ pub struct Args {
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Run on inputs whose eyes do not look like two views of one scene (see below)
+    #[arg(long)]
+    pub no_pair_check: bool,
     #[command(flatten)]
     pub engine: crate::models::EngineArgs,
 }
@@ -106,6 +114,11 @@ pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
             out.extend(v);
         } else if p.is_file() {
             out.push(p.clone());
+        } else if p.exists() {
+            bail!(
+                "{}: not a regular file or folder (a pipe, device or socket); give an image file or a folder of them",
+                p.display()
+            );
         } else {
             bail!("{}: no such file or folder", p.display());
         }
@@ -203,16 +216,6 @@ pub fn print_table(name: &str, pair: &StereoPair, dets: &[Detection], time: Dura
     }
 }
 
-fn check_writable(path: &Path, force: bool) -> Result<()> {
-    if path.exists() && !force {
-        bail!(
-            "{} exists; pass --force to replace it or choose another path",
-            path.display()
-        );
-    }
-    Ok(())
-}
-
 pub fn run(a: Args) -> Result<ExitCode> {
     crate::threads::init(a.threads)?;
     if !(0.0..=1.0).contains(&a.score_threshold) {
@@ -228,7 +231,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let default_run = a.inputs.is_empty() && a.left.is_none();
     let mut draw = a.draw.clone();
     let mut force = a.force;
-    let jobs: Vec<(String, PathBuf, Box<dyn Fn() -> Result<StereoPair>>)> = if let (
+    let jobs: Vec<(String, PathBuf, Box<dyn Fn() -> Result<StereoPair>>, bool)> = if let (
         Some(l),
         Some(r),
     ) =
@@ -239,6 +242,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             l.display().to_string(),
             l.clone(),
             Box::new(move || Ok(StereoPair::load_pair(&l2, &r2)?)),
+            true,
         )]
     } else {
         let inputs = if default_run {
@@ -262,9 +266,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
         } else {
             a.inputs.clone()
         };
-        expand_inputs(&inputs)?
-            .into_iter()
-            .map(|p| {
+        let mut jobs = Vec::new();
+        for input in &inputs {
+            // the first pair of each input (a file, or a folder's first image) is checked
+            for (k, p) in expand_inputs(std::slice::from_ref(input))?
+                .into_iter()
+                .enumerate()
+            {
                 let q = p.clone();
                 let sbs = a.sbs;
                 let f: Box<dyn Fn() -> Result<StereoPair>> = Box::new(move || {
@@ -274,16 +282,23 @@ pub fn run(a: Args) -> Result<ExitCode> {
                         StereoPair::load_stacked(&q)?
                     })
                 });
-                (p.display().to_string(), p, f)
-            })
-            .collect()
+                jobs.push((p.display().to_string(), p, f, k == 0));
+            }
+        }
+        jobs
+    };
+    let reading = match (&a.left, a.sbs) {
+        (Some(_), _) => Reading::Eyes,
+        (None, true) => Reading::SideBySide,
+        (None, false) => Reading::Stacked,
     };
     if let Some(d) = &draw {
         std::fs::create_dir_all(d).with_context(|| d.display().to_string())?;
     }
     if let Some(j) = &a.json {
         if j != Path::new("-") {
-            check_writable(j, a.force)?;
+            let ins = jobs.iter().map(|j| j.1.as_path());
+            crate::outputs::check_output(j, a.force, ins.chain(a.right.as_deref()))?;
         }
     }
     let fixed_calib = match (a.focal, a.baseline) {
@@ -293,8 +308,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let quiet = a.json.as_deref() == Some(Path::new("-"));
     let mut images = Vec::new();
     let mut total = Duration::ZERO;
-    for (name, path, load) in &jobs {
+    for (name, path, load, first) in &jobs {
         let pair = load()?;
+        if *first && !a.no_pair_check {
+            crate::pair_check::check(&pair, path, reading, &a.inputs)?;
+        }
         let calib = match (&a.calib, fixed_calib) {
             (Some(c), _) => Some(load_calibration(c, pair.width())?),
             (None, Some(c)) => Some(c),
@@ -318,7 +336,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 .file_stem()
                 .map_or("pair".into(), |s| s.to_string_lossy().into_owned());
             let out = d.join(format!("{stem}.png"));
-            check_writable(&out, force)?;
+            let ins = jobs.iter().map(|j| j.1.as_path());
+            crate::outputs::check_output(&out, force, ins.chain(a.right.as_deref()))?;
             save_rgb(&img, &out)?;
         }
         images.push(ImageDetections {

@@ -282,10 +282,12 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Re
     let mut ds_dets: Vec<Vec<Detection>> = Vec::new();
     let mut dense: Vec<Option<DispMap>> = Vec::new();
     let mut missing = 0;
+    let mut warnings = Vec::new();
     for it in &items {
         let Some(l) = it.load_annotation()? else {
             bail!("{}: image has no annotation ({}); eval needs ground truth for every image of the split", it.image.display(), it.id);
         };
+        warnings.extend(l.warnings);
         let (ew, eh) = (l.annotation.eye_width(), l.annotation.eye_height());
         gts.push(ground_truth(&l.annotation));
         let d = match by_id.get(it.id.as_str()) {
@@ -332,6 +334,7 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Re
         }
         dense.push(m);
     }
+    notes.extend(odisp_data::dataset::warnings_note(&warnings, &a.data));
     if missing > 0 {
         notes.push(format!(
             "{missing} of {} images have no entry in {source} (counted as no detections)",

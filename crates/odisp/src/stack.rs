@@ -1,5 +1,6 @@
 //! `odisp stack` and `odisp unstack`.
 
+use crate::outputs::check_output;
 use anyhow::{bail, Context, Result};
 use odisp_core::geometry::parse_size;
 use odisp_core::stereo::{save_rgb, StereoPair};
@@ -44,16 +45,6 @@ pub struct UnstackArgs {
     pub force: bool,
 }
 
-pub fn refuse_overwrite(p: &Path, force: bool) -> Result<()> {
-    if p.exists() && !force {
-        bail!(
-            "{} already exists; pass --force to overwrite it",
-            p.display()
-        );
-    }
-    Ok(())
-}
-
 pub fn run_stack(a: StackArgs) -> Result<ExitCode> {
     let pair = match (a.sbs, &a.right) {
         (true, None) => StereoPair::load_sbs(&a.left)?,
@@ -65,7 +56,8 @@ pub fn run_stack(a: StackArgs) -> Result<ExitCode> {
             bail!("give a LEFT and a RIGHT image, or one side-by-side frame with --sbs")
         }
     };
-    refuse_overwrite(&a.output, a.force)?;
+    let inputs = [Some(a.left.as_path()), a.right.as_deref()];
+    check_output(&a.output, a.force, inputs.into_iter().flatten())?;
     let (orig_w, orig_h) = (pair.width(), pair.height());
     let (pair, scale) = match &a.resize {
         Some(s) => {
@@ -103,8 +95,8 @@ pub fn run_unstack(a: UnstackArgs) -> Result<ExitCode> {
         .unwrap_or_else(|| "pair".into());
     let l = a.output.join(format!("{stem}_left.png"));
     let r = a.output.join(format!("{stem}_right.png"));
-    refuse_overwrite(&l, a.force)?;
-    refuse_overwrite(&r, a.force)?;
+    check_output(&l, a.force, [a.stacked.as_path()])?;
+    check_output(&r, a.force, [a.stacked.as_path()])?;
     save_rgb(&pair.left, &l)?;
     save_rgb(&pair.right, &r)?;
     println!(

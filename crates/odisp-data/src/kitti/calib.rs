@@ -17,12 +17,16 @@ pub type P34 = [[f64; 4]; 3];
 #[derive(Debug, Clone)]
 pub struct CalibFile {
     pub values: BTreeMap<String, Vec<f64>>,
+    /// Lines whose values are not all numbers (`calib_time: 09-Jan-2012 ...`): the key's line
+    /// number (1-based) and its first value that is not a number, for messages.
+    pub not_numeric: BTreeMap<String, (usize, String)>,
 }
 
 impl CalibFile {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(io(path))?;
         let mut values = BTreeMap::new();
+        let mut not_numeric = BTreeMap::new();
         for (n, line) in text.lines().enumerate() {
             let line = line.trim();
             if line.is_empty() {
@@ -34,14 +38,26 @@ impl CalibFile {
                     format!("line {}: expected `key: values`, found `{line}`", n + 1),
                 ));
             };
-            // non-numeric values (calib_time: 09-Jan-2012 ...) are kept out
+            // non-numeric values (calib_time: 09-Jan-2012 ...) are kept out of `values`
             let nums: std::result::Result<Vec<f64>, _> =
                 rest.split_whitespace().map(str::parse).collect();
-            if let Ok(v) = nums {
-                values.insert(k.trim().to_string(), v);
+            match nums {
+                Ok(v) => {
+                    values.insert(k.trim().to_string(), v);
+                }
+                Err(_) => {
+                    let bad = rest
+                        .split_whitespace()
+                        .find(|t| t.parse::<f64>().is_err())
+                        .unwrap_or_default();
+                    not_numeric.insert(k.trim().to_string(), (n + 1, bad.to_string()));
+                }
             }
         }
-        Ok(CalibFile { values })
+        Ok(CalibFile {
+            values,
+            not_numeric,
+        })
     }
 
     /// A 3x4 matrix under the first key present.
@@ -57,11 +73,23 @@ impl CalibFile {
                         ),
                     ));
                 }
+                if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+                    return Err(invalid(
+                        path,
+                        format!("`{k}` holds {x}, expected 12 finite numbers"),
+                    ));
+                }
                 let mut m = [[0.0; 4]; 3];
                 for (i, x) in v.iter().enumerate() {
                     m[i / 4][i % 4] = *x;
                 }
                 return Ok(m);
+            }
+            if let Some((line, bad)) = self.not_numeric.get(*k) {
+                return Err(invalid(
+                    path,
+                    format!("line {line}: `{k}` holds `{bad}`, which is not a number (expected 12 numbers, a 3x4 projection matrix)"),
+                ));
             }
         }
         Err(invalid(

@@ -201,5 +201,6 @@ pub fn import(
     }
     let ids: Vec<String> = lefts.into_iter().map(|(id, _)| id).collect();
     s.splits = writer.write_splits(&ids, 0.1, 0.1)?;
+    writer.commit()?;
     Ok(s)
 }

@@ -219,7 +219,7 @@ pub fn write_dataset(
             *summary.per_class.entry(n).or_default() += 1;
         }
     }
-    let style_path = out.join(STYLE_FILE);
+    let style_path = writer.root.join(STYLE_FILE);
     std::fs::write(
         &style_path,
         format!(
@@ -231,5 +231,6 @@ pub fn write_dataset(
     .map_err(crate::error::io(&style_path))?;
     let ids: Vec<String> = (0..cfg.count).map(image_id).collect();
     summary.splits = writer.write_splits(&ids, cfg.val_fraction, cfg.test_fraction)?;
+    writer.commit()?;
     Ok(summary)
 }
