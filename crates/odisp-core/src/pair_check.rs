@@ -4,11 +4,11 @@
 //!
 //! Both eyes are reduced to grey at most [`WIDTH`] columns wide and differentiated along the rows
 //! (so lighting gradients and exposure differences between the eyes do not count). The left eye
-//! is cut into bands of [`BAND`] rows; each band is matched in the right eye at every horizontal
+//! is cut into tiles of [`BAND`] rows by [`TILE`] columns; each tile is matched in the right eye at every horizontal
 //! offset from [`MIN_SHIFT`] to a quarter of the width (the right-eye content of a stereo pair lies
 //! to the left, `x_right = x_left - dx`) and at vertical offsets up to [`MAX_DY`] rows (rigs that are
 //! not rectified), scored by zero-normalised cross-correlation. The pair's score is the median of
-//! the bands' best scores. A real stereo pair scores near 1; halves of one picture score low
+//! the tiles' best scores. A real stereo pair scores near 1; halves of one picture score low
 //! because nothing in one half repeats in the other at a small vertical offset.
 
 use image::RgbImage;
@@ -17,25 +17,31 @@ use image::RgbImage;
 pub const WIDTH: u32 = 192;
 /// Rows per band of the reduced left eye.
 pub const BAND: usize = 6;
+/// Columns per tile of a band: each tile finds its own offset (a band crosses near and far things).
+pub const TILE: usize = 48;
 /// Vertical offsets tried, in reduced rows (either way).
 pub const MAX_DY: i32 = 2;
 /// The most negative horizontal offset tried (reduced columns): a little slack for rigs whose
 /// zero-disparity plane is near.
 pub const MIN_SHIFT: i32 = -2;
-/// A band counts only when its derivative's standard deviation reaches this (grey levels).
+/// A tile counts only when its derivative's standard deviation reaches this (grey levels).
 pub const MIN_TEXTURE: f32 = 1.5;
-/// Fewer textured bands than this: the test cannot tell.
+/// Fewer textured tiles than this: the test cannot tell.
 pub const MIN_BANDS: usize = 4;
-/// Pairs scoring under this are not taken for two views of one scene.
-pub const THRESHOLD: f32 = 0.5;
+/// Pairs scoring under this are not taken for two views of one scene. On synthetic pairs of the
+/// street, broad and held-out styles (640x320 eyes, 40 each) real pairs scored 0.49-0.96 (median
+/// 0.68-0.84), while one eye image taken as a stacked pair, a side-by-side frame taken as stacked
+/// and a stacked pair taken as side by side scored 0.16-0.67 (median 0.25), and 24 single photos
+/// 0.18-0.38: the threshold sits below the pairs, so a refusal is sure and a few misreadings pass.
+pub const THRESHOLD: f32 = 0.4;
 
 /// The outcome of [`pair_score`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairScore {
-    /// Median over the textured bands of each band's best correlation, in [-1, 1].
+    /// Median over the textured tiles of each tile's best correlation, in [-1, 1].
     pub score: f32,
-    /// How many bands had texture enough to be scored.
-    pub bands: usize,
+    /// How many tiles had texture enough to be scored.
+    pub tiles: usize,
 }
 
 impl PairScore {
@@ -80,12 +86,19 @@ fn reduce(img: &RgbImage, factor: u32) -> Reduced {
     Reduced { w, h, d }
 }
 
-/// Zero-normalised cross-correlation of the left band rows `y0..y0 + BAND` against the right
-/// eye at offset (`shift`, `dy`): left (x, y) against right (x - shift, y + dy), over the columns
-/// both cover. `None` where the overlap is empty or flat.
-fn zncc(l: &Reduced, r: &Reduced, y0: usize, shift: i32, dy: i32) -> Option<f32> {
-    let x_lo = shift.max(0) as usize;
-    let x_hi = (l.w as i32 - 1).min(r.w as i32 - 1 + shift).max(0) as usize;
+/// Zero-normalised cross-correlation of the left tile (rows `y0..y0 + BAND`, columns `cols`)
+/// against the right eye at offset (`shift`, `dy`): left (x, y) against right (x - shift, y + dy),
+/// over the columns both cover. `None` where the overlap is empty or flat.
+fn zncc(
+    l: &Reduced,
+    r: &Reduced,
+    y0: usize,
+    cols: (usize, usize),
+    shift: i32,
+    dy: i32,
+) -> Option<f32> {
+    let x_lo = (shift.max(0) as usize).max(cols.0);
+    let x_hi = ((l.w as i32 - 1).min(r.w as i32 - 1 + shift).max(0) as usize).min(cols.1);
     if x_hi <= x_lo + 2 {
         return None;
     }
@@ -120,7 +133,7 @@ fn zncc(l: &Reduced, r: &Reduced, y0: usize, shift: i32, dy: i32) -> Option<f32>
 }
 
 /// How well `right` matches `left` as the other eye of a stereo pair; `None` when the eyes hold
-/// too little texture to tell (fewer than [`MIN_BANDS`] textured bands), or differ in size.
+/// too little texture to tell (fewer than [`MIN_BANDS`] textured tiles), or differ in size.
 pub fn pair_score(left: &RgbImage, right: &RgbImage) -> Option<PairScore> {
     if left.dimensions() != right.dimensions() || left.width() == 0 {
         return None;
@@ -131,29 +144,35 @@ pub fn pair_score(left: &RgbImage, right: &RgbImage) -> Option<PairScore> {
         return None;
     }
     let max_shift = (l.w / 4) as i32;
-    let mut best_per_band = Vec::new();
+    let mut best_per_tile = Vec::new();
+    let tw = TILE.min(l.w);
     for y0 in (0..=l.h - BAND).step_by(BAND) {
-        let band = &l.d[y0 * l.w..(y0 + BAND) * l.w];
-        let mean = band.iter().sum::<f32>() / band.len() as f32;
-        let var = band.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / band.len() as f32;
-        if var.sqrt() < MIN_TEXTURE {
-            continue;
-        }
-        let best = (-MAX_DY..=MAX_DY)
-            .flat_map(|dy| (MIN_SHIFT..=max_shift).map(move |s| (s, dy)))
-            .filter_map(|(s, dy)| zncc(&l, &r, y0, s, dy))
-            .fold(f32::MIN, f32::max);
-        if best > f32::MIN {
-            best_per_band.push(best);
+        for x0 in (0..=l.w - tw).step_by(tw) {
+            let cols = (x0, x0 + tw);
+            let band: Vec<f32> = (y0..y0 + BAND)
+                .flat_map(|y| l.d[y * l.w + cols.0..y * l.w + cols.1].iter().copied())
+                .collect();
+            let mean = band.iter().sum::<f32>() / band.len() as f32;
+            let var = band.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / band.len() as f32;
+            if var.sqrt() < MIN_TEXTURE {
+                continue;
+            }
+            let best = (-MAX_DY..=MAX_DY)
+                .flat_map(|dy| (MIN_SHIFT..=max_shift).map(move |s| (s, dy)))
+                .filter_map(|(s, dy)| zncc(&l, &r, y0, cols, s, dy))
+                .fold(f32::MIN, f32::max);
+            if best > f32::MIN {
+                best_per_tile.push(best);
+            }
         }
     }
-    if best_per_band.len() < MIN_BANDS {
+    if best_per_tile.len() < MIN_BANDS {
         return None;
     }
-    best_per_band.sort_by(f32::total_cmp);
+    best_per_tile.sort_by(f32::total_cmp);
     Some(PairScore {
-        score: best_per_band[best_per_band.len() / 2],
-        bands: best_per_band.len(),
+        score: best_per_tile[best_per_tile.len() / 2],
+        tiles: best_per_tile.len(),
     })
 }
 

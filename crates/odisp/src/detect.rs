@@ -25,7 +25,7 @@ with --left/--right; a folder means every image in it, sorted by name (the frame
 as an image sequence). Without inputs the bundled model runs on the bundled sample pairs (samples/)\n\
 and draws them into ./odisp-detect/.\n\n\
 The first pair of each input is checked to look like two views of one scene (its eyes' row\n\
-derivatives matched band by band at small offsets); one picture taken for a stacked pair, a\n\
+derivatives matched tile by tile at small offsets); one picture taken for a stacked pair, a\n\
 side-by-side frame without --sbs, or two unrelated images stop with an error that names the\n\
 reading that fits. Flat, textureless pairs are not judged; --no-pair-check skips the check.\n\n\
 The network gives each object's class, left box and (dx, dy). Its dx is then refined by matching the\n\

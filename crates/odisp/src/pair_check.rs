@@ -45,9 +45,9 @@ pub fn check(pair: &StereoPair, path: &Path, reading: Reading, inputs: &[PathBuf
         return Ok(());
     }
     let score = format!(
-        "match {:.2} over {} bands, a pair scores >= {:.2}",
+        "match {:.2} over {} tiles, a pair scores >= {:.2}",
         s.score,
-        s.bands,
+        s.tiles,
         odisp_core::pair_check::THRESHOLD
     );
     let other = other_reading(pair, reading)

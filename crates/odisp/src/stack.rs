@@ -4,7 +4,7 @@ use crate::outputs::check_output;
 use anyhow::{bail, Context, Result};
 use odisp_core::geometry::parse_size;
 use odisp_core::stereo::{save_rgb, StereoPair};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
