@@ -86,11 +86,16 @@ impl DetectionsFile {
             path: path.to_path_buf(),
             source: e,
         })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parse a detections file's text; `path` only names the source in messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
         let bad = |message: String| CoreError::Detections {
             path: path.to_path_buf(),
             message,
         };
-        let f: DetectionsFile = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let f: DetectionsFile = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
         if f.format != FORMAT_NAME {
             return Err(bad(format!(
                 "format is `{}`, expected `{FORMAT_NAME}`",
@@ -104,6 +109,12 @@ impl DetectionsFile {
             )));
         }
         for img in &f.images {
+            if img.eye_width == 0 || img.eye_height == 0 {
+                return Err(bad(format!(
+                    "image `{}`: eye size {}x{}, expected a positive width and height",
+                    img.id, img.eye_width, img.eye_height
+                )));
+            }
             for (i, d) in img.detections.iter().enumerate() {
                 if !d.left.is_valid() || !d.right.is_valid() {
                     return Err(bad(format!(

@@ -8,6 +8,7 @@ use crate::error::{CoreError, Result};
 use crate::geometry::BBox;
 use image::{imageops, RgbImage};
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A left/right pair of images of identical size.
 #[derive(Debug, Clone, PartialEq)]
@@ -167,16 +168,60 @@ impl StereoPair {
     }
 }
 
-/// Decode any supported image file (png, jpg) into RGB8; grey images are expanded to RGB.
+/// The default of [`max_pixels`]: 100 megapixels (a 10000 x 10000 image, 300 MB as RGB).
+pub const DEFAULT_MAX_PIXELS: u64 = 100_000_000;
+
+static MAX_PIXELS: AtomicU64 = AtomicU64::new(DEFAULT_MAX_PIXELS);
+
+/// The most pixels an image may have to be decoded or made (`odisp --max-megapixels`).
+pub fn max_pixels() -> u64 {
+    MAX_PIXELS.load(Ordering::Relaxed)
+}
+
+/// Set [`max_pixels`] for this process.
+pub fn set_max_pixels(n: u64) {
+    MAX_PIXELS.store(n, Ordering::Relaxed);
+}
+
+/// Refuse a `w x h` image beyond [`max_pixels`]; `what` names it (a file, a flag).
+pub fn check_pixels(w: u64, h: u64, what: &str) -> Result<()> {
+    let n = w.saturating_mul(h);
+    if n > max_pixels() {
+        return Err(CoreError::Invalid(format!(
+            "{what}: {w}x{h} is {:.1} megapixels, more than the limit of {:.0} (`odisp --max-megapixels N` raises it)",
+            n as f64 / 1e6,
+            max_pixels() as f64 / 1e6
+        )));
+    }
+    Ok(())
+}
+
+fn image_reader(path: &Path) -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>> {
+    let io = |e| CoreError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    };
+    image::ImageReader::open(path)
+        .map_err(io)?
+        .with_guessed_format()
+        .map_err(io)
+}
+
+/// Decode any supported image file (png, jpg, bmp) into RGB8; grey images are expanded to RGB.
+/// Images beyond [`max_pixels`] are refused from their header, before any pixel is decoded.
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
-    let reader = image::ImageReader::open(path).map_err(|e| CoreError::Io {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
-    let reader = reader.with_guessed_format().map_err(|e| CoreError::Io {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
+    let (w, h) = image_reader(path)?
+        .into_dimensions()
+        .map_err(|e| CoreError::Decode {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    check_pixels(w as u64, h as u64, &path.display().to_string())?;
+    let mut reader = image_reader(path)?;
+    // the decoder's own allocation limit follows the pixel limit (RGBA16 at most, plus slack)
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(max_pixels().saturating_mul(8).saturating_add(64 << 20));
+    reader.limits(limits);
     let img = reader.decode().map_err(|e| CoreError::Decode {
         path: path.to_path_buf(),
         message: e.to_string(),

@@ -178,7 +178,8 @@ pub fn read(path: &Path) -> Result<Loaded> {
 
 /// What the element structure holds that the field-by-field reading does not see: the root
 /// element's name, a second root element and `<object>`s nested in an `<object>` (both of which
-/// that reading would skip without a word, so they are errors). Syntax errors are left to it.
+/// that reading would skip without a word, so they are errors), and a `<!DOCTYPE>` inside the
+/// document. Syntax errors are left to that reading.
 fn check_structure(text: &str, path: &Path, warnings: &mut Vec<String>) -> Result<()> {
     use quick_xml::events::Event;
     let mut reader = quick_xml::Reader::from_str(text);
@@ -195,6 +196,11 @@ fn check_structure(text: &str, path: &Path, warnings: &mut Vec<String>) -> Resul
                     open.pop();
                 }
                 continue;
+            }
+            Ok(Event::DocType(_)) if roots > 0 => {
+                // only allowed before the root; quick-xml's deserializer (0.37 to 0.39) also
+                // panics on text, a DOCTYPE and text inside an element
+                return Err(invalid(path, "a <!DOCTYPE> after the root element started: XML allows it only before <annotation>"));
             }
             Ok(Event::Eof) | Err(_) => return Ok(()),
             Ok(_) => continue,
@@ -825,6 +831,9 @@ mod tests {
             "{:?}",
             l.warnings
         );
+        // a DOCTYPE inside the document is refused (quick-xml's reader would panic on this one)
+        let e = err_of(&LABELIMG.replace("<pose>Unspecified", "<pose>U<!DOCTYPE a>nspecified"));
+        assert!(e.contains("<!DOCTYPE> after the root"), "{e}");
         // comments and a declaration before the root are not a second root
         let ok = format!("<?xml version=\"1.0\"?><!-- c -->{LABELIMG}<!-- end -->");
         assert!(parse(&ok, Path::new("ok.xml")).is_ok());

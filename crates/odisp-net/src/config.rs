@@ -157,7 +157,12 @@ impl Default for TrainConfig {
 impl TrainConfig {
     pub fn load(path: &Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+        Self::parse(&text, path)
+    }
+
+    /// Parse a configuration's text (not yet validated); `path` only names it in messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| format!("{}: {e}", path.display()))
     }
 
     /// The released fine-tune recipe ([`FINETUNE_RECIPE`]).

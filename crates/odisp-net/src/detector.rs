@@ -73,7 +73,7 @@ pub struct BurnEngine {
 
 impl Engine for BurnEngine {
     fn describe(&self) -> String {
-        format!("burn {:?} FP32", self.device)
+        format!("burn {} FP32", crate::device::describe(&self.device))
     }
 
     fn raw(&self, inputs: &[Vec<f32>]) -> Vec<RawOutputs> {

@@ -8,6 +8,20 @@
 
 use burn::tensor::Device;
 
+/// A device in words for headers and reports: `flex (CPU)` for the default backend, else the
+/// device's own description without burn's `Device<...>` wrapper.
+pub fn describe(device: &Device) -> String {
+    let debug = format!("{device:?}");
+    let inner = debug
+        .strip_prefix("Device<")
+        .and_then(|s| s.strip_suffix('>'))
+        .unwrap_or(&debug);
+    match inner {
+        "Flex(Cpu)" => "flex (CPU)".to_string(),
+        other => other.to_string(),
+    }
+}
+
 /// Device kinds compiled into this build, for `--help` and error messages.
 pub fn compiled() -> Vec<&'static str> {
     let mut v = vec!["cpu"];

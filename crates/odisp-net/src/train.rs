@@ -648,7 +648,7 @@ fn training_record(run: &TrainRun, state: &RunState, epoch: usize) -> serde_json
         "samples_seen": state.step * run.cfg.batch,
         "training_seconds": state.seconds.round(),
         "threads": rayon::current_num_threads(),
-        "device": if run.device == Device::flex() { "cpu (burn flex)".to_string() } else { format!("{:?}", run.device) },
+        "device": if run.device == Device::flex() { "cpu (burn flex)".to_string() } else { crate::device::describe(&run.device) },
         "init": state.init,
         "class_map": state.class_map,
         "stopped_early": state.stopped_early,

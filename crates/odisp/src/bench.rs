@@ -162,7 +162,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         (None, None) => String::new(),
     };
     println!(
-        "backend {backend}, {threads} threads, {size}, input 640x320 per eye, {} iterations, {n_dets} detections{}{}",
+        "backend {backend}, {threads} thread{}, {size}, input 640x320 per eye, {} iterations, {n_dets} detections{}{}",
+        if threads == 1 { "" } else { "s" },
         a.iters,
         if det.flip { ", --flip (two passes)" } else { "" },
         match det.zoom() {

@@ -186,10 +186,11 @@ fn ms(d: Duration) -> f64 {
 
 pub fn print_table(name: &str, pair: &StereoPair, dets: &[Detection], time: Duration) {
     println!(
-        "{name}  ({}x{} per eye, {} objects, {:.1} ms)",
+        "{name}  ({}x{} per eye, {} object{}, {:.1} ms)",
         pair.width(),
         pair.height(),
         dets.len(),
+        if dets.len() == 1 { "" } else { "s" },
         ms(time)
     );
     if dets.is_empty() {

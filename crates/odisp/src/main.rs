@@ -38,6 +38,10 @@ Start with `odisp detect` (the bundled model on the bundled samples), then see `
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Largest image, in megapixels, that any command decodes or makes (a guard against
+    /// decompression bombs and typos in --resize)
+    #[arg(long, global = true, value_name = "N", default_value_t = 100)]
+    max_megapixels: u64,
 }
 
 #[derive(Subcommand)]
@@ -74,6 +78,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    odisp_core::stereo::set_max_pixels(cli.max_megapixels.saturating_mul(1_000_000));
     let result = match cli.command {
         Command::Demo(a) => demo::run(a),
         Command::Stack(a) => stack::run_stack(a),

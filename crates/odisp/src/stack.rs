@@ -62,6 +62,11 @@ pub fn run_stack(a: StackArgs) -> Result<ExitCode> {
     let (pair, scale) = match &a.resize {
         Some(s) => {
             let (w, h) = parse_size(s)?;
+            odisp_core::stereo::check_pixels(
+                w as u64,
+                2 * h as u64,
+                &format!("--resize {s} (stacked)"),
+            )?;
             pair.resize(w, h)
         }
         None => (pair.clone(), odisp_core::stereo::Scale::default()),

@@ -25,6 +25,11 @@ pub struct CalibFile {
 impl CalibFile {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(io(path))?;
+        Self::parse(&text, path)
+    }
+
+    /// Parse a calibration file's text; `path` only names the source in messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
         let mut values = BTreeMap::new();
         let mut not_numeric = BTreeMap::new();
         for (n, line) in text.lines().enumerate() {
