@@ -89,16 +89,34 @@ struct ExpectedObject {
     right: [f32; 4],
 }
 
-#[test]
-fn object_import_projects_right_boxes_with_p3() {
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("object");
+/// A KITTI object tree under `dir/object` whose images `ids` all have the fixture's labels and
+/// calibration, with two synthetic eyes each.
+fn object_tree(dir: &Path, ids: &[&str]) -> PathBuf {
+    let root = dir.join("object");
     copy_dir(&fixtures().join("object"), &root);
     let t = root.join("training");
     std::fs::create_dir_all(t.join("image_2")).unwrap();
     std::fs::create_dir_all(t.join("image_3")).unwrap();
-    eye(1).save(t.join("image_2/000000.png")).unwrap();
-    eye(2).save(t.join("image_3/000000.png")).unwrap();
+    for id in ids {
+        eye(1).save(t.join(format!("image_2/{id}.png"))).unwrap();
+        eye(2).save(t.join(format!("image_3/{id}.png"))).unwrap();
+        for (sub, from) in [
+            ("calib", "calib/000000.txt"),
+            ("label_2", "label_2/000000.txt"),
+        ] {
+            let to = t.join(format!("{sub}/{id}.txt"));
+            if !to.exists() {
+                std::fs::copy(t.join(from), to).unwrap();
+            }
+        }
+    }
+    root
+}
+
+#[test]
+fn object_import_projects_right_boxes_with_p3() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = object_tree(tmp.path(), &["000000"]);
     let out = tmp.path().join("out");
     let s = object::import(&root, &out, false, &|_| {}).unwrap();
     assert_eq!((s.images, s.objects, s.skipped_objects), (1, 3, 0));
@@ -173,27 +191,8 @@ fn missing_root_is_a_clear_error() {
 #[test]
 fn a_failed_import_leaves_no_half_dataset_and_a_forced_one_leaves_the_old_dataset_as_it_was() {
     let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("object");
-    copy_dir(&fixtures().join("object"), &root);
+    let root = object_tree(tmp.path(), &["000000", "000001", "000002"]);
     let t = root.join("training");
-    std::fs::create_dir_all(t.join("image_2")).unwrap();
-    std::fs::create_dir_all(t.join("image_3")).unwrap();
-    for id in ["000000", "000001", "000002"] {
-        eye(1).save(t.join(format!("image_2/{id}.png"))).unwrap();
-        eye(2).save(t.join(format!("image_3/{id}.png"))).unwrap();
-        if id != "000000" {
-            std::fs::copy(
-                t.join("calib/000000.txt"),
-                t.join(format!("calib/{id}.txt")),
-            )
-            .unwrap();
-            std::fs::copy(
-                t.join("label_2/000000.txt"),
-                t.join(format!("label_2/{id}.txt")),
-            )
-            .unwrap();
-        }
-    }
     // the last image's label file is broken: the import fails after writing the others
     std::fs::write(t.join("label_2/000002.txt"), "Car 0 0 0 1 2 3\n").unwrap();
     let out = tmp.path().join("out");

@@ -91,3 +91,23 @@ proptest! {
         }
     }
 }
+
+/// The mutations reach the augmentation: a fair share of them still validates.
+#[test]
+fn a_fair_share_of_the_mutated_configs_validates() {
+    use proptest::strategy::ValueTree;
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let strategy = mutated();
+    let (mut parsed, mut valid) = (0, 0);
+    for _ in 0..400 {
+        let text = strategy.new_tree(&mut runner).unwrap().current();
+        if let Ok(cfg) = TrainConfig::parse(&text, Path::new("m.toml")) {
+            parsed += 1;
+            valid += cfg.validate().is_ok() as usize;
+        }
+    }
+    assert!(
+        parsed >= 40 && valid >= 20,
+        "{parsed} of 400 parse, {valid} validate"
+    );
+}

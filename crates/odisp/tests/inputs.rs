@@ -180,7 +180,8 @@ fn train_refuses_an_out_folder_that_holds_files_but_no_run() {
     let out = tmp.path().join("mine");
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("notes.txt"), "keep me").unwrap();
-    let e = err_line(&odisp(&[
+    // train says which recipe it runs before it checks the folder: the refusal is its one error line
+    let o = odisp(&[
         "train",
         "--data",
         s(&tmp.path().join("synth")),
@@ -188,8 +189,16 @@ fn train_refuses_an_out_folder_that_holds_files_but_no_run() {
         s(&out),
         "--max-steps",
         "1",
-    ]));
-    assert!(e.contains("mine") && e.contains("not empty"), "{e}");
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{err}");
+    let e = errors[0];
+    assert!(
+        !err.contains("panicked") && e.contains("mine") && e.contains("not empty"),
+        "{e}"
+    );
     assert_eq!(
         std::fs::read_to_string(out.join("notes.txt")).unwrap(),
         "keep me"
