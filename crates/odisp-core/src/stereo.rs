@@ -210,22 +210,22 @@ fn image_reader(path: &Path) -> Result<image::ImageReader<std::io::BufReader<std
 /// Decode any supported image file (png, jpg, bmp) into RGB8; grey images are expanded to RGB.
 /// Images beyond [`max_pixels`] are refused from their header, before any pixel is decoded.
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
-    let (w, h) = image_reader(path)?
-        .into_dimensions()
-        .map_err(|e| CoreError::Decode {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-    check_pixels(w as u64, h as u64, &path.display().to_string())?;
+    use image::ImageDecoder;
+    let decode_error = |e: image::ImageError| CoreError::Decode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
     let mut reader = image_reader(path)?;
+    // the header first, under no limit, so that the refusal below is the one that names the flag
+    reader.no_limits();
+    let mut decoder = reader.into_decoder().map_err(decode_error)?;
+    let (w, h) = decoder.dimensions();
+    check_pixels(w as u64, h as u64, &path.display().to_string())?;
     // the decoder's own allocation limit follows the pixel limit (RGBA16 at most, plus slack)
     let mut limits = image::Limits::default();
     limits.max_alloc = Some(max_pixels().saturating_mul(8).saturating_add(64 << 20));
-    reader.limits(limits);
-    let img = reader.decode().map_err(|e| CoreError::Decode {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    decoder.set_limits(limits).map_err(decode_error)?;
+    let img = image::DynamicImage::from_decoder(decoder).map_err(decode_error)?;
     Ok(img.to_rgb8())
 }
 

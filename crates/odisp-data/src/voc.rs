@@ -234,9 +234,20 @@ fn check_structure(text: &str, path: &Path, warnings: &mut Vec<String>) -> Resul
     }
 }
 
-/// The first control character of a class name, for the refusal.
-fn control_char(name: &str) -> Option<char> {
-    name.chars().find(|c| c.is_control())
+/// The first character of a one-line text field (a class name, a pose) that a VOC file cannot
+/// carry: a control character (tabs and newlines included) or one XML 1.0 does not allow
+/// (U+FFFE, U+FFFF; the writer would leave it out, changing the text).
+pub fn unwritable_char(text: &str) -> Option<char> {
+    text.chars().find(|&c| c.is_control() || !is_xml_char(c))
+}
+
+/// `U+0000 (a control character)` or `U+FFFE (not allowed in XML)`, for messages.
+pub fn describe_char(c: char) -> String {
+    if c.is_control() {
+        format!("the control character U+{:04X}", c as u32)
+    } else {
+        format!("U+{:04X}, which XML does not allow", c as u32)
+    }
 }
 
 /// Parse annotation text; `path` only names the source in messages.
@@ -313,10 +324,10 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
         if name.is_empty() {
             return Err(err("missing <name> (the class)".into()));
         }
-        if let Some(c) = control_char(&name) {
+        if let Some(c) = unwritable_char(&name) {
             return Err(err(format!(
-                "<name> holds the control character U+{:04X}; a class name is printable text",
-                c as u32
+                "<name> holds {}; a class name is printable text",
+                describe_char(c)
             )));
         }
         let read_box = |b: &RawBox, tag: &str| -> Result<[f32; 4]> {

@@ -220,9 +220,10 @@ impl Store {
     /// Add a class explicitly (the page's "new class"). Returns the class list.
     pub fn add_class(&self, name: &str) -> Result<Vec<String>> {
         let name = name.trim();
-        if name.is_empty() || name.len() > 64 || name.chars().any(|c| c.is_control()) {
+        if name.is_empty() || name.len() > 64 || voc::unwritable_char(name).is_some() {
             return Err(StoreError::Invalid(format!(
-                "`{name}` is not a usable class name (1 to 64 printable characters)"
+                "`{}` is not a usable class name (1 to 64 printable characters)",
+                name.escape_debug()
             )));
         }
         let mut c = self.classes.write().expect("classes lock");
@@ -497,10 +498,11 @@ impl Store {
                 },
             };
             p.pose = o.pose.clone().unwrap_or_else(|| "Unspecified".into());
-            if let Some(c) = p.pose.chars().find(|c| c.is_control()) {
+            if let Some(c) = voc::unwritable_char(&p.pose) {
                 return Err(StoreError::Invalid(format!(
-                    "object {n} ({}): pose holds the control character U+{:04X}; XML files cannot hold it",
-                    o.name, c as u32
+                    "object {n} ({}): pose holds {}; XML files cannot hold it",
+                    o.name,
+                    voc::describe_char(c)
                 )));
             }
             p.truncated = o.truncated;

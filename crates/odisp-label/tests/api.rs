@@ -16,6 +16,9 @@ use odisp_label::store::{Store, StoreConfig};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 
+mod common;
+use common::app;
+
 /// A flat folder of `n` synthetic stacked images (no annotations); returns the true annotations.
 fn folder(dir: &Path, n: usize) -> Vec<voc::Annotation> {
     let cfg = SynthConfig {
@@ -31,18 +34,6 @@ fn folder(dir: &Path, n: usize) -> Vec<voc::Annotation> {
             s.annotation
         })
         .collect()
-}
-
-fn app(dir: &Path) -> Router {
-    let store = Store::open(
-        dir,
-        StoreConfig {
-            classes: vec!["car".into(), "pedestrian".into()],
-            ..StoreConfig::default()
-        },
-    )
-    .unwrap();
-    router(Arc::new(store), PageSettings { autosave: true })
 }
 
 async fn call(
@@ -567,4 +558,15 @@ async fn control_characters_in_text_fields_are_refused() {
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
     assert!(v["error"].as_str().unwrap().contains("pose"), "{v}");
     assert!(!dir.path().join("000000.xml").exists());
+    // a character XML does not allow at all (the writer would drop it and leave an empty name)
+    let body = json!({ "name": "\u{FFFE}" }).to_string();
+    let (status, v, _) = call(&app, "POST", "/api/classes", Some(&body)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    let body = save_body(
+        "none",
+        json!([{"name": "car", "left": [1.0, 1.0, 20.0, 20.0], "pose": "L\u{FFFF}"}]),
+    );
+    let (status, v, _) = call(&app, "PUT", "/api/annotation/000000", Some(&body)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("U+FFFF"), "{v}");
 }

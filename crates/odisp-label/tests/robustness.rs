@@ -5,7 +5,6 @@
 //! `PROPTEST_CASES`.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use axum::body::Body;
 use axum::http::Request;
@@ -14,10 +13,10 @@ use http_body_util::BodyExt;
 use odisp_core::stereo::save_rgb;
 use odisp_data::synth::{generate, SynthConfig};
 use odisp_data::voc;
-use odisp_label::server::{router, PageSettings};
-use odisp_label::store::{Store, StoreConfig};
 use proptest::prelude::*;
 use tower::ServiceExt;
+
+mod common;
 
 const TOKENS: &[&str] = &[
     "1e30",
@@ -98,24 +97,16 @@ fn request() -> impl Strategy<Value = (usize, String)> {
         })
 }
 
-fn app(dir: &Path) -> Router {
+/// The router over one synthetic stacked pair, `000000.png`.
+fn app_with_one_pair(dir: &Path) -> Router {
     let cfg = SynthConfig {
         seed: 7,
         eye_width: 320,
         eye_height: 160,
         ..SynthConfig::default()
     };
-    let s = generate(&cfg, 0);
-    save_rgb(&s.pair.stacked(), &dir.join("000000.png")).unwrap();
-    let store = Store::open(
-        dir,
-        StoreConfig {
-            classes: vec!["car".into(), "pedestrian".into()],
-            ..StoreConfig::default()
-        },
-    )
-    .unwrap();
-    router(Arc::new(store), PageSettings { autosave: true })
+    save_rgb(&generate(&cfg, 0).pair.stacked(), &dir.join("000000.png")).unwrap();
+    common::app(dir)
 }
 
 proptest! {
@@ -125,7 +116,7 @@ proptest! {
         thread_local! {
             static SETUP: (tempfile::TempDir, Router, tokio::runtime::Runtime) = {
                 let dir = tempfile::tempdir().unwrap();
-                let app = app(dir.path());
+                let app = app_with_one_pair(dir.path());
                 let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
                 (dir, app, rt)
             };
