@@ -129,6 +129,10 @@ pub fn check_id(id: &str) -> Result<()> {
     Ok(())
 }
 
+/// The most classes the page may add (a label set, not an open-ended list: every request that
+/// names an unknown class is answered with the list).
+pub const MAX_CLASSES: usize = 1000;
+
 /// Labelling settings.
 #[derive(Debug, Clone)]
 pub struct StoreConfig {
@@ -228,6 +232,12 @@ impl Store {
         }
         let mut c = self.classes.write().expect("classes lock");
         if !c.iter().any(|x| x == name) {
+            if c.len() >= MAX_CLASSES {
+                return Err(StoreError::Invalid(format!(
+                    "the class list is full ({MAX_CLASSES} classes); `{}` was not added",
+                    name.escape_debug()
+                )));
+            }
             c.push(name.to_string());
         }
         Ok(c.clone())

@@ -570,3 +570,21 @@ async fn control_characters_in_text_fields_are_refused() {
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
     assert!(v["error"].as_str().unwrap().contains("U+FFFF"), "{v}");
 }
+
+#[tokio::test]
+async fn the_class_list_is_bounded() {
+    let dir = tempfile::tempdir().unwrap();
+    folder(dir.path(), 1);
+    let app = app(dir.path());
+    for k in 2..odisp_label::store::MAX_CLASSES {
+        let body = json!({ "name": format!("c{k}") }).to_string();
+        let (status, v, _) = call(&app, "POST", "/api/classes", Some(&body)).await;
+        assert_eq!(status, StatusCode::OK, "{v}");
+    }
+    let (status, v, _) = call(&app, "POST", "/api/classes", Some(r#"{"name":"one more"}"#)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("full"), "{v}");
+    // a class already in the list is still fine
+    let (status, _, _) = call(&app, "POST", "/api/classes", Some(r#"{"name":"car"}"#)).await;
+    assert_eq!(status, StatusCode::OK);
+}
