@@ -296,10 +296,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(d) = &draw {
         std::fs::create_dir_all(d).with_context(|| d.display().to_string())?;
     }
+    // every input file, resolved once: no output (--json, a drawing) may be one of them
+    let inputs =
+        crate::outputs::Inputs::new(jobs.iter().map(|j| j.1.as_path()).chain(a.right.as_deref()));
     if let Some(j) = &a.json {
         if j != Path::new("-") {
-            let ins = jobs.iter().map(|j| j.1.as_path());
-            crate::outputs::check_output(j, a.force, ins.chain(a.right.as_deref()))?;
+            inputs.check_output(j, a.force)?;
         }
     }
     let fixed_calib = match (a.focal, a.baseline) {
@@ -337,8 +339,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 .file_stem()
                 .map_or("pair".into(), |s| s.to_string_lossy().into_owned());
             let out = d.join(format!("{stem}.png"));
-            let ins = jobs.iter().map(|j| j.1.as_path());
-            crate::outputs::check_output(&out, force, ins.chain(a.right.as_deref()))?;
+            inputs.check_output(&out, force)?;
             save_rgb(&img, &out)?;
         }
         images.push(ImageDetections {

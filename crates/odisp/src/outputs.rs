@@ -15,37 +15,42 @@ pub fn refuse_overwrite(path: &Path, force: bool) -> Result<()> {
     Ok(())
 }
 
-/// Whether two paths name the same existing file (through links and `..`).
-fn same_file(a: &Path, b: &Path) -> bool {
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(x), Ok(y)) => x == y,
-        _ => false,
-    }
-}
+/// A command's input files, resolved once (through links and `..`) so that each output is
+/// compared with them without touching the file system again for the inputs.
+pub struct Inputs(Vec<(std::path::PathBuf, std::path::PathBuf)>);
 
-/// Refuse an output that is one of `inputs`.
-pub fn refuse_own_input<'a>(
-    output: &Path,
-    inputs: impl IntoIterator<Item = &'a Path>,
-) -> Result<()> {
-    for i in inputs {
-        if same_file(output, i) {
+impl Inputs {
+    pub fn new<'a>(paths: impl IntoIterator<Item = &'a Path>) -> Self {
+        Inputs(
+            paths
+                .into_iter()
+                .filter_map(|p| p.canonicalize().ok().map(|c| (c, p.to_path_buf())))
+                .collect(),
+        )
+    }
+
+    /// [`refuse_overwrite`], then refuse an output that is one of the inputs.
+    pub fn check_output(&self, output: &Path, force: bool) -> Result<()> {
+        refuse_overwrite(output, force)?;
+        let Ok(out) = output.canonicalize() else {
+            return Ok(()); // not there yet: not an input
+        };
+        if let Some((_, input)) = self.0.iter().find(|(c, _)| *c == out) {
             bail!(
                 "{} is also an input ({}); write the output to another path",
                 output.display(),
-                i.display()
+                input.display()
             );
         }
+        Ok(())
     }
-    Ok(())
 }
 
-/// [`refuse_overwrite`], then [`refuse_own_input`].
+/// [`Inputs::check_output`] for a command whose inputs are few.
 pub fn check_output<'a>(
     output: &Path,
     force: bool,
     inputs: impl IntoIterator<Item = &'a Path>,
 ) -> Result<()> {
-    refuse_overwrite(output, force)?;
-    refuse_own_input(output, inputs)
+    Inputs::new(inputs).check_output(output, force)
 }
