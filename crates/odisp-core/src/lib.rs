@@ -14,6 +14,7 @@
 //! * [`flip`]: test-time stereo flip, detections of a pair and of its mirror image merged.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
 //! * [`draw`]: pictures of detections (Figure 6 style) with bundled-font labels.
+//! * [`tracks`]: the tracks file (JSON lines, one frame per line) of `odisp track`.
 
 pub mod calib;
 pub mod detection;
@@ -29,6 +30,7 @@ pub mod outcomes;
 pub mod pair_check;
 pub mod refine;
 pub mod stereo;
+pub mod tracks;
 
 pub use error::{CoreError, Result};
 pub use geometry::BBox;
