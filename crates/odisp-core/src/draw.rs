@@ -1,7 +1,8 @@
 //! Pictures of detections like the paper's Figure 6: the stacked pair with each detection's left
 //! box labelled with class and confidence on the left eye, its right box labelled with dx, dy (and
 //! distance) on the right eye, pairs in a shared colour; ground-truth boxes, when given, as thin
-//! white outlines. Text is drawn with the bundled DejaVu Sans Mono Bold (assets/fonts, Bitstream
+//! white outlines ([`draw_detections`]); tracked objects with their id, distance, closing speed
+//! and time to collision ([`draw_tracks`]). Text is drawn with the bundled DejaVu Sans Mono Bold (assets/fonts, Bitstream
 //! Vera licence).
 
 use ab_glyph::{point, Font, FontRef, PxScale, ScaleFont};
@@ -11,6 +12,7 @@ use crate::detection::Detection;
 use crate::geometry::BBox;
 use crate::metrics::GtObject;
 use crate::stereo::StereoPair;
+use crate::tracks::TrackedObject;
 
 /// The bundled DejaVu Sans Mono Bold (Bitstream Vera licence, `assets/fonts/DejaVu-LICENSE.txt`),
 /// also the font of the charts of `odisp-plot`.
@@ -153,10 +155,97 @@ pub fn draw_detections(pair: &StereoPair, dets: &[Detection], gt: Option<&[GtObj
     img
 }
 
+/// The stacked pair with tracked objects: each track in its own colour (by id), its left box
+/// labelled `#id class`, then distance, closing speed and time to collision when known; its
+/// right box labelled with dx. `caption` is written in the top-left corner (frame and time).
+pub fn draw_tracks(pair: &StereoPair, objects: &[TrackedObject], caption: &str) -> RgbImage {
+    let mut img = pair.stacked();
+    let h = pair.height() as f32;
+    let size = (pair.width() as f32 / 50.0).clamp(10.0, 18.0);
+    let t = if pair.width() >= 600 { 2 } else { 1 };
+    for o in objects {
+        let c = PALETTE[(o.track as usize) % PALETTE.len()];
+        rect(&mut img, &o.left, 0.0, t, c);
+        rect(&mut img, &o.right, h, t, c);
+        let mut motion = Vec::new();
+        if let Some(z) = o.distance_m {
+            motion.push(format!("{z:.1}m"));
+        }
+        if let Some(v) = o.closing_speed_mps {
+            motion.push(format!("{:+.1}m/s", tidy(v, 0.05)));
+        }
+        if let Some(ttc) = o.ttc_s {
+            motion.push(format!("TTC {ttc:.1}s"));
+        }
+        let lines = 1 + usize::from(!motion.is_empty());
+        let block = lines as f32 * (size + 1.0);
+        let y = if o.left.y0 - block < 0.0 {
+            o.left.y1 + 1.0
+        } else {
+            o.left.y0 - block
+        };
+        text(&mut img, o.left.x0, y, size, &format!("#{} {}", o.track, o.class), c);
+        if !motion.is_empty() {
+            text(&mut img, o.left.x0, y + size + 1.0, size, &motion.join(" "), c);
+        }
+        let yr = if o.right.y0 + h - size - 1.0 < h {
+            o.right.y1 + h + 1.0
+        } else {
+            o.right.y0 + h - size - 1.0
+        };
+        text(&mut img, o.right.x0, yr, size, &format!("dx {:.1}", tidy(o.dx, 0.05)), c);
+    }
+    if !caption.is_empty() {
+        text(&mut img, 2.0, 2.0, size, caption, [255, 255, 255]);
+    }
+    for x in 0..img.width() {
+        blend(&mut img, x as i64, h as i64, [255, 255, 255], 0.8);
+    }
+    img
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use image::Rgb;
+
+    #[test]
+    fn tracks_are_drawn_in_their_id_colour_with_their_motion() {
+        let pair = StereoPair::new(
+            RgbImage::from_pixel(200, 100, Rgb([0, 0, 0])),
+            RgbImage::from_pixel(200, 100, Rgb([0, 0, 0])),
+        )
+        .unwrap();
+        let o = TrackedObject {
+            track: 3,
+            class: "car".into(),
+            score: 0.9,
+            left: BBox::new(60.0, 50.0, 100.0, 80.0),
+            right: BBox::new(50.0, 50.0, 90.0, 80.0),
+            dx: 10.0,
+            dx_sd: None,
+            dy: 0.0,
+            distance_m: Some(12.0),
+            distance_sd_m: None,
+            closing_speed_mps: Some(3.0),
+            closing_speed_sd_mps: None,
+            ttc_s: Some(4.0),
+            ttc_sd_s: None,
+            difficult: false,
+        };
+        let img = draw_tracks(&pair, &[o], "frame 7");
+        assert_eq!(img.get_pixel(60, 65).0, PALETTE[3]);
+        assert_eq!(img.get_pixel(50, 165).0, PALETTE[3]);
+        // two label lines above the left box (rows 50 - 2 * 11 .. 50), the caption at the top
+        let lit = |y0: u32, y1: u32| {
+            (0..200)
+                .flat_map(|x| (y0..y1).map(move |y| (x, y)))
+                .filter(|&(x, y)| img.get_pixel(x, y).0.iter().any(|&v| v > 128))
+                .count()
+        };
+        assert!(lit(28, 38) > 20 && lit(39, 50) > 20, "label lines");
+        assert!(lit(2, 13) > 20, "caption");
+    }
 
     #[test]
     fn boxes_and_labels_land_on_the_right_eye() {

@@ -19,7 +19,11 @@ mod progress;
 mod stack;
 mod synth;
 mod threads;
+mod track;
 mod train;
+mod video;
+mod frames;
+mod eval_track;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -72,6 +76,10 @@ enum Command {
     Export(export::Args),
     /// Show a model file's preset, classes, parameter count and size
     Info(info::Args),
+    /// Track objects over a stereo sequence or video: ids, distance, closing speed, time to collision
+    Track(track::Args),
+    /// Score tracks against a synthetic sequence's truth: MOTA, IDF1, distance, speed and TTC errors
+    EvalTrack(eval_track::Args),
     /// Time detection per frame: preprocessing, inference, decode + NMS
     Bench(bench::Args),
 }
@@ -96,6 +104,8 @@ fn main() -> ExitCode {
         Command::Export(a) => export::run(a),
         Command::Info(a) => info::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Track(a) => track::run(a),
+        Command::EvalTrack(a) => eval_track::run(a),
     };
     match result {
         Ok(code) => code,

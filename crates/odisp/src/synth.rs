@@ -3,6 +3,7 @@
 use crate::progress::bar;
 use anyhow::{bail, Result};
 use odisp_core::geometry::parse_size;
+use odisp_data::synth::sequence::{write_sequences, SequenceConfig};
 use odisp_data::synth::{write_dataset, SynthConfig, SynthStyle, CLASSES};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -21,7 +22,12 @@ photographs as backdrops and floors, unlabelled distractors (boxes, poles, signs
 window rows, tables), greyscale frames, JPEG artefacts, vignetting, focal lengths and camera heights over a\n\
 wide range. `heldout` is a world no training style draws from (greyscale rooms and yards over photographs\n\
 kept apart), for measuring transfer. A TOML file changes any knob of a built-in style; see docs/SYNTH.md.\n\n\
-Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/broad --count 4000 --seed 21 --style broad\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2\n  odisp synth --out data/rigs --count 240 --seed 1002 --rig rectified:0 --rig misaligned:2\n  odisp synth --print-style broad > my-style.toml"
+With --frames N, writes --count sequences (default 1) as folders DIR/000, DIR/001, ...: each is a dataset of\n\
+its N frames (all in the test split) with truth.jsonl (per frame: track id, boxes, disparity, distance,\n\
+closing speed and time to collision; the format `odisp track` writes) and sequence.json (fps, rig, camera\n\
+speed). Parked, leading, braking, oncoming and crossing objects, a camera moving at --ego-speed, and\n\
+objects arriving over time (docs/FORMAT.md, \"Sequences\").\n\n\
+Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/broad --count 4000 --seed 21 --style broad\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2\n  odisp synth --out data/rigs --count 240 --seed 1002 --rig rectified:0 --rig misaligned:2\n  odisp synth --print-style broad > my-style.toml\n  odisp synth --out data/seq-test --frames 60 --fps 10 --count 5 --seed 3001"
 )]
 pub struct Args {
     /// Output dataset folder (must be empty or absent, unless --force)
@@ -38,9 +44,20 @@ pub struct Args {
     /// Print a style's every knob as TOML (a starting point for a style file) and exit
     #[arg(long, value_name = "NAME|FILE")]
     pub print_style: Option<String>,
-    /// Number of stereo pairs
-    #[arg(long, default_value_t = 50)]
-    pub count: usize,
+    /// Number of stereo pairs (default 50), or of sequences with --frames (default 1)
+    #[arg(long)]
+    pub count: Option<usize>,
+    /// Write sequences of this many frames instead of unrelated pairs: moving objects and a moving
+    /// camera, with ground-truth tracks (see below)
+    #[arg(long, value_name = "N")]
+    pub frames: Option<usize>,
+    /// Frames per second of a sequence (with --frames)
+    #[arg(long, default_value_t = 10.0, requires = "frames")]
+    pub fps: f64,
+    /// The camera's forward speed in metres per second, SPEED or LO:HI (one draw per sequence;
+    /// with --frames)
+    #[arg(long, default_value = "0:10", value_name = "SPEED|LO:HI", requires = "frames")]
+    pub ego_speed: String,
     /// Random seed; the same seed and settings give identical files
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -107,8 +124,9 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
     if !["png", "jpg"].contains(&a.format.as_str()) {
         bail!("--format `{}`: expected png or jpg", a.format);
     }
-    if a.count == 0 || a.count > MAX_COUNT {
-        bail!("--count {}: expected 1 to {MAX_COUNT} images", a.count);
+    let count = a.count.unwrap_or(if a.frames.is_some() { 1 } else { 50 });
+    if count == 0 || count > MAX_COUNT {
+        bail!("--count {count}: expected 1 to {MAX_COUNT} images");
     }
     if !(0.0..=1.0).contains(&(a.val_fraction + a.test_fraction))
         || a.val_fraction < 0.0
@@ -126,7 +144,7 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
         .collect::<Result<Vec<_>>>()?;
     Ok(SynthConfig {
         rigs,
-        count: a.count,
+        count,
         seed: a.seed,
         eye_width: w,
         eye_height: h,
@@ -139,6 +157,63 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
         test_fraction: a.test_fraction,
         style,
     })
+}
+
+/// Most frames of all sequences of one run together.
+const MAX_FRAMES: usize = 10_000_000;
+
+fn sequence_config(a: &Args, frames: usize, count: usize) -> Result<SequenceConfig> {
+    if frames < 2 || frames.saturating_mul(count) > MAX_FRAMES {
+        bail!("--frames {frames}: expected 2 or more, and at most {MAX_FRAMES} frames over all --count sequences");
+    }
+    if !(a.fps.is_finite() && a.fps > 0.0 && a.fps <= 1000.0) {
+        bail!("--fps {}: expected a number of frames per second in (0, 1000]", a.fps);
+    }
+    let bad = || anyhow::anyhow!("--ego-speed {}: expected SPEED or LO:HI in metres per second, 0 to 60", a.ego_speed);
+    let num = |t: &str| -> Result<f32> {
+        let v: f32 = t.trim().parse().map_err(|_| bad())?;
+        if !(0.0..=60.0).contains(&v) {
+            return Err(bad());
+        }
+        Ok(v)
+    };
+    let ego_speed = match a.ego_speed.split_once(':') {
+        Some((lo, hi)) => [num(lo)?, num(hi)?],
+        None => [num(&a.ego_speed)?; 2],
+    };
+    if ego_speed[0] > ego_speed[1] {
+        return Err(bad());
+    }
+    Ok(SequenceConfig {
+        frames,
+        fps: a.fps,
+        ego_speed,
+        ..Default::default()
+    })
+}
+
+fn run_sequences(a: &Args, cfg: &SynthConfig, seq: SequenceConfig, out: &std::path::Path) -> Result<ExitCode> {
+    let pb = bar((cfg.count * seq.frames) as u64, "synth");
+    let t = Instant::now();
+    let s = write_sequences(cfg, &seq, out, a.force, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    let secs = t.elapsed().as_secs_f64();
+    println!(
+        "wrote {} `{}` sequence{} of {} frames at {} fps ({}x{} per eye; {} tracks, {} annotated object-frames) to {} in {:.1} s ({:.1} frames/s)",
+        s.sequences,
+        a.style,
+        if s.sequences == 1 { "" } else { "s" },
+        seq.frames,
+        seq.fps,
+        cfg.eye_width,
+        cfg.eye_height,
+        s.tracks,
+        s.objects,
+        out.display(),
+        secs,
+        s.frames as f64 / secs
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `NAME` or `NAME:DY_MAX`.
@@ -175,6 +250,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .out
         .clone()
         .expect("clap requires --out without --print-style");
+    if let Some(frames) = a.frames {
+        return run_sequences(&a, &cfg, sequence_config(&a, frames, cfg.count)?, &out);
+    }
     let pb = bar(cfg.count as u64, "synth");
     let t = Instant::now();
     let s = write_dataset(&cfg, &out, a.force, &|| pb.inc(1))?;

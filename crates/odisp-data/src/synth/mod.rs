@@ -6,6 +6,7 @@
 
 pub mod render;
 pub mod scene;
+pub mod sequence;
 pub mod style;
 pub mod texture;
 
@@ -85,7 +86,7 @@ pub struct SynthSample {
     pub rig: Option<String>,
 }
 
-fn stream_seed(seed: u64, index: usize) -> u64 {
+pub(crate) fn stream_seed(seed: u64, index: usize) -> u64 {
     // splitmix64 of (seed, index): independent streams per image
     let mut z = seed
         .wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -120,13 +121,35 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
     let r = render::render(&sc, cfg.supersample, &mut rng);
     let objects = render::annotate(&sc, &r);
     let id = image_id(index);
+    let annotation = annotation_of(cfg, &id, &objects);
+    SynthSample {
+        id,
+        pair: StereoPair {
+            left: r.left,
+            right: r.right,
+        },
+        dense: r.dense,
+        annotation,
+        objects,
+        left_ids: r.left_ids,
+        calibration: Calibration {
+            focal_px: sc.focal as f64,
+            baseline_m: sc.baseline as f64,
+            image_width: Some(cfg.eye_width),
+        },
+        rig: rig.map(|r| r.0.clone()),
+    }
+}
+
+/// The VOC annotation of one image's annotated objects.
+pub fn annotation_of(cfg: &SynthConfig, id: &str, objects: &[SynthObject]) -> Annotation {
     let mut annotation = Annotation::new(
         &format!("{id}.{}", cfg.format),
         cfg.eye_width,
         cfg.eye_height,
     );
     annotation.database = format!("odisp-synth seed {}", cfg.seed);
-    for o in &objects {
+    for o in objects {
         let mut p = match o.right {
             Some(right) => ObjectPair::stereo(
                 &o.class,
@@ -150,23 +173,7 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
         p.difficult = o.difficult;
         annotation.objects.push(p);
     }
-    SynthSample {
-        id,
-        pair: StereoPair {
-            left: r.left,
-            right: r.right,
-        },
-        dense: r.dense,
-        annotation,
-        objects,
-        left_ids: r.left_ids,
-        calibration: Calibration {
-            focal_px: sc.focal as f64,
-            baseline_m: sc.baseline as f64,
-            image_width: Some(cfg.eye_width),
-        },
-        rig: rig.map(|r| r.0.clone()),
-    }
+    annotation
 }
 
 /// The file in a synthetic dataset's root that records its style (every knob).

@@ -376,7 +376,7 @@ fn map_photo(m: &PhotoMap, x: f32, y: f32) -> [f32; 3] {
 
 fn ground_colour(x: f32, d: f32, sc: &Scene) -> [f32; 3] {
     let wx = (x - sc.width as f32 / 2.0) * sc.baseline / d; // metres across
-    let wz = sc.focal * sc.baseline / d; // metres ahead
+    let wz = sc.focal * sc.baseline / d + sc.ground_shift; // metres ahead of the first frame
     if let Some(floor) = &sc.floor {
         return map_photo(floor, wx, wz);
     }

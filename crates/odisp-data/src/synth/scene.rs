@@ -149,6 +149,9 @@ pub struct Scene {
     /// A photographed floor (yards and rooms), mapped in ground metres.
     pub floor: Option<PhotoMap>,
     pub sensor: Sensor,
+    /// Metres the camera has moved forward since the first frame of a sequence (the ground's
+    /// texture moves by it); 0 for single images.
+    pub ground_shift: f32,
 }
 
 impl Scene {
@@ -179,7 +182,7 @@ pub struct SceneConfig {
     pub style: SynthStyle,
 }
 
-fn shape_size(shape: Shape) -> (f32, f32) {
+pub fn shape_size(shape: Shape) -> (f32, f32) {
     // (height, width) in metres
     match shape {
         Shape::CarSide => (1.5, 4.2),
@@ -446,6 +449,7 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
         backdrop: None,
         floor: None,
         sensor: Sensor::default(),
+        ground_shift: 0.0,
     };
     // Everything below draws nothing for the `street` style, so its images stay as they were.
     scene.focal = draw(rng, st.focal) * w;

@@ -1,0 +1,321 @@
+//! `odisp track INPUT`: objects tracked over a stereo sequence, with distance, closing speed and
+//! time to collision per object and frame.
+
+use crate::detect::load_calibration;
+use crate::frames::{Frame, FrameSource};
+use crate::pair_check::Reading;
+use crate::video::VideoWriter;
+use anyhow::{bail, Context, Result};
+use odisp_core::calib::Calibration;
+use odisp_core::draw::draw_tracks;
+use odisp_core::stereo::save_rgb;
+use odisp_core::tracks::{FrameTracks, TracksWriter};
+use odisp_net::Detector;
+use odisp_track::{Tracker, TrackerParams};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args)]
+#[command(
+    after_help = "INPUT is a sequence: a folder of stacked frames (left eye on top; side-by-side frames with --sbs),\n\
+a sequence folder written by `odisp synth --frames` (its frames, fps and rig are used), or a video file\n\
+(mp4, mkv, avi, mov, webm, m4v, mpg; stacked or --sbs) decoded by the ffmpeg program\n\
+(`apt-get install ffmpeg`). Or two folders of left and right frames with --left and --right. Frames\n\
+are taken in file-name order; a folder has no timing, so give --fps.\n\n\
+Each frame runs the detector (see `odisp detect --help`), then the tracker: a Kalman filter per\n\
+object on its box and on its disparity (filtered in disparity, with the motion of an object whose\n\
+depth changes at a constant rate), detections assigned to tracks by the Kuhn-Munkres method on box\n\
+overlap and disparity agreement. Detections scoring --score-threshold or more start tracks; weaker\n\
+ones down to --keep-score only continue confirmed tracks. A track is reported (and gets its id)\n\
+after 2 hits and survives 0.5 s without a detection.\n\n\
+Distance Z = f * B / dx, closing speed -dZ/dt and time to collision Z / closing speed (TTC, only\n\
+while the object closes) come from the filtered disparity and its rate, each with its standard\n\
+deviation. TTC needs no calibration (it equals dx over its rate); distance and speed need --focal\n\
+and --baseline, --calib, a sequence folder's rig, or a calibration beside the first frame.\n\n\
+--out writes JSON lines, one frame per line (docs/FORMAT.md, \"Tracks file\"), each line whole and\n\
+flushed: a run stopped by a broken frame leaves every line before it valid. --draw writes each frame\n\
+with its tracks as PNG; --video writes them as a video (through ffmpeg).\n\n\
+Examples:\n  odisp track samples/sequence --out tracks.jsonl --video tracks.mp4\n  odisp track frames/ --fps 30 --focal 721.5 --baseline 0.54 --out tracks.jsonl\n  odisp track --sbs clip.mp4 --calib calib.json --draw out/\n  odisp track --left left/ --right right/ --fps 15 --out -"
+)]
+pub struct Args {
+    /// A folder of frames, a sequence folder, or a video file
+    #[arg(conflicts_with = "left")]
+    pub input: Option<PathBuf>,
+    /// Folder of left-eye frames (with --right)
+    #[arg(long, requires = "right")]
+    pub left: Option<PathBuf>,
+    /// Folder of right-eye frames (with --left)
+    #[arg(long, requires = "left")]
+    pub right: Option<PathBuf>,
+    /// Frames are side-by-side (left half = left eye)
+    #[arg(long)]
+    pub sbs: bool,
+    /// Frames per second (required for folders of frames; overrides a video's own rate)
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Write the tracks as JSON lines to FILE, or `-` for standard output
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Draw every frame with its tracks into DIR (PNG)
+    #[arg(long, value_name = "DIR")]
+    pub draw: Option<PathBuf>,
+    /// Write every frame with its tracks as a video file (mp4, mkv, ...)
+    #[arg(long, value_name = "FILE")]
+    pub video: Option<PathBuf>,
+    /// Replace existing output files
+    #[arg(long)]
+    pub force: bool,
+    /// Model file (default: the bundled models/od320.odisp)
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Smallest score of a detection that starts a track
+    #[arg(long, default_value_t = 0.5)]
+    pub score_threshold: f32,
+    /// Smallest score of a detection that continues a confirmed track
+    #[arg(long, default_value_t = 0.3)]
+    pub keep_score: f32,
+    /// Focal length in pixels at the input's per-eye width (with --baseline)
+    #[arg(long, requires = "baseline")]
+    pub focal: Option<f64>,
+    /// Stereo baseline in metres (with --focal)
+    #[arg(long, requires = "focal")]
+    pub baseline: Option<f64>,
+    /// Calibration file: odisp JSON, KITTI calib_cam_to_cam.txt, or KITTI object calib
+    #[arg(long, conflicts_with = "focal")]
+    pub calib: Option<PathBuf>,
+    /// Worker threads (default: all cores)
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Run on inputs whose eyes do not look like two views of one scene
+    #[arg(long)]
+    pub no_pair_check: bool,
+    #[command(flatten)]
+    pub engine: crate::models::EngineArgs,
+}
+
+/// Time spent per stage over a sequence.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimes {
+    pub frames: usize,
+    pub detect: Duration,
+    pub track: Duration,
+}
+
+impl StageTimes {
+    pub fn per_frame_ms(&self, d: Duration) -> f64 {
+        d.as_secs_f64() * 1e3 / self.frames.max(1) as f64
+    }
+}
+
+/// Focal length times baseline at the frames' width.
+pub fn fb_at(calib: &Calibration, eye_width: u32) -> f64 {
+    let c = match calib.image_width {
+        Some(w) if w != eye_width => calib.scaled(eye_width as f64 / w as f64),
+        _ => *calib,
+    };
+    c.focal_px * c.baseline_m
+}
+
+/// Run the detector and the tracker over every frame of `src`; `each` sees every frame and its
+/// tracks as they come.
+pub fn track_source(
+    det: &Detector,
+    src: &mut FrameSource,
+    calib: Option<&Calibration>,
+    params: TrackerParams,
+    pair_check: Option<(Reading, &[PathBuf])>,
+    mut each: impl FnMut(&Frame, &FrameTracks) -> Result<()>,
+) -> Result<StageTimes> {
+    let mut tracker = Tracker::new(params);
+    let mut times = StageTimes::default();
+    while let Some(frame) = src.next_frame()? {
+        if frame.index == 0 {
+            if let Some((reading, inputs)) = pair_check {
+                let p = frame.path.clone().unwrap_or_else(|| PathBuf::from(&frame.name));
+                crate::pair_check::check(&frame.pair, &p, reading, inputs)?;
+            }
+        }
+        let t0 = Instant::now();
+        let (dets, _) = det.detect(&frame.pair);
+        let t1 = Instant::now();
+        let fb = calib.map(|c| fb_at(c, frame.pair.width()));
+        let objects = tracker.update(frame.time_s, &dets, fb);
+        times.track += t1.elapsed();
+        times.detect += t1 - t0;
+        times.frames += 1;
+        let record = FrameTracks {
+            frame: frame.index as u64,
+            time_s: frame.time_s,
+            image: Some(frame.name.clone()),
+            objects,
+        };
+        each(&frame, &record)?;
+    }
+    Ok(times)
+}
+
+/// The rig for a sequence: the flags, else the sequence folder's, else one beside the first frame.
+fn calibration(a: &Args, src: &FrameSource, eye_width: u32) -> Result<Option<Calibration>> {
+    if let Some(c) = &a.calib {
+        return Ok(Some(load_calibration(c, eye_width)?));
+    }
+    if let (Some(f), Some(b)) = (a.focal, a.baseline) {
+        return Ok(Some(Calibration::new(f, b)?));
+    }
+    if let Some(info) = &src.sequence {
+        return Ok(Some(info.calibration));
+    }
+    let first = src.files().first().map(|p| p.to_path_buf());
+    if let Some(p) = first {
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let dir = p.parent().unwrap_or(Path::new("."));
+        for c in [
+            dir.join(format!("{stem}.calib.json")),
+            dir.join("..").join("Calibration").join(format!("{stem}.json")),
+        ] {
+            if c.is_file() {
+                return Ok(Some(Calibration::load_json(&c)?));
+            }
+        }
+    }
+    Ok(None)
+}
+
+pub fn params(birth: f32, keep: f32) -> Result<TrackerParams> {
+    if !(0.0..=1.0).contains(&birth) || !(0.0..=1.0).contains(&keep) {
+        bail!("--score-threshold and --keep-score must lie in [0, 1]");
+    }
+    if keep > birth {
+        bail!("--keep-score {keep} is above --score-threshold {birth}; it must be at most that");
+    }
+    let p = TrackerParams {
+        birth_score: birth,
+        ..Default::default()
+    };
+    p.validate().map_err(anyhow::Error::msg)?;
+    Ok(p)
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    crate::threads::init(a.threads)?;
+    let params = params(a.score_threshold, a.keep_score)?;
+    let mut src = FrameSource::open(a.input.as_deref(), a.left.as_deref(), a.right.as_deref(), a.sbs, a.fps)?;
+    let stdout_json = a.out.as_deref() == Some(Path::new("-"));
+    let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
+    det.decode.score_threshold = a.keep_score.max(1e-4);
+    let say = |s: String| {
+        if stdout_json {
+            eprintln!("{s}")
+        } else {
+            println!("{s}")
+        }
+    };
+    say(format!("model {}", choice.describe(&det)));
+    // outputs: never an input, never replaced without --force
+    let inputs = crate::outputs::Inputs::new(src.files());
+    let mut writer = match &a.out {
+        Some(p) if p == Path::new("-") => Some(TracksWriter::to_stream(Box::new(std::io::stdout()), "standard output")),
+        Some(p) => {
+            inputs.check_output(p, a.force)?;
+            Some(TracksWriter::create(p)?)
+        }
+        None => None,
+    };
+    if let Some(d) = &a.draw {
+        std::fs::create_dir_all(d).with_context(|| d.display().to_string())?;
+    }
+    if let Some(v) = &a.video {
+        inputs.check_output(v, a.force)?;
+    }
+    let reading = match (&a.left, a.sbs) {
+        (Some(_), _) => Reading::Eyes,
+        (None, true) => Reading::SideBySide,
+        (None, false) => Reading::Stacked,
+    };
+    let given: Vec<PathBuf> = a.input.iter().cloned().collect();
+    let mut video: Option<VideoWriter> = None;
+    let mut ids = std::collections::BTreeSet::new();
+    let mut with_ttc = 0usize;
+    let fps = src.fps();
+    let pb = crate::progress::bar(src.len().unwrap_or(0) as u64, "track");
+    let rig = calibration(&a, &src, src.eye_width()?)?;
+    if rig.is_none() {
+        say("no calibration (--focal/--baseline, --calib): distances and speeds are left out; TTC needs none".into());
+    }
+    let check = (!a.no_pair_check).then_some((reading, given.as_slice()));
+    let times = track_source(&det, &mut src, rig.as_ref(), params, check, |frame, record| {
+        pb.inc(1);
+        ids.extend(record.objects.iter().map(|o| o.track));
+        with_ttc += record.objects.iter().filter(|o| o.ttc_s.is_some()).count();
+        if let Some(w) = writer.as_mut() {
+            w.write(record)?;
+        }
+        if a.draw.is_some() || a.video.is_some() {
+            let caption = format!("frame {}  {:.2} s", frame.index, frame.time_s);
+            let img = draw_tracks(&frame.pair, &record.objects, &caption);
+            if let Some(d) = &a.draw {
+                let out = d.join(format!("{:06}.png", frame.index));
+                inputs.check_output(&out, a.force)?;
+                save_rgb(&img, &out)?;
+            }
+            if let Some(v) = &a.video {
+                if video.is_none() {
+                    video = Some(VideoWriter::create(v, img.width(), img.height(), fps)?);
+                }
+                video.as_mut().expect("opened").write(&img)?;
+            }
+        }
+        if writer.is_none() && a.draw.is_none() && a.video.is_none() {
+            println!("{}", frame_line(record));
+        }
+        Ok(())
+    });
+    pb.finish_and_clear();
+    // a video is finished even when a frame failed, so that what was written plays
+    if let Some(v) = video.take() {
+        v.finish()?;
+    }
+    let times = times?;
+    say(format!(
+        "{} frames at {fps} fps: {} tracks, {} objects with a time to collision; detection {:.1} ms, tracking {:.3} ms per frame",
+        times.frames,
+        ids.len(),
+        with_ttc,
+        times.per_frame_ms(times.detect),
+        times.per_frame_ms(times.track)
+    ));
+    for (what, p) in [("tracks", &a.out), ("pictures", &a.draw), ("video", &a.video)] {
+        if let Some(p) = p.as_ref().filter(|p| p.as_path() != Path::new("-")) {
+            say(format!("{what}: {}", p.display()));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One frame as a line of text: `frame 12 (1.20 s): #3 car 14.2 m +2.1 m/s TTC 6.8 s; ...`.
+fn frame_line(r: &FrameTracks) -> String {
+    let objs: Vec<String> = r
+        .objects
+        .iter()
+        .map(|o| {
+            let mut s = format!("#{} {} dx {:.1}", o.track, o.class, o.dx);
+            if let Some(z) = o.distance_m {
+                s.push_str(&format!(" {z:.1} m"));
+            }
+            if let Some(v) = o.closing_speed_mps {
+                s.push_str(&format!(" {v:+.1} m/s"));
+            }
+            if let Some(t) = o.ttc_s {
+                s.push_str(&format!(" TTC {t:.1} s"));
+            }
+            s
+        })
+        .collect();
+    format!(
+        "frame {} ({:.2} s): {}",
+        r.frame,
+        r.time_s,
+        if objs.is_empty() { "-".into() } else { objs.join("; ") }
+    )
+}
