@@ -47,6 +47,8 @@ pub struct DistanceBin {
     pub mean_abs_m: f64,
     /// Mean of |error| / true distance.
     pub mean_rel: f64,
+    /// |closing speed error| (m/s) of the matched objects in this bin that have one.
+    pub closing_speed_error_mps: ErrorStats,
 }
 
 /// Statistics of an absolute error.
@@ -208,6 +210,7 @@ pub fn evaluate_sequences(seqs: &[(&[FrameTracks], &[FrameTracks])], p: &EvalPar
     // per true track: (required frames, matched frames)
     let mut coverage: Vec<(usize, usize)> = Vec::new();
     let mut dist: Vec<Vec<(f64, f64)>> = vec![Vec::new(); p.distance_bins.len() + 1];
+    let mut bin_speed: Vec<Vec<f64>> = vec![Vec::new(); p.distance_bins.len() + 1];
     let mut speed = Vec::new();
     let mut ttc = Vec::new();
     for (truth, pred) in seqs {
@@ -240,7 +243,7 @@ pub fn evaluate_sequences(seqs: &[(&[FrameTracks], &[FrameTracks])], p: &EvalPar
             for &(ti, pi, v) in &r.pairs {
                 iou_sum += v as f64;
                 per_track.entry(req[ti].track).or_default().1 += 1;
-                motion_errors(req[ti], &preds[pi], p, &mut dist, &mut speed, &mut ttc, &mut m);
+                motion_errors(req[ti], &preds[pi], p, (&mut dist, &mut bin_speed), &mut speed, &mut ttc, &mut m);
             }
             for t in &req {
                 for (pi, q) in preds.iter().enumerate() {
@@ -253,7 +256,7 @@ pub fn evaluate_sequences(seqs: &[(&[FrameTracks], &[FrameTracks])], p: &EvalPar
         idtp += id_true_positives(&shared);
         coverage.extend(per_track.into_values());
     }
-    finish(&mut m, p, iou_sum, idtp, &coverage, dist, speed, ttc);
+    finish(&mut m, p, iou_sum, idtp, &coverage, (dist, bin_speed), speed, ttc);
     Ok(m)
 }
 
@@ -276,18 +279,24 @@ fn motion_errors(
     t: &TrackedObject,
     q: &TrackedObject,
     p: &EvalParams,
-    dist: &mut [Vec<(f64, f64)>],
+    (dist, bin_speed): (&mut [Vec<(f64, f64)>], &mut [Vec<f64>]),
     speed: &mut Vec<f64>,
     ttc: &mut Vec<f64>,
     m: &mut TrackMetrics,
 ) {
-    if let (Some(zt), Some(zp)) = (t.distance_m, q.distance_m) {
-        let bin = p.distance_bins.iter().position(|&hi| zt < hi).unwrap_or(p.distance_bins.len());
+    let bin = t
+        .distance_m
+        .map(|zt| p.distance_bins.iter().position(|&hi| zt < hi).unwrap_or(p.distance_bins.len()));
+    if let (Some(zt), Some(zp), Some(b)) = (t.distance_m, q.distance_m, bin) {
         let e = (zp - zt).abs() as f64;
-        dist[bin].push((e, e / zt.max(1e-6) as f64));
+        dist[b].push((e, e / zt.max(1e-6) as f64));
     }
     if let (Some(vt), Some(vp)) = (t.closing_speed_mps, q.closing_speed_mps) {
-        speed.push((vp - vt).abs() as f64);
+        let e = (vp - vt).abs() as f64;
+        speed.push(e);
+        if let Some(b) = bin {
+            bin_speed[b].push(e);
+        }
     }
     if let Some(tt) = t.ttc_s.filter(|&v| v < p.ttc_max_s && v > 0.0) {
         m.ttc_true += 1;
@@ -305,7 +314,7 @@ fn finish(
     iou_sum: f64,
     idtp: usize,
     coverage: &[(usize, usize)],
-    dist: Vec<Vec<(f64, f64)>>,
+    (dist, bin_speed): (Vec<Vec<(f64, f64)>>, Vec<Vec<f64>>),
     speed: Vec<f64>,
     ttc: Vec<f64>,
 ) {
@@ -325,7 +334,7 @@ fn finish(
     m.mostly_lost = coverage.iter().filter(|c| c.0 > 0 && (c.1 as f64) < 0.2 * c.0 as f64).count();
     m.id_switches_per_100 = ratio(100.0 * m.id_switches as f64, m.gt);
     let mut lo = 0.0;
-    for (i, errs) in dist.into_iter().enumerate() {
+    for (i, (errs, speeds)) in dist.into_iter().zip(bin_speed).enumerate() {
         let hi = p.distance_bins.get(i).copied();
         let n = errs.len();
         m.distance.push(DistanceBin {
@@ -334,6 +343,7 @@ fn finish(
             count: n,
             mean_abs_m: ratio(errs.iter().map(|e| e.0).sum(), n),
             mean_rel: ratio(errs.iter().map(|e| e.1).sum(), n),
+            closing_speed_error_mps: ErrorStats::of(speeds),
         });
         lo = hi.unwrap_or(lo);
     }
@@ -486,6 +496,8 @@ mod tests {
         assert_eq!(m.distance[3].hi_m, None);
         assert_eq!(m.closing_speed_error_mps.count, 2);
         assert!((m.closing_speed_error_mps.mean - 0.5).abs() < 1e-6);
+        assert_eq!(m.distance[0].closing_speed_error_mps.count, 1);
+        assert!((m.distance[2].closing_speed_error_mps.mean - 0.5).abs() < 1e-6);
         assert_eq!((m.ttc_true, m.ttc_predicted), (1, 1));
         assert!((m.ttc_rel_error.mean - 0.25).abs() < 1e-6);
     }

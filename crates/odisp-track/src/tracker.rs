@@ -33,18 +33,20 @@ use odisp_core::geometry::BBox;
 use odisp_core::tracks::TrackedObject;
 use std::collections::BTreeMap;
 
-/// Every rule of the tracker, with its default.
-#[derive(Debug, Clone, PartialEq)]
+/// Every rule of the tracker, with its default. Read from TOML (`odisp track --tracker FILE`), any
+/// field left out keeps its default.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrackerParams {
     /// Detections at or above this score start tracks and are assigned first.
-    pub birth_score: f32,
+    pub birth_score: f64,
     /// Smallest IoU between a track's predicted left box and a detection's.
-    pub min_iou: f32,
+    pub min_iou: f64,
     /// Disparity gate: `|Δd| <= disparity_gate_px + disparity_gate_rel * d`.
-    pub disparity_gate_px: f32,
-    pub disparity_gate_rel: f32,
+    pub disparity_gate_px: f64,
+    pub disparity_gate_rel: f64,
     /// Added to the cost of assigning a detection of another class than the track's.
-    pub class_change_cost: f32,
+    pub class_change_cost: f64,
     /// Hits before a track is confirmed and reported.
     pub min_hits: u32,
     /// Seconds a confirmed track survives without a detection.
@@ -63,6 +65,10 @@ pub struct TrackerParams {
     pub disparity_accel_rel: f64,
     /// TTC is reported while the disparity rate exceeds this many of its standard deviations.
     pub closing_sigmas: f64,
+    /// A disparity measurement further than this many standard deviations of the innovation from
+    /// the prediction is down-weighted (its variance scaled by the square of the excess), so that
+    /// one wrong match does not throw the rate off; a lasting change is still followed.
+    pub disparity_outlier_sigmas: f64,
 }
 
 impl Default for TrackerParams {
@@ -82,6 +88,7 @@ impl Default for TrackerParams {
             disparity_noise_rel: 0.02,
             disparity_accel_rel: 0.3,
             closing_sigmas: 1.0,
+            disparity_outlier_sigmas: 3.0,
         }
     }
 }
@@ -103,17 +110,23 @@ impl TrackerParams {
                 Err(format!("{name} = {v}: expected a finite number >= 0"))
             }
         };
-        unit("birth_score", self.birth_score as f64)?;
-        unit("min_iou", self.min_iou as f64)?;
-        non_negative("disparity_gate_px", self.disparity_gate_px as f64)?;
-        non_negative("disparity_gate_rel", self.disparity_gate_rel as f64)?;
-        non_negative("class_change_cost", self.class_change_cost as f64)?;
+        unit("birth_score", self.birth_score)?;
+        unit("min_iou", self.min_iou)?;
+        non_negative("disparity_gate_px", self.disparity_gate_px)?;
+        non_negative("disparity_gate_rel", self.disparity_gate_rel)?;
+        non_negative("class_change_cost", self.class_change_cost)?;
         non_negative("max_coast_s", self.max_coast_s)?;
         non_negative("box_noise_rel", self.box_noise_rel)?;
         non_negative("box_accel", self.box_accel)?;
         non_negative("disparity_noise_rel", self.disparity_noise_rel)?;
         non_negative("disparity_accel_rel", self.disparity_accel_rel)?;
         non_negative("closing_sigmas", self.closing_sigmas)?;
+        if !(self.disparity_outlier_sigmas.is_finite() && self.disparity_outlier_sigmas > 0.0) {
+            return Err(format!(
+                "disparity_outlier_sigmas = {}: expected a finite number > 0",
+                self.disparity_outlier_sigmas
+            ));
+        }
         for (name, v) in [
             ("box_noise_px", self.box_noise_px),
             ("disparity_noise_px", self.disparity_noise_px),
@@ -245,10 +258,10 @@ impl Tracker {
     /// The cost of giving detection `det` to track `t`, or infinity when a gate forbids it.
     fn cost(&self, t: &Track, det: &Detection) -> f64 {
         let p = &self.params;
-        let iou = t.predicted_box().iou(&det.left);
-        let d = t.d.value() as f32;
+        let iou = t.predicted_box().iou(&det.left) as f64;
+        let d = t.d.value();
         let gate = p.disparity_gate_px + p.disparity_gate_rel * d.max(0.0);
-        let dd = (det.dx - d).abs();
+        let dd = (det.dx as f64 - d).abs();
         if iou < p.min_iou || dd > gate || !iou.is_finite() {
             return f64::INFINITY;
         }
@@ -257,16 +270,16 @@ impl Tracker {
         } else {
             p.class_change_cost
         };
-        (1.0 - iou) as f64 + (dd / gate.max(1e-3)) as f64 + class as f64
+        (1.0 - iou) + dd / gate.max(1e-3) + class
     }
 
     /// Strong detections to every track, then weak ones to confirmed tracks left unmatched.
     fn associate(&self, detections: &[Detection]) -> Vec<(usize, usize)> {
         let strong: Vec<usize> = (0..detections.len())
-            .filter(|&i| detections[i].score >= self.params.birth_score)
+            .filter(|&i| detections[i].score as f64 >= self.params.birth_score)
             .collect();
         let weak: Vec<usize> = (0..detections.len())
-            .filter(|&i| detections[i].score < self.params.birth_score)
+            .filter(|&i| (detections[i].score as f64) < self.params.birth_score)
             .collect();
         let all: Vec<usize> = (0..self.tracks.len()).collect();
         let mut matches = self.assign(&all, &strong, detections);
@@ -298,7 +311,7 @@ impl Tracker {
 
     fn birth(&mut self, detections: &[Detection], used: &[bool], time_s: f64) {
         for (i, det) in detections.iter().enumerate() {
-            if used[i] || det.score < self.params.birth_score {
+            if used[i] || (det.score as f64) < self.params.birth_score {
                 continue;
             }
             self.tracks.push(new_track(det, time_s, &self.params));
@@ -397,13 +410,26 @@ fn update_track(t: &mut Track, det: &Detection, time_s: f64, p: &TrackerParams) 
     t.w.update(b.width() as f64, s * s);
     t.h.update(b.height() as f64, s * s);
     let sd = disparity_sd(p, det.dx as f64);
-    t.d.update(det.dx as f64, sd * sd);
+    let r = robust_variance(&t.d, det.dx as f64, sd * sd, p.disparity_outlier_sigmas);
+    t.d.update(det.dx as f64, r);
     t.dy = 0.5 * t.dy + 0.5 * det.dy;
     *t.class_scores.entry(det.class.clone()).or_default() += det.score;
     t.score = det.score;
     t.hits += 1;
     t.last_hit_s = time_s;
     t.hit_now = true;
+}
+
+/// The measurement variance `r`, scaled by `(|y| / (k σ))²` when the innovation `y` lies beyond
+/// `k` of its standard deviations `σ` (a Huber-like weight).
+fn robust_variance(f: &ConstantVelocity, z: f64, r: f64, k: f64) -> f64 {
+    let y = z - f.value();
+    let limit = k * f.innovation_var(r).sqrt();
+    if y.abs() <= limit {
+        r
+    } else {
+        r * (y.abs() / limit).powi(2)
+    }
 }
 
 fn tracked_object(t: &Track, fb: Option<f64>, closing_sigmas: f64) -> TrackedObject {
@@ -554,6 +580,42 @@ mod tests {
             }
         }
         assert!(disparity_motion(20.0, 50.0, 0.5).is_none(), "passing the camera within dt");
+    }
+
+    #[test]
+    fn one_wrong_disparity_does_not_throw_the_rate_off_but_a_lasting_change_is_followed() {
+        let run_with = |k: f64, bad_at: Option<usize>, step_from: Option<usize>| {
+            let mut tr = Tracker::new(TrackerParams {
+                disparity_outlier_sigmas: k,
+                ..Default::default()
+            });
+            let mut out = Vec::new();
+            for k in 0..30 {
+                let mut d = 10.0;
+                if bad_at == Some(k) {
+                    d = 14.0; // inside the association gate (3 + 0.25 * 10 px)
+                }
+                if step_from.is_some_and(|s| k >= s) {
+                    d = 12.0;
+                }
+                let o = tr.update(k as f64 * 0.1, &[det("car", 0.9, 200.0, 150.0, 40.0, d)], Some(300.0));
+                assert_eq!(o.len(), 1, "frame {k}");
+                out.push(o[0].clone());
+            }
+            out
+        };
+        let run = |bad_at, step_from| run_with(3.0, bad_at, step_from);
+        let clean = run(None, None);
+        let spiked = run(Some(15), None);
+        // the frame after the spike: dx within 0.5 px of the clean track, rate nearly unchanged
+        assert!((spiked[16].dx - clean[16].dx).abs() < 0.5, "{} vs {}", spiked[16].dx, clean[16].dx);
+        let v = spiked[16].closing_speed_mps.unwrap();
+        assert!(v.abs() < 2.0, "closing speed after one wrong dx: {v}");
+        // without the down-weighting the same spike moves the track by more
+        let plain = run_with(1e9, Some(15), None);
+        assert!((plain[16].dx - clean[16].dx).abs() > 0.5, "{} vs {}", plain[16].dx, clean[16].dx);
+        let stepped = run(None, Some(15));
+        assert!((stepped[29].dx - 12.0).abs() < 0.3, "a lasting change is followed: {}", stepped[29].dx);
     }
 
     #[test]

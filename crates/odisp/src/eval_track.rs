@@ -40,6 +40,9 @@ pub struct Args {
     /// Smallest score of a detection that continues a confirmed track
     #[arg(long, default_value_t = 0.3)]
     pub keep_score: f32,
+    /// Tracker rules from a TOML file (see `odisp track --print-tracker`)
+    #[arg(long, value_name = "FILE", conflicts_with = "tracks")]
+    pub tracker: Option<PathBuf>,
     /// Smallest left-box IoU of a match
     #[arg(long, default_value_t = 0.5)]
     pub iou: f32,
@@ -110,7 +113,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         pairs.push((tracks::load(&seqs[0].join(TRUTH_FILE))?, tracks::load(t)?));
     } else {
-        let params = params(a.score_threshold, a.keep_score)?;
+        let params = params(a.tracker.as_deref(), a.score_threshold, a.keep_score)?;
         let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
         det.decode.score_threshold = a.keep_score.max(1e-4);
         if !quiet {
@@ -195,10 +198,12 @@ fn print_report(r: &Report, ep: &EvalParams) {
             println!("  {range}  -");
         } else {
             println!(
-                "  {range}  n {:>5}  mean |error| {:.2} m ({:.1} %)",
+                "  {range}  n {:>5}  mean |error| {:.2} m ({:.1} %); closing speed |error| mean {:.2}, median {:.2} m/s",
                 b.count,
                 b.mean_abs_m,
-                100.0 * b.mean_rel
+                100.0 * b.mean_rel,
+                b.closing_speed_error_mps.mean,
+                b.closing_speed_error_mps.median
             );
         }
     }

@@ -75,6 +75,12 @@ pub struct Args {
     /// Smallest score of a detection that continues a confirmed track
     #[arg(long, default_value_t = 0.3)]
     pub keep_score: f32,
+    /// Tracker rules from a TOML file (any field of `--print-tracker`; the rest keep their defaults)
+    #[arg(long, value_name = "FILE")]
+    pub tracker: Option<PathBuf>,
+    /// Print the tracker's rules with their defaults as TOML and exit
+    #[arg(long)]
+    pub print_tracker: bool,
     /// Focal length in pixels at the input's per-eye width (with --baseline)
     #[arg(long, requires = "baseline")]
     pub focal: Option<f64>,
@@ -182,24 +188,48 @@ fn calibration(a: &Args, src: &FrameSource, eye_width: u32) -> Result<Option<Cal
     Ok(None)
 }
 
-pub fn params(birth: f32, keep: f32) -> Result<TrackerParams> {
+/// The tracker's rules: defaults, changed by a TOML file (`--tracker`), then by the score flags.
+pub fn params(file: Option<&Path>, birth: f32, keep: f32) -> Result<TrackerParams> {
     if !(0.0..=1.0).contains(&birth) || !(0.0..=1.0).contains(&keep) {
         bail!("--score-threshold and --keep-score must lie in [0, 1]");
     }
     if keep > birth {
         bail!("--keep-score {keep} is above --score-threshold {birth}; it must be at most that");
     }
-    let p = TrackerParams {
-        birth_score: birth,
-        ..Default::default()
+    let mut p = match file {
+        Some(f) => {
+            let text = std::fs::read_to_string(f).with_context(|| f.display().to_string())?;
+            toml::from_str::<TrackerParams>(&text).map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: {} (expected tracker fields as `odisp track --print-tracker` lists them)",
+                    f.display(),
+                    e.to_string().trim()
+                )
+            })?
+        }
+        None => TrackerParams::default(),
     };
-    p.validate().map_err(anyhow::Error::msg)?;
+    p.birth_score = birth as f64;
+    p.validate()
+        .map_err(|e| anyhow::anyhow!("{}{e}", file.map_or(String::new(), |f| format!("{}: ", f.display()))))?;
     Ok(p)
 }
 
+/// The tracker's rules as TOML, every field with its default.
+pub fn tracker_toml() -> String {
+    format!(
+        "# odisp tracker rules (odisp track --tracker FILE); see `odisp track --help`\n{}",
+        toml::to_string(&TrackerParams::default()).expect("parameters serialise")
+    )
+}
+
 pub fn run(a: Args) -> Result<ExitCode> {
+    if a.print_tracker {
+        print!("{}", tracker_toml());
+        return Ok(ExitCode::SUCCESS);
+    }
     crate::threads::init(a.threads)?;
-    let params = params(a.score_threshold, a.keep_score)?;
+    let params = params(a.tracker.as_deref(), a.score_threshold, a.keep_score)?;
     let mut src = FrameSource::open(a.input.as_deref(), a.left.as_deref(), a.right.as_deref(), a.sbs, a.fps)?;
     let stdout_json = a.out.as_deref() == Some(Path::new("-"));
     let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;

@@ -36,6 +36,8 @@ pub struct VideoInfo {
     pub height: u32,
     /// Frames per second, when the file states it.
     pub fps: Option<f64>,
+    /// Number of frames, when the container's header states it.
+    pub frames: Option<u64>,
 }
 
 /// `N/D` or a number.
@@ -50,7 +52,7 @@ fn parse_rate(s: &str) -> Option<f64> {
 pub fn probe(path: &Path) -> Result<VideoInfo> {
     let out = Command::new("ffprobe")
         .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
-        .arg("stream=width,height,avg_frame_rate,r_frame_rate")
+        .arg("stream=width,height,avg_frame_rate,r_frame_rate,nb_frames")
         .args(["-of", "default=noprint_wrappers=1"])
         .arg(path)
         .output()
@@ -76,7 +78,13 @@ pub fn probe(path: &Path) -> Result<VideoInfo> {
     let fps = field("avg_frame_rate")
         .and_then(|r| parse_rate(&r))
         .or_else(|| field("r_frame_rate").and_then(|r| parse_rate(&r)));
-    Ok(VideoInfo { width, height, fps })
+    let frames = field("nb_frames").and_then(|n| n.trim().parse().ok()).filter(|&n| n > 0);
+    Ok(VideoInfo {
+        width,
+        height,
+        fps,
+        frames,
+    })
 }
 
 fn first_line(s: &str) -> Option<&str> {
@@ -89,6 +97,10 @@ pub struct VideoReader {
     pub info: VideoInfo,
     child: Child,
     stdout: ChildStdout,
+    /// ffmpeg's error lines as they come (read by a thread, so that a decoder error is seen at
+    /// the frame where it happens).
+    errors: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+    stderr_thread: Option<std::thread::JoinHandle<()>>,
     frame: usize,
     done: bool,
 }
@@ -110,22 +122,38 @@ impl VideoReader {
             .spawn()
             .map_err(|e| missing("ffmpeg", e))?;
         let stdout = child.stdout.take().expect("piped stdout");
+        let stderr = child.stderr.take().expect("piped stderr");
+        let errors = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = errors.clone();
+        let stderr_thread = std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stderr).lines().map_while(|l| l.ok()) {
+                if !line.trim().is_empty() {
+                    sink.lock().expect("error list").push(line);
+                }
+            }
+        });
         Ok(VideoReader {
             path: path.to_path_buf(),
             info,
             child,
             stdout,
+            errors,
+            stderr_thread: Some(stderr_thread),
             frame: 0,
             done: false,
         })
     }
 
-    fn stderr(&mut self) -> String {
-        let mut s = String::new();
-        if let Some(mut e) = self.child.stderr.take() {
-            let _ = e.read_to_string(&mut s);
-        }
-        s
+    /// ffmpeg's first error line so far.
+    fn first_error(&self) -> Option<String> {
+        self.errors.lock().expect("error list").first().cloned()
+    }
+
+    fn fail(&mut self, message: String) -> anyhow::Error {
+        self.done = true;
+        let _ = self.child.kill();
+        anyhow!("{}: frame {}: {message}", self.path.display(), self.frame)
     }
 
     /// The next frame, `None` at the end. A decoder error or a frame cut short is an error that
@@ -147,25 +175,33 @@ impl VideoReader {
         }
         if got < n {
             self.done = true;
-            let err = self.stderr();
-            let status = self.child.wait().context("waiting for ffmpeg")?;
-            if got > 0 {
-                bail!(
-                    "{}: frame {} is cut short ({got} of {n} bytes){}",
-                    self.path.display(),
-                    self.frame,
-                    first_line(&err).map_or(String::new(), |l| format!(": ffmpeg: {l}"))
-                );
+            let _ = self.child.wait();
+            if let Some(t) = self.stderr_thread.take() {
+                let _ = t.join();
             }
-            if !status.success() || !err.trim().is_empty() {
-                bail!(
-                    "{}: frame {}: the video is corrupt or truncated (ffmpeg: {})",
-                    self.path.display(),
-                    self.frame,
-                    first_line(&err).unwrap_or("exited with an error")
-                );
+            let err = self.first_error();
+            if got > 0 {
+                return Err(self.fail(format!(
+                    "the frame is cut short ({got} of {n} bytes){}",
+                    err.map_or(String::new(), |l| format!("; ffmpeg: {l}"))
+                )));
+            }
+            if let Some(l) = err {
+                return Err(self.fail(format!("the video is corrupt or truncated (ffmpeg: {l})")));
+            }
+            if let Some(declared) = self.info.frames {
+                // one frame of slack: some containers count one more than they hold
+                if (self.frame as u64) + 1 < declared {
+                    let k = self.frame;
+                    return Err(self.fail(format!(
+                        "the video ends after {k} of the {declared} frames its header declares (truncated?)"
+                    )));
+                }
             }
             return Ok(None);
+        }
+        if let Some(l) = self.first_error() {
+            return Err(self.fail(format!("the video is corrupt (ffmpeg: {l})")));
         }
         self.frame += 1;
         Ok(Some(
@@ -180,6 +216,9 @@ impl Drop for VideoReader {
             let _ = self.child.kill();
         }
         let _ = self.child.wait();
+        if let Some(t) = self.stderr_thread.take() {
+            let _ = t.join();
+        }
     }
 }
 

@@ -17,7 +17,8 @@
 //! texture moves with it and everything still closes at that speed. New objects arrive as a
 //! Poisson process ([`SequenceConfig::arrivals_per_s`]), 25-50 m ahead (crossing ones just outside
 //! the view on the side they come from). An object is drawn while it is more than 1 m ahead and
-//! nearer than the far background. Distance is depth along the optical axis, closing speed is
+//! nearer than the far background; nearer than single images draw objects (disparity above
+//! [`NEAR_LIMIT_PX`]) it is marked difficult. Distance is depth along the optical axis, closing speed is
 //! `-dZ/dt`, and TTC is `Z / closing speed` while the object closes.
 
 use super::render::{annotate, render};
@@ -31,6 +32,10 @@ use odisp_core::stereo::StereoPair;
 use odisp_core::tracks::{FrameTracks, TrackedObject};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// Objects whose disparity exceeds this (pixels at 640 px width; the `d_max` of single images)
+/// are marked difficult in the truth: drawn and occluding, never required.
+pub const NEAR_LIMIT_PX: f32 = 60.0;
 
 /// How a sequence moves.
 #[derive(Debug, Clone, PartialEq)]
@@ -308,7 +313,13 @@ impl Sequence {
         let (sc, ids, closing) = self.scene_at(k, seq.fps);
         let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(self.seed, k + 1));
         let r = render(&sc, cfg.supersample, &mut rng);
-        let objects = annotate(&sc, &r);
+        let mut objects = annotate(&sc, &r);
+        // nearer than single images draw objects: drawn, but not required of a detector trained
+        // on those images
+        let near = NEAR_LIMIT_PX * sc.width as f32 / 640.0;
+        for o in &mut objects {
+            o.difficult |= o.d > near;
+        }
         let id = super::image_id(k);
         let annotation = annotation_of(cfg, &id, &objects);
         let fb = sc.focal * sc.baseline;
