@@ -77,7 +77,7 @@ impl Default for TrackerParams {
             birth_score: 0.5,
             min_iou: 0.2,
             disparity_gate_px: 3.0,
-            disparity_gate_rel: 0.25,
+            disparity_gate_rel: 0.4,
             class_change_cost: 0.3,
             min_hits: 2,
             max_coast_s: 0.5,
@@ -593,7 +593,7 @@ mod tests {
             for k in 0..30 {
                 let mut d = 10.0;
                 if bad_at == Some(k) {
-                    d = 14.0; // inside the association gate (3 + 0.25 * 10 px)
+                    d = 14.0; // inside the association gate (3 + 0.4 * 10 px)
                 }
                 if step_from.is_some_and(|s| k >= s) {
                     d = 12.0;
