@@ -34,9 +34,10 @@ pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Smallest score of a detection that starts a track
-    #[arg(long, default_value_t = 0.5)]
-    pub score_threshold: f32,
+    /// Smallest score of a detection that starts a track [default: 0.5, or the --tracker file's
+    /// birth_score]
+    #[arg(long)]
+    pub score_threshold: Option<f32>,
     /// Smallest score of a detection that continues a confirmed track
     #[arg(long, default_value_t = 0.3)]
     pub keep_score: f32,

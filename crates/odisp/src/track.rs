@@ -69,9 +69,10 @@ pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Smallest score of a detection that starts a track
-    #[arg(long, default_value_t = 0.5)]
-    pub score_threshold: f32,
+    /// Smallest score of a detection that starts a track [default: 0.5, or the --tracker file's
+    /// birth_score]
+    #[arg(long)]
+    pub score_threshold: Option<f32>,
     /// Smallest score of a detection that continues a confirmed track
     #[arg(long, default_value_t = 0.3)]
     pub keep_score: f32,
@@ -189,12 +190,9 @@ fn calibration(a: &Args, src: &FrameSource, eye_width: u32) -> Result<Option<Cal
 }
 
 /// The tracker's rules: defaults, changed by a TOML file (`--tracker`), then by the score flags.
-pub fn params(file: Option<&Path>, birth: f32, keep: f32) -> Result<TrackerParams> {
-    if !(0.0..=1.0).contains(&birth) || !(0.0..=1.0).contains(&keep) {
+pub fn params(file: Option<&Path>, birth: Option<f32>, keep: f32) -> Result<TrackerParams> {
+    if !birth.is_none_or(|b| (0.0..=1.0).contains(&b)) || !(0.0..=1.0).contains(&keep) {
         bail!("--score-threshold and --keep-score must lie in [0, 1]");
-    }
-    if keep > birth {
-        bail!("--keep-score {keep} is above --score-threshold {birth}; it must be at most that");
     }
     let mut p = match file {
         Some(f) => {
@@ -209,7 +207,15 @@ pub fn params(file: Option<&Path>, birth: f32, keep: f32) -> Result<TrackerParam
         }
         None => TrackerParams::default(),
     };
-    p.birth_score = birth as f64;
+    if let Some(b) = birth {
+        p.birth_score = b as f64;
+    }
+    if keep as f64 > p.birth_score {
+        bail!(
+            "--keep-score {keep} is above the score that starts a track ({}); it must be at most that",
+            p.birth_score
+        );
+    }
     p.validate()
         .map_err(|e| anyhow::anyhow!("{}{e}", file.map_or(String::new(), |f| format!("{}: ", f.display()))))?;
     Ok(p)
