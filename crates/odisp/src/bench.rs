@@ -55,6 +55,14 @@ pub struct Args {
     /// optimiser) is timed
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Time the whole tracking pipeline over a sequence instead (a sequence folder, a folder of
+    /// stacked frames with --fps, or a video): reading and decoding each frame, detection and
+    /// tracking; reports per-frame medians and frames/s over at least --iters frames
+    #[arg(long, value_name = "INPUT", conflicts_with = "train")]
+    pub track: Option<PathBuf>,
+    /// With --track: frame rate of a folder of frames
+    #[arg(long, requires = "track")]
+    pub fps: Option<f64>,
 }
 
 pub fn stats(mut v: Vec<Duration>) -> (f64, f64) {
@@ -73,6 +81,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     if a.train {
         return crate::bench_train::run(&a);
+    }
+    if let Some(input) = &a.track {
+        return crate::bench_track::run(&a, input);
     }
     let device = a.engine.device()?;
     // The model and engine detect would use (the bundled model on ONNX Runtime when found), or

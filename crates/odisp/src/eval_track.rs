@@ -123,11 +123,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let total: usize = seqs.len();
         for (i, s) in seqs.iter().enumerate() {
             let truth = tracks::load(&s.join(TRUTH_FILE))?;
-            let mut src = FrameSource::open(Some(s), None, None, false, None)?;
+            let src = FrameSource::open(Some(s), None, None, false, None)?;
             let calib = src.sequence.as_ref().map(|i| i.calibration);
             let pb = crate::progress::bar(src.len().unwrap_or(0) as u64, &format!("sequence {}/{total}", i + 1));
             let mut pred = Vec::new();
-            let t = track_source(&det, &mut src, calib.as_ref(), params.clone(), None, |_, r| {
+            let t = track_source(&det, src, calib.as_ref(), params.clone(), None, |_, r| {
                 pb.inc(1);
                 pred.push(r.clone());
                 Ok(())

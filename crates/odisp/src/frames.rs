@@ -216,3 +216,47 @@ fn frames_of(dir: &Path) -> Result<Vec<PathBuf>> {
     }
     expand_inputs(&[dir.to_path_buf()])
 }
+
+/// Frames read one ahead on a thread of their own, so that decoding the next frame overlaps
+/// detecting this one.
+pub struct Prefetch {
+    rx: std::sync::mpsc::Receiver<Result<Option<Frame>>>,
+    worker: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Prefetch {
+    /// Start reading `src` ahead (at most `depth` frames waiting).
+    pub fn new(mut src: FrameSource, depth: usize) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel(depth.max(1));
+        let worker = std::thread::spawn(move || loop {
+            let r = src.next_frame();
+            let end = !matches!(r, Ok(Some(_)));
+            if tx.send(r).is_err() || end {
+                break;
+            }
+        });
+        Prefetch {
+            rx,
+            worker: Some(worker),
+        }
+    }
+
+    /// The next frame, `None` after the last (or an error, after which there are no more).
+    pub fn next_frame(&mut self) -> Result<Option<Frame>> {
+        match self.rx.recv() {
+            Ok(r) => r,
+            Err(_) => Ok(None),
+        }
+    }
+}
+
+impl Drop for Prefetch {
+    fn drop(&mut self) {
+        // unblock the reader (its send fails once the receiver is gone), then wait for it
+        let (_, dead) = std::sync::mpsc::sync_channel(1);
+        drop(std::mem::replace(&mut self.rx, dead));
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}

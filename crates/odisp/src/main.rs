@@ -2,6 +2,7 @@
 //! wires the library crates together; each subcommand lives in its own file.
 
 mod bench;
+mod bench_track;
 mod bench_train;
 mod dataset;
 mod demo;

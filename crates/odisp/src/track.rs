@@ -2,7 +2,7 @@
 //! time to collision per object and frame.
 
 use crate::detect::load_calibration;
-use crate::frames::{Frame, FrameSource};
+use crate::frames::{Frame, FrameSource, Prefetch};
 use crate::pair_check::Reading;
 use crate::video::VideoWriter;
 use anyhow::{bail, Context, Result};
@@ -128,7 +128,7 @@ pub fn fb_at(calib: &Calibration, eye_width: u32) -> f64 {
 /// tracks as they come.
 pub fn track_source(
     det: &Detector,
-    src: &mut FrameSource,
+    src: FrameSource,
     calib: Option<&Calibration>,
     params: TrackerParams,
     pair_check: Option<(Reading, &[PathBuf])>,
@@ -136,7 +136,8 @@ pub fn track_source(
 ) -> Result<StageTimes> {
     let mut tracker = Tracker::new(params);
     let mut times = StageTimes::default();
-    while let Some(frame) = src.next_frame()? {
+    let mut frames = Prefetch::new(src, 2);
+    while let Some(frame) = frames.next_frame()? {
         if frame.index == 0 {
             if let Some((reading, inputs)) = pair_check {
                 let p = frame.path.clone().unwrap_or_else(|| PathBuf::from(&frame.name));
@@ -236,7 +237,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     crate::threads::init(a.threads)?;
     let params = params(a.tracker.as_deref(), a.score_threshold, a.keep_score)?;
-    let mut src = FrameSource::open(a.input.as_deref(), a.left.as_deref(), a.right.as_deref(), a.sbs, a.fps)?;
+    let src = FrameSource::open(a.input.as_deref(), a.left.as_deref(), a.right.as_deref(), a.sbs, a.fps)?;
     let stdout_json = a.out.as_deref() == Some(Path::new("-"));
     let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
     det.decode.score_threshold = a.keep_score.max(1e-4);
@@ -280,7 +281,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         say("no calibration (--focal/--baseline, --calib): distances and speeds are left out; TTC needs none".into());
     }
     let check = (!a.no_pair_check).then_some((reading, given.as_slice()));
-    let times = track_source(&det, &mut src, rig.as_ref(), params, check, |frame, record| {
+    let times = track_source(&det, src, rig.as_ref(), params, check, |frame, record| {
         pb.inc(1);
         ids.extend(record.objects.iter().map(|o| o.track));
         with_ttc += record.objects.iter().filter(|o| o.ttc_s.is_some()).count();
