@@ -162,7 +162,13 @@ impl TrainConfig {
 
     /// Parse a configuration's text (not yet validated); `path` only names it in messages.
     pub fn parse(text: &str, path: &Path) -> Result<Self, String> {
-        toml::from_str(text).map_err(|e| format!("{}: {e}", path.display()))
+        toml::from_str(text).map_err(|e| {
+            // one line: FILE:LINE: message (toml's own text spans several lines)
+            let line = e.span().map_or(String::new(), |s| {
+                format!(":{}", text.get(..s.start).unwrap_or(text).matches('\n').count() + 1)
+            });
+            format!("{}{line}: {}", path.display(), e.message().trim())
+        })
     }
 
     /// The released fine-tune recipe ([`FINETUNE_RECIPE`]).
@@ -353,6 +359,15 @@ fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_toml_error_is_one_line_naming_the_file_and_line() {
+        let e = TrainConfig::parse("epochs = 3\nbogus = 1\n", Path::new("c.toml")).unwrap_err();
+        assert!(e.starts_with("c.toml:2: unknown field `bogus`"), "{e}");
+        assert!(!e.contains('\n'), "{e}");
+        let e = TrainConfig::parse("epochs = \"x\"\n", Path::new("c.toml")).unwrap_err();
+        assert!(e.starts_with("c.toml:1: ") && !e.contains('\n'), "{e}");
+    }
 
     #[test]
     fn toml_round_trip_and_partial_files() {

@@ -11,9 +11,9 @@ use std::process::ExitCode;
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "DATA is a sequence folder (with truth.jsonl, as `odisp synth --frames` writes it) or a folder of them.\n\
-The model and tracker run over every sequence (as `odisp track` does), or --tracks scores a tracks file\n\
-already written (one sequence only).\n\n\
+    after_help = "DATA is a sequence folder (with truth.jsonl, as `odisp synth --frames` writes it) or a\n\
+folder of them. The model and tracker run over every sequence (as `odisp track` does), or --tracks\n\
+scores a tracks file already written (one sequence only).\n\n\
 A predicted and a true object match in a frame when their classes agree and their left boxes overlap\n\
 with IoU >= --iou. CLEAR MOT: pairs matched in the previous frame are kept while they still match,\n\
 the rest are assigned by the Kuhn-Munkres method; an id switch is a true object matched to another\n\

@@ -16,7 +16,9 @@
 //! The camera moves forward at a speed drawn from [`SequenceConfig::ego_speed`]; the ground's
 //! texture moves with it and everything still closes at that speed. New objects arrive as a
 //! Poisson process ([`SequenceConfig::arrivals_per_s`]), 25-50 m ahead (crossing ones just outside
-//! the view on the side they come from). An object is drawn while it is more than 1 m ahead and
+//! the view on the side they come from; vehicles seen from behind overtake with chance
+//! [`OVERTAKE_CHANCE`]: they come in past the side of the view 4-8 m ahead, in the next lane,
+//! 3-8 m/s faster than the camera). An object is drawn while it is more than 1 m ahead and
 //! nearer than the far background; nearer than single images draw objects (disparity above
 //! [`NEAR_LIMIT_PX`]) it is marked difficult. Distance is depth along the optical axis, closing speed is
 //! `-dZ/dt`, and TTC is `Z / closing speed` while the object closes.
@@ -36,6 +38,10 @@ use rand_chacha::ChaCha8Rng;
 /// Objects whose disparity exceeds this (pixels at 640 px width; the `d_max` of single images)
 /// are marked difficult in the truth: drawn and occluding, never required.
 pub const NEAR_LIMIT_PX: f32 = 60.0;
+
+/// Chance that an arriving vehicle seen from behind overtakes the camera instead of appearing
+/// ahead.
+pub const OVERTAKE_CHANCE: f64 = 0.3;
 
 /// How a sequence moves.
 #[derive(Debug, Clone, PartialEq)]
@@ -77,6 +83,8 @@ struct Mover {
     /// Braking: (start, seconds after spawn; deceleration m/s²).
     brake: Option<(f32, f32)>,
     spawn_s: f32,
+    /// Overtaking the camera (its speed is the camera's plus 3-8 m/s).
+    overtake: bool,
 }
 
 impl Mover {
@@ -156,6 +164,7 @@ fn mover(o: &SceneObject, sc: &Scene, id: u64, rng: &mut ChaCha8Rng) -> Mover {
         vz: 0.0,
         brake: None,
         spawn_s: 0.0,
+        overtake: false,
     };
     let side = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
     let p: f32 = rng.gen();
@@ -201,7 +210,11 @@ pub fn draw_sequence(cfg: &SynthConfig, seq: &SequenceConfig, index: usize) -> S
     add_arrivals(cfg, seq, &base, &scfg, seed, &mut motion, &mut movers);
     for m in &mut movers {
         if m.vz.is_nan() {
-            m.vz = (ego + motion.gen_range(-3.0..3.0)).max(0.0);
+            m.vz = if m.overtake {
+                ego + motion.gen_range(3.0..8.0)
+            } else {
+                (ego + motion.gen_range(-3.0..3.0)).max(0.0)
+            };
         }
     }
     let calibration = Calibration {
@@ -263,6 +276,18 @@ fn add_arrivals(
         } else {
             rng.gen_range(-8.0..8.0)
         };
+        // a vehicle seen from behind may instead overtake: it comes in past the side of the
+        // view a few metres ahead, in the next lane, faster than the camera
+        let rear = matches!(o.shape, Shape::CarRear | Shape::TruckRear | Shape::BusRear);
+        if rear && rng.gen_bool(OVERTAKE_CHANCE) {
+            m.z0 = rng.gen_range(4.0..8.0);
+            let side = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
+            m.x0 = side * (m.z0 * (w / 2.0) / f + m.width_m / 2.0 + rng.gen_range(0.0..0.5));
+            m.vx = -side * rng.gen_range(0.3..0.8); // drifting back towards the lane ahead
+            m.vz = f32::NAN; // set with the camera's speed: faster by 3-8 m/s
+            m.brake = None;
+            m.overtake = true;
+        }
         m.spawn_s = t;
         movers.push(m);
     }
