@@ -1,4 +1,4 @@
-//! Every file reader of odisp-data (and the detections file of odisp-core) on mutated copies of
+//! Every file reader of odisp-data (and the detections and tracks files of odisp-core) on mutated copies of
 //! valid files: bytes replaced, inserted, deleted and repeated, and tokens that broke readers
 //! before (numbers out of range, NaN, entities, nested and repeated elements) spliced in. No input
 //! may panic; what a reader accepts must hold its invariants. Cases per reader: `PROPTEST_CASES`
@@ -215,6 +215,37 @@ proptest! {
     fn synth_style_reader_never_panics(text in mutated(SynthStyle::broad().to_toml())) {
         if let Ok(s) = SynthStyle::from_toml(&text) {
             let _ = s.validate();
+        }
+    }
+}
+
+/// The truth of a small synthetic sequence: a valid tracks file.
+fn tracks_seed() -> String {
+    use odisp_data::synth::sequence::{draw_sequence, SequenceConfig};
+    let cfg = SynthConfig { eye_width: 96, eye_height: 48, supersample: 1, ..SynthConfig::default() };
+    let seq = SequenceConfig { frames: 3, ego_speed: [4.0, 4.0], ..SequenceConfig::default() };
+    let s = draw_sequence(&cfg, &seq, 2);
+    (0..3)
+        .map(|k| serde_json::to_string(&s.frame(&cfg, &seq, k).truth).unwrap() + "\n")
+        .collect()
+}
+
+proptest! {
+    #[test]
+    fn tracks_reader_never_panics_and_accepts_only_ordered_valid_frames(
+        text in mutated(tracks_seed())
+    ) {
+        if let Ok(frames) = odisp_core::tracks::parse(&text, Path::new("t.jsonl")) {
+            for w in frames.windows(2) {
+                prop_assert!(w[0].frame < w[1].frame && w[0].time_s <= w[1].time_s);
+            }
+            for f in &frames {
+                prop_assert!(f.time_s.is_finite());
+                for o in &f.objects {
+                    prop_assert!(o.left.is_valid() && o.right.is_valid(), "{:?}", o);
+                    prop_assert!((0.0..=1.0).contains(&o.score) && o.dx.is_finite() && o.dy.is_finite());
+                }
+            }
         }
     }
 }
