@@ -184,16 +184,37 @@ pub fn draw_tracks(pair: &StereoPair, objects: &[TrackedObject], caption: &str) 
         } else {
             o.left.y0 - block
         };
-        text(&mut img, o.left.x0, y, size, &format!("#{} {}", o.track, o.class), c);
+        text(
+            &mut img,
+            o.left.x0,
+            y,
+            size,
+            &format!("#{} {}", o.track, o.class),
+            c,
+        );
         if !motion.is_empty() {
-            text(&mut img, o.left.x0, y + size + 1.0, size, &motion.join(" "), c);
+            text(
+                &mut img,
+                o.left.x0,
+                y + size + 1.0,
+                size,
+                &motion.join(" "),
+                c,
+            );
         }
         let yr = if o.right.y0 + h - size - 1.0 < h {
             o.right.y1 + h + 1.0
         } else {
             o.right.y0 + h - size - 1.0
         };
-        text(&mut img, o.right.x0, yr, size, &format!("dx {:.1}", tidy(o.dx, 0.05)), c);
+        text(
+            &mut img,
+            o.right.x0,
+            yr,
+            size,
+            &format!("dx {:.1}", tidy(o.dx, 0.05)),
+            c,
+        );
     }
     if !caption.is_empty() {
         text(&mut img, 2.0, 2.0, size, caption, [255, 255, 255]);

@@ -233,7 +233,10 @@ mod tests {
         let text = std::fs::read_to_string(&p).unwrap();
         assert_eq!(text.lines().count(), 2);
         assert!(text.ends_with('\n'));
-        assert!(!text.contains("closing_speed"), "absent values are left out");
+        assert!(
+            !text.contains("closing_speed"),
+            "absent values are left out"
+        );
         assert_eq!(load(&p).unwrap(), frames);
     }
 
@@ -246,12 +249,16 @@ mod tests {
             objects: vec![object(1)],
         })
         .unwrap();
-        let text = format!("{good}\n{{\"frame\": 1, \"time_s\": 0.1, \"objects\": [{{\"track\": 1}}]}}\n");
+        let text =
+            format!("{good}\n{{\"frame\": 1, \"time_s\": 0.1, \"objects\": [{{\"track\": 1}}]}}\n");
         let e = parse(&text, Path::new("x.jsonl")).unwrap_err().to_string();
         assert!(e.starts_with("x.jsonl:2: invalid tracks line"), "{e}");
         let back = format!("{good}\n{good}\n");
         let e = parse(&back, Path::new("x.jsonl")).unwrap_err().to_string();
-        assert!(e.contains("x.jsonl:2") && e.contains("must increase"), "{e}");
+        assert!(
+            e.contains("x.jsonl:2") && e.contains("must increase"),
+            "{e}"
+        );
         let mut o = object(1);
         o.left = BBox::new(5.0, 5.0, 5.0, 9.0);
         let degenerate = serde_json::to_string(&FrameTracks {
@@ -261,7 +268,9 @@ mod tests {
             objects: vec![o],
         })
         .unwrap();
-        let e = parse(&degenerate, Path::new("x.jsonl")).unwrap_err().to_string();
+        let e = parse(&degenerate, Path::new("x.jsonl"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("x.jsonl:1") && e.contains("degenerate"), "{e}");
     }
 
@@ -275,7 +284,9 @@ mod tests {
         })
         .unwrap();
         let text = format!("{good}\n{}", &good[..good.len() / 2]);
-        let e = parse(&text, Path::new("cut.jsonl")).unwrap_err().to_string();
+        let e = parse(&text, Path::new("cut.jsonl"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cut.jsonl:2"), "{e}");
     }
 }

@@ -222,8 +222,17 @@ proptest! {
 /// The truth of a small synthetic sequence: a valid tracks file.
 fn tracks_seed() -> String {
     use odisp_data::synth::sequence::{draw_sequence, SequenceConfig};
-    let cfg = SynthConfig { eye_width: 96, eye_height: 48, supersample: 1, ..SynthConfig::default() };
-    let seq = SequenceConfig { frames: 3, ego_speed: [4.0, 4.0], ..SequenceConfig::default() };
+    let cfg = SynthConfig {
+        eye_width: 96,
+        eye_height: 48,
+        supersample: 1,
+        ..SynthConfig::default()
+    };
+    let seq = SequenceConfig {
+        frames: 3,
+        ego_speed: [4.0, 4.0],
+        ..SequenceConfig::default()
+    };
     let s = draw_sequence(&cfg, &seq, 2);
     (0..3)
         .map(|k| serde_json::to_string(&s.frame(&cfg, &seq, k).truth).unwrap() + "\n")

@@ -165,7 +165,10 @@ impl TrainConfig {
         toml::from_str(text).map_err(|e| {
             // one line: FILE:LINE: message (toml's own text spans several lines)
             let line = e.span().map_or(String::new(), |s| {
-                format!(":{}", text.get(..s.start).unwrap_or(text).matches('\n').count() + 1)
+                format!(
+                    ":{}",
+                    text.get(..s.start).unwrap_or(text).matches('\n').count() + 1
+                )
             });
             format!("{}{line}: {}", path.display(), e.message().trim())
         })

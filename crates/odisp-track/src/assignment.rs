@@ -42,7 +42,10 @@ pub fn max_weight(weight: &[Vec<i64>]) -> Vec<(usize, usize)> {
     if rows == 0 || cols == 0 {
         return Vec::new();
     }
-    assert!(weight.iter().all(|r| r.len() == cols), "a ragged weight matrix");
+    assert!(
+        weight.iter().all(|r| r.len() == cols),
+        "a ragged weight matrix"
+    );
     let n = rows.max(cols);
     let m = Matrix::from_fn(n, n, |(i, j)| {
         if i < rows && j < cols {

@@ -139,13 +139,21 @@ struct FrameResult {
 }
 
 impl Clear {
-    fn frame(&mut self, truth: &[&TrackedObject], pred: &[TrackedObject], hard: &[&TrackedObject], iou: f32) -> FrameResult {
+    fn frame(
+        &mut self,
+        truth: &[&TrackedObject],
+        pred: &[TrackedObject],
+        hard: &[&TrackedObject],
+        iou: f32,
+    ) -> FrameResult {
         let mut pairs = Vec::new();
         let mut t_used = vec![false; truth.len()];
         let mut p_used = vec![false; pred.len()];
         // 1. keep last frame's pairs that still match
         for (ti, t) in truth.iter().enumerate() {
-            let Some(&pid) = self.previous.get(&t.track) else { continue };
+            let Some(&pid) = self.previous.get(&t.track) else {
+                continue;
+            };
             if let Some(pi) = pred.iter().position(|p| p.track == pid) {
                 if let Some(v) = matches(t, &pred[pi], iou) {
                     if !p_used[pi] {
@@ -163,7 +171,9 @@ impl Clear {
             .iter()
             .map(|&ti| {
                 pr.iter()
-                    .map(|&pi| matches(truth[ti], &pred[pi], iou).map_or(f64::INFINITY, |v| 1.0 - v as f64))
+                    .map(|&pi| {
+                        matches(truth[ti], &pred[pi], iou).map_or(f64::INFINITY, |v| 1.0 - v as f64)
+                    })
                     .collect()
             })
             .collect();
@@ -198,12 +208,19 @@ impl Clear {
 
 /// Score predicted tracks against the truth of the same sequence. Frames are paired by their
 /// `frame` number; a truth frame without predictions counts as a frame with none.
-pub fn evaluate(truth: &[FrameTracks], pred: &[FrameTracks], p: &EvalParams) -> Result<TrackMetrics, String> {
+pub fn evaluate(
+    truth: &[FrameTracks],
+    pred: &[FrameTracks],
+    p: &EvalParams,
+) -> Result<TrackMetrics, String> {
     evaluate_sequences(&[(truth, pred)], p)
 }
 
 /// Score several sequences together (track ids are per sequence).
-pub fn evaluate_sequences(seqs: &[(&[FrameTracks], &[FrameTracks])], p: &EvalParams) -> Result<TrackMetrics, String> {
+pub fn evaluate_sequences(
+    seqs: &[(&[FrameTracks], &[FrameTracks])],
+    p: &EvalParams,
+) -> Result<TrackMetrics, String> {
     let mut m = TrackMetrics::default();
     let mut iou_sum = 0.0;
     let mut idtp = 0;
@@ -217,7 +234,10 @@ pub fn evaluate_sequences(seqs: &[(&[FrameTracks], &[FrameTracks])], p: &EvalPar
         let by_frame: BTreeMap<u64, &FrameTracks> = pred.iter().map(|f| (f.frame, f)).collect();
         let known: std::collections::BTreeSet<u64> = truth.iter().map(|f| f.frame).collect();
         if let Some(f) = pred.iter().find(|f| !known.contains(&f.frame)) {
-            return Err(format!("predicted frame {} has no ground-truth frame", f.frame));
+            return Err(format!(
+                "predicted frame {} has no ground-truth frame",
+                f.frame
+            ));
         }
         let mut clear = Clear::default();
         // IDF1 co-occurrence counts, keyed by (true id, predicted id)
@@ -243,7 +263,15 @@ pub fn evaluate_sequences(seqs: &[(&[FrameTracks], &[FrameTracks])], p: &EvalPar
             for &(ti, pi, v) in &r.pairs {
                 iou_sum += v as f64;
                 per_track.entry(req[ti].track).or_default().1 += 1;
-                motion_errors(req[ti], &preds[pi], p, (&mut dist, &mut bin_speed), &mut speed, &mut ttc, &mut m);
+                motion_errors(
+                    req[ti],
+                    &preds[pi],
+                    p,
+                    (&mut dist, &mut bin_speed),
+                    &mut speed,
+                    &mut ttc,
+                    &mut m,
+                );
             }
             for t in &req {
                 for (pi, q) in preds.iter().enumerate() {
@@ -256,7 +284,16 @@ pub fn evaluate_sequences(seqs: &[(&[FrameTracks], &[FrameTracks])], p: &EvalPar
         idtp += id_true_positives(&shared);
         coverage.extend(per_track.into_values());
     }
-    finish(&mut m, p, iou_sum, idtp, &coverage, (dist, bin_speed), speed, ttc);
+    finish(
+        &mut m,
+        p,
+        iou_sum,
+        idtp,
+        &coverage,
+        (dist, bin_speed),
+        speed,
+        ttc,
+    );
     Ok(m)
 }
 
@@ -270,9 +307,16 @@ fn id_true_positives(shared: &HashMap<(u64, u64), i64>) -> usize {
     ps.dedup();
     let w: Vec<Vec<i64>> = gs
         .iter()
-        .map(|g| ps.iter().map(|q| shared.get(&(*g, *q)).copied().unwrap_or(0)).collect())
+        .map(|g| {
+            ps.iter()
+                .map(|q| shared.get(&(*g, *q)).copied().unwrap_or(0))
+                .collect()
+        })
         .collect();
-    max_weight(&w).into_iter().map(|(r, c)| w[r][c] as usize).sum()
+    max_weight(&w)
+        .into_iter()
+        .map(|(r, c)| w[r][c] as usize)
+        .sum()
 }
 
 fn motion_errors(
@@ -284,9 +328,12 @@ fn motion_errors(
     ttc: &mut Vec<f64>,
     m: &mut TrackMetrics,
 ) {
-    let bin = t
-        .distance_m
-        .map(|zt| p.distance_bins.iter().position(|&hi| zt < hi).unwrap_or(p.distance_bins.len()));
+    let bin = t.distance_m.map(|zt| {
+        p.distance_bins
+            .iter()
+            .position(|&hi| zt < hi)
+            .unwrap_or(p.distance_bins.len())
+    });
     if let (Some(zt), Some(zp), Some(b)) = (t.distance_m, q.distance_m, bin) {
         let e = (zp - zt).abs() as f64;
         dist[b].push((e, e / zt.max(1e-6) as f64));
@@ -330,8 +377,14 @@ fn finish(
     m.idp = ratio(idtp as f64, m.predictions);
     m.idr = ratio(idtp as f64, m.gt);
     m.gt_tracks = coverage.iter().filter(|c| c.0 > 0).count();
-    m.mostly_tracked = coverage.iter().filter(|c| c.0 > 0 && c.1 as f64 >= 0.8 * c.0 as f64).count();
-    m.mostly_lost = coverage.iter().filter(|c| c.0 > 0 && (c.1 as f64) < 0.2 * c.0 as f64).count();
+    m.mostly_tracked = coverage
+        .iter()
+        .filter(|c| c.0 > 0 && c.1 as f64 >= 0.8 * c.0 as f64)
+        .count();
+    m.mostly_lost = coverage
+        .iter()
+        .filter(|c| c.0 > 0 && (c.1 as f64) < 0.2 * c.0 as f64)
+        .count();
     m.id_switches_per_100 = ratio(100.0 * m.id_switches as f64, m.gt);
     let mut lo = 0.0;
     for (i, (errs, speeds)) in dist.into_iter().zip(bin_speed).enumerate() {
@@ -390,10 +443,27 @@ mod tests {
 
     #[test]
     fn perfect_tracks_score_one() {
-        let t = frames((0..5).map(|k| vec![obj(1, k as f32), obj(2, 50.0)]).collect());
-        let p = frames((0..5).map(|k| vec![obj(7, k as f32), obj(9, 50.0)]).collect());
+        let t = frames(
+            (0..5)
+                .map(|k| vec![obj(1, k as f32), obj(2, 50.0)])
+                .collect(),
+        );
+        let p = frames(
+            (0..5)
+                .map(|k| vec![obj(7, k as f32), obj(9, 50.0)])
+                .collect(),
+        );
         let m = evaluate(&t, &p, &EvalParams::default()).unwrap();
-        assert_eq!((m.gt, m.true_positives, m.false_positives, m.misses, m.id_switches), (10, 10, 0, 0, 0));
+        assert_eq!(
+            (
+                m.gt,
+                m.true_positives,
+                m.false_positives,
+                m.misses,
+                m.id_switches
+            ),
+            (10, 10, 0, 0, 0)
+        );
         assert_eq!((m.mota, m.idf1, m.motp), (1.0, 1.0, 1.0));
         assert_eq!((m.gt_tracks, m.mostly_tracked, m.mostly_lost), (2, 2, 0));
     }
@@ -403,7 +473,11 @@ mod tests {
         // one object over 4 frames, tracked as id 1 then id 2: TP 4, IDSW 1, MOTA 1 - 1/4;
         // IDF1: the best pairing shares 2 frames: 2 * 2 / (4 + 4) = 0.5
         let t = frames((0..4).map(|_| vec![obj(1, 0.0)]).collect());
-        let p = frames((0..4).map(|k| vec![obj(if k < 2 { 1 } else { 2 }, 0.0)]).collect());
+        let p = frames(
+            (0..4)
+                .map(|k| vec![obj(if k < 2 { 1 } else { 2 }, 0.0)])
+                .collect(),
+        );
         let m = evaluate(&t, &p, &EvalParams::default()).unwrap();
         assert_eq!((m.true_positives, m.id_switches), (4, 1));
         assert_eq!(m.mota, 0.75);
@@ -436,7 +510,14 @@ mod tests {
         ]);
         let m = evaluate(&t, &p, &EvalParams::default()).unwrap();
         assert_eq!(
-            (m.gt, m.predictions, m.true_positives, m.misses, m.false_positives, m.id_switches),
+            (
+                m.gt,
+                m.predictions,
+                m.true_positives,
+                m.misses,
+                m.false_positives,
+                m.id_switches
+            ),
             (8, 8, 7, 1, 1, 2)
         );
         assert_eq!(m.mota, 0.5);
@@ -456,10 +537,16 @@ mod tests {
     fn difficult_objects_are_neither_required_nor_false_alarms() {
         let mut hard = obj(2, 40.0);
         hard.difficult = true;
-        let t = frames(vec![vec![obj(1, 0.0), hard.clone()], vec![obj(1, 0.0), hard]]);
+        let t = frames(vec![
+            vec![obj(1, 0.0), hard.clone()],
+            vec![obj(1, 0.0), hard],
+        ]);
         let p = frames(vec![vec![obj(5, 0.0), obj(6, 40.0)], vec![obj(5, 0.0)]]);
         let m = evaluate(&t, &p, &EvalParams::default()).unwrap();
-        assert_eq!((m.gt, m.predictions, m.false_positives, m.misses), (2, 2, 0, 0));
+        assert_eq!(
+            (m.gt, m.predictions, m.false_positives, m.misses),
+            (2, 2, 0, 0)
+        );
         assert_eq!((m.mota, m.idf1), (1.0, 1.0));
     }
 
@@ -485,13 +572,26 @@ mod tests {
         };
         // frame 0: true 8 m (ttc 4 s), predicted 8.4 m (ttc 5 s): bin [0, 10): 0.4 m, 5 %;
         // speed error 0.5; ttc error 25 %. frame 1: true 25 m, ttc 10 s (beyond 5 s: not counted)
-        let t = frames(vec![vec![with(1, 8.0, 2.0, Some(4.0))], vec![with(1, 25.0, 2.5, Some(10.0))]]);
-        let p = frames(vec![vec![with(3, 8.4, 2.5, Some(5.0))], vec![with(3, 24.0, 2.0, None)]]);
+        let t = frames(vec![
+            vec![with(1, 8.0, 2.0, Some(4.0))],
+            vec![with(1, 25.0, 2.5, Some(10.0))],
+        ]);
+        let p = frames(vec![
+            vec![with(3, 8.4, 2.5, Some(5.0))],
+            vec![with(3, 24.0, 2.0, None)],
+        ]);
         let m = evaluate(&t, &p, &EvalParams::default()).unwrap();
         let b0 = &m.distance[0];
         assert_eq!(b0.count, 1);
         assert!((b0.mean_abs_m - 0.4).abs() < 1e-6 && (b0.mean_rel - 0.05).abs() < 1e-6);
-        assert_eq!((m.distance[1].count, m.distance[2].count, m.distance[3].count), (0, 1, 0));
+        assert_eq!(
+            (
+                m.distance[1].count,
+                m.distance[2].count,
+                m.distance[3].count
+            ),
+            (0, 1, 0)
+        );
         assert!((m.distance[2].mean_rel - 0.04).abs() < 1e-6);
         assert_eq!(m.distance[3].hi_m, None);
         assert_eq!(m.closing_speed_error_mps.count, 2);
@@ -507,6 +607,8 @@ mod tests {
         let t = frames(vec![vec![obj(1, 0.0)]]);
         let mut p = frames(vec![vec![obj(1, 0.0)], vec![]]);
         p[1].frame = 7;
-        assert!(evaluate(&t, &p, &EvalParams::default()).unwrap_err().contains("frame 7"));
+        assert!(evaluate(&t, &p, &EvalParams::default())
+            .unwrap_err()
+            .contains("frame 7"));
     }
 }

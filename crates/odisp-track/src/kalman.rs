@@ -171,7 +171,11 @@ mod tests {
             f.update(3.0 + 1.5 * t + wobble, 0.09);
         }
         assert!((f.rate() - 1.5).abs() < 0.05, "rate {}", f.rate());
-        assert!((f.value() - (3.0 + 1.5 * 19.9)).abs() < 0.3, "value {}", f.value());
+        assert!(
+            (f.value() - (3.0 + 1.5 * 19.9)).abs() < 0.3,
+            "value {}",
+            f.value()
+        );
         assert!(f.rate_var() < 0.05 && f.value_var() < 0.09);
     }
 }

@@ -294,7 +294,11 @@ impl Tracker {
     fn assign(&self, tracks: &[usize], dets: &[usize], all: &[Detection]) -> Vec<(usize, usize)> {
         let cost: Vec<Vec<f64>> = tracks
             .iter()
-            .map(|&t| dets.iter().map(|&d| self.cost(&self.tracks[t], &all[d])).collect())
+            .map(|&t| {
+                dets.iter()
+                    .map(|&d| self.cost(&self.tracks[t], &all[d]))
+                    .collect()
+            })
             .collect();
         min_cost(&cost)
             .into_iter()
@@ -304,9 +308,8 @@ impl Tracker {
 
     fn end_tracks(&mut self, time_s: f64) {
         let coast = self.params.max_coast_s;
-        self.tracks.retain(|t| {
-            t.hit_now || (t.confirmed && time_s - t.last_hit_s <= coast + 1e-9)
-        });
+        self.tracks
+            .retain(|t| t.hit_now || (t.confirmed && time_s - t.last_hit_s <= coast + 1e-9));
     }
 
     fn birth(&mut self, detections: &[Detection], used: &[bool], time_s: f64) {
@@ -475,13 +478,24 @@ mod tests {
         let mut ids = (None, None);
         for k in 0..30 {
             let t = k as f64 * 0.1;
-            let mut dets = vec![det("pedestrian", 0.8, 400.0 - 8.0 * k as f32, 150.0, 60.0, 20.0)];
+            let mut dets = vec![det(
+                "pedestrian",
+                0.8,
+                400.0 - 8.0 * k as f32,
+                150.0,
+                60.0,
+                20.0,
+            )];
             if !(8..=9).contains(&k) {
                 dets.push(det("car", 0.9, 100.0 + 10.0 * k as f32, 160.0, 40.0, 12.0));
             }
             let out = tr.update(t, &dets, Some(300.0));
             for o in &out {
-                let slot = if o.class == "car" { &mut ids.0 } else { &mut ids.1 };
+                let slot = if o.class == "car" {
+                    &mut ids.0
+                } else {
+                    &mut ids.1
+                };
                 assert_eq!(*slot.get_or_insert(o.track), o.track, "frame {k}: {o:?}");
             }
             let expected = if (8..=9).contains(&k) { 1 } else { 2 };
@@ -555,7 +569,10 @@ mod tests {
             let b = 236.0 - 4.0 * k as f32;
             let out = tr.update(
                 t,
-                &[det("car", 0.9, a, 150.0, 40.0, 40.0), det("car", 0.9, b, 150.0, 40.0, 8.0)],
+                &[
+                    det("car", 0.9, a, 150.0, 40.0, 40.0),
+                    det("car", 0.9, b, 150.0, 40.0, 8.0),
+                ],
                 None,
             );
             for o in out {
@@ -576,10 +593,17 @@ mod tests {
             let (y, _) = disparity_motion(d, r, 0.5).unwrap();
             for i in 0..2 {
                 let numeric = (y[i] - x[i]) / h;
-                assert!((numeric - jac[i][k]).abs() < 1e-4, "∂x{i}/∂s{k}: {numeric} vs {}", jac[i][k]);
+                assert!(
+                    (numeric - jac[i][k]).abs() < 1e-4,
+                    "∂x{i}/∂s{k}: {numeric} vs {}",
+                    jac[i][k]
+                );
             }
         }
-        assert!(disparity_motion(20.0, 50.0, 0.5).is_none(), "passing the camera within dt");
+        assert!(
+            disparity_motion(20.0, 50.0, 0.5).is_none(),
+            "passing the camera within dt"
+        );
     }
 
     #[test]
@@ -598,7 +622,11 @@ mod tests {
                 if step_from.is_some_and(|s| k >= s) {
                     d = 12.0;
                 }
-                let o = tr.update(k as f64 * 0.1, &[det("car", 0.9, 200.0, 150.0, 40.0, d)], Some(300.0));
+                let o = tr.update(
+                    k as f64 * 0.1,
+                    &[det("car", 0.9, 200.0, 150.0, 40.0, d)],
+                    Some(300.0),
+                );
                 assert_eq!(o.len(), 1, "frame {k}");
                 out.push(o[0].clone());
             }
@@ -608,14 +636,28 @@ mod tests {
         let clean = run(None, None);
         let spiked = run(Some(15), None);
         // the frame after the spike: dx within 0.5 px of the clean track, rate nearly unchanged
-        assert!((spiked[16].dx - clean[16].dx).abs() < 0.5, "{} vs {}", spiked[16].dx, clean[16].dx);
+        assert!(
+            (spiked[16].dx - clean[16].dx).abs() < 0.5,
+            "{} vs {}",
+            spiked[16].dx,
+            clean[16].dx
+        );
         let v = spiked[16].closing_speed_mps.unwrap();
         assert!(v.abs() < 2.0, "closing speed after one wrong dx: {v}");
         // without the down-weighting the same spike moves the track by more
         let plain = run_with(1e9, Some(15), None);
-        assert!((plain[16].dx - clean[16].dx).abs() > 0.5, "{} vs {}", plain[16].dx, clean[16].dx);
+        assert!(
+            (plain[16].dx - clean[16].dx).abs() > 0.5,
+            "{} vs {}",
+            plain[16].dx,
+            clean[16].dx
+        );
         let stepped = run(None, Some(15));
-        assert!((stepped[29].dx - 12.0).abs() < 0.3, "a lasting change is followed: {}", stepped[29].dx);
+        assert!(
+            (stepped[29].dx - 12.0).abs() < 0.3,
+            "a lasting change is followed: {}",
+            stepped[29].dx
+        );
     }
 
     #[test]

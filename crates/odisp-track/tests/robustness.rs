@@ -20,7 +20,13 @@ fn detection() -> impl Strategy<Value = Detection> {
         -50.0f32..350.0,
         0.5f32..300.0,
         0.5f32..200.0,
-        prop_oneof![-5.0f32..0.0, 0.0f32..1.0, 1.0f32..120.0, Just(0.0f32), Just(1e6f32)],
+        prop_oneof![
+            -5.0f32..0.0,
+            0.0f32..1.0,
+            1.0f32..120.0,
+            Just(0.0f32),
+            Just(1e6f32)
+        ],
         -3.0f32..3.0,
     )
         .prop_map(|(c, s, x, y, w, h, dx, dy)| {
@@ -30,7 +36,10 @@ fn detection() -> impl Strategy<Value = Detection> {
 
 fn frames() -> impl Strategy<Value = Vec<(f64, Vec<Detection>)>> {
     prop::collection::vec(
-        (prop_oneof![Just(0.0f64), 0.001f64..0.5, Just(2.0f64)], prop::collection::vec(detection(), 0..8)),
+        (
+            prop_oneof![Just(0.0f64), 0.001f64..0.5, Just(2.0f64)],
+            prop::collection::vec(detection(), 0..8),
+        ),
         1..40,
     )
     .prop_map(|v| {

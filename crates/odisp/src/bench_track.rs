@@ -12,7 +12,8 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
-    let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
+    let (mut det, choice) =
+        crate::models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
     det.decode.score_threshold = 0.3;
     let mut read = Vec::new();
     let mut detect = Vec::new();
@@ -22,14 +23,19 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
     let mut passes = 0usize;
     while total.len() < a.iters {
         let src = FrameSource::open(Some(input), None, None, false, a.fps)?;
-        let fb = src.sequence.as_ref().map(|i| i.calibration.focal_px * i.calibration.baseline_m);
+        let fb = src
+            .sequence
+            .as_ref()
+            .map(|i| i.calibration.focal_px * i.calibration.baseline_m);
         let mut src = Prefetch::new(src, 2);
         let mut tracker = Tracker::new(TrackerParams::default());
         passes += 1;
         let mut frames_this_pass = 0;
         loop {
             let t0 = Instant::now();
-            let Some(frame) = src.next_frame()? else { break };
+            let Some(frame) = src.next_frame()? else {
+                break;
+            };
             let t1 = Instant::now();
             let (dets, _) = det.detect(&frame.pair);
             let t2 = Instant::now();
@@ -52,8 +58,14 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
             bail!("{}: the sequence has no frames", input.display());
         }
     }
-    let mean = |v: &[Duration]| v.iter().map(|d| d.as_secs_f64()).sum::<f64>() * 1e3 / v.len() as f64;
-    let rows = [("wait for frame", &read), ("detect", &detect), ("track", &track), ("total", &total)];
+    let mean =
+        |v: &[Duration]| v.iter().map(|d| d.as_secs_f64()).sum::<f64>() * 1e3 / v.len() as f64;
+    let rows = [
+        ("wait for frame", &read),
+        ("detect", &detect),
+        ("track", &track),
+        ("total", &total),
+    ];
     if a.json {
         let mut m = serde_json::Map::new();
         m.insert("engine".into(), choice.describe(&det).into());
@@ -78,10 +90,16 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
         a.warmup,
         rayon::current_num_threads()
     );
-    println!("  {:<14} {:>9} {:>9} {:>9}", "stage", "median", "p90", "mean");
+    println!(
+        "  {:<14} {:>9} {:>9} {:>9}",
+        "stage", "median", "p90", "mean"
+    );
     for (name, v) in rows {
         let (p50, p90) = stats(v.clone());
-        println!("  {name:<14} {p50:>6.3} ms {p90:>6.3} ms {:>6.3} ms", mean(v));
+        println!(
+            "  {name:<14} {p50:>6.3} ms {p90:>6.3} ms {:>6.3} ms",
+            mean(v)
+        );
     }
     println!("  {:.1} frames/s (from the mean total)", 1e3 / mean(&total));
     Ok(ExitCode::SUCCESS)

@@ -110,12 +110,16 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut times = StageTimes::default();
     if let Some(t) = &a.tracks {
         if seqs.len() != 1 {
-            bail!("--tracks scores one sequence, but {} were given", seqs.len());
+            bail!(
+                "--tracks scores one sequence, but {} were given",
+                seqs.len()
+            );
         }
         pairs.push((tracks::load(&seqs[0].join(TRUTH_FILE))?, tracks::load(t)?));
     } else {
         let params = params(a.tracker.as_deref(), a.score_threshold, a.keep_score)?;
-        let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
+        let (mut det, choice) =
+            crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
         det.decode.score_threshold = a.keep_score.max(1e-4);
         if !quiet {
             println!("model {}", choice.describe(&det));
@@ -125,7 +129,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let truth = tracks::load(&s.join(TRUTH_FILE))?;
             let src = FrameSource::open(Some(s), None, None, false, None)?;
             let calib = src.sequence.as_ref().map(|i| i.calibration);
-            let pb = crate::progress::bar(src.len().unwrap_or(0) as u64, &format!("sequence {}/{total}", i + 1));
+            let pb = crate::progress::bar(
+                src.len().unwrap_or(0) as u64,
+                &format!("sequence {}/{total}", i + 1),
+            );
             let mut pred = Vec::new();
             let t = track_source(&det, src, calib.as_ref(), params.clone(), None, |_, r| {
                 pb.inc(1);
@@ -139,8 +146,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             pairs.push((truth, pred));
         }
     }
-    let refs: Vec<(&[FrameTracks], &[FrameTracks])> =
-        pairs.iter().map(|(t, p)| (t.as_slice(), p.as_slice())).collect();
+    let refs: Vec<(&[FrameTracks], &[FrameTracks])> = pairs
+        .iter()
+        .map(|(t, p)| (t.as_slice(), p.as_slice()))
+        .collect();
     let ep = EvalParams {
         iou: a.iou,
         ..Default::default()

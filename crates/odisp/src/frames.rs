@@ -55,7 +55,9 @@ impl FrameSource {
         }
         let need_fps = |what: &str| -> Result<f64> {
             fps.ok_or_else(|| {
-                anyhow::anyhow!("{what} has no timing: give its frame rate with --fps (e.g. --fps 10)")
+                anyhow::anyhow!(
+                    "{what} has no timing: give its frame rate with --fps (e.g. --fps 10)"
+                )
             })
         };
         if let (Some(l), Some(r)) = (left, right) {
@@ -81,7 +83,11 @@ impl FrameSource {
                 (Some(f), _) | (None, Some(f)) => f,
                 (None, None) => need_fps(&input.display().to_string())?,
             };
-            return Ok(FrameSource::new(Kind::Video(Box::new(reader), input.to_path_buf()), sbs, fps));
+            return Ok(FrameSource::new(
+                Kind::Video(Box::new(reader), input.to_path_buf()),
+                sbs,
+                fps,
+            ));
         }
         if input.is_file() {
             bail!(
@@ -159,7 +165,9 @@ impl FrameSource {
         };
         let frame = match &mut self.kind {
             Kind::Files(files) => {
-                let Some(p) = files.get(k) else { return Ok(None) };
+                let Some(p) = files.get(k) else {
+                    return Ok(None);
+                };
                 let pair = if sbs {
                     StereoPair::load_sbs(p)?
                 } else {
@@ -174,7 +182,9 @@ impl FrameSource {
                 }
             }
             Kind::Eyes(l, r) => {
-                let (Some(a), Some(b)) = (l.get(k), r.get(k)) else { return Ok(None) };
+                let (Some(a), Some(b)) = (l.get(k), r.get(k)) else {
+                    return Ok(None);
+                };
                 Frame {
                     index: k,
                     time_s,
@@ -184,7 +194,9 @@ impl FrameSource {
                 }
             }
             Kind::Video(reader, path) => {
-                let Some(img) = reader.next_frame()? else { return Ok(None) };
+                let Some(img) = reader.next_frame()? else {
+                    return Ok(None);
+                };
                 let name = format!("{}#{k}", path.display());
                 let pair = load(img, &name)?;
                 Frame {

@@ -8,7 +8,9 @@ mod dataset;
 mod demo;
 mod detect;
 mod eval;
+mod eval_track;
 mod export;
+mod frames;
 mod heap;
 mod info;
 mod kitti;
@@ -23,8 +25,6 @@ mod threads;
 mod track;
 mod train;
 mod video;
-mod frames;
-mod eval_track;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

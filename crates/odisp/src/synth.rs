@@ -57,7 +57,12 @@ pub struct Args {
     pub fps: f64,
     /// The camera's forward speed in metres per second, SPEED or LO:HI (one draw per sequence;
     /// with --frames)
-    #[arg(long, default_value = "0:10", value_name = "SPEED|LO:HI", requires = "frames")]
+    #[arg(
+        long,
+        default_value = "0:10",
+        value_name = "SPEED|LO:HI",
+        requires = "frames"
+    )]
     pub ego_speed: String,
     /// Random seed; the same seed and settings give identical files
     #[arg(long, default_value_t = 1)]
@@ -168,9 +173,17 @@ fn sequence_config(a: &Args, frames: usize, count: usize) -> Result<SequenceConf
         bail!("--frames {frames}: expected 2 or more, and at most {MAX_FRAMES} frames over all --count sequences");
     }
     if !(a.fps.is_finite() && a.fps > 0.0 && a.fps <= 1000.0) {
-        bail!("--fps {}: expected a number of frames per second in (0, 1000]", a.fps);
+        bail!(
+            "--fps {}: expected a number of frames per second in (0, 1000]",
+            a.fps
+        );
     }
-    let bad = || anyhow::anyhow!("--ego-speed {}: expected SPEED or LO:HI in metres per second, 0 to 60", a.ego_speed);
+    let bad = || {
+        anyhow::anyhow!(
+            "--ego-speed {}: expected SPEED or LO:HI in metres per second, 0 to 60",
+            a.ego_speed
+        )
+    };
     let num = |t: &str| -> Result<f32> {
         let v: f32 = t.trim().parse().map_err(|_| bad())?;
         if !(0.0..=60.0).contains(&v) {
@@ -193,7 +206,12 @@ fn sequence_config(a: &Args, frames: usize, count: usize) -> Result<SequenceConf
     })
 }
 
-fn run_sequences(a: &Args, cfg: &SynthConfig, seq: SequenceConfig, out: &std::path::Path) -> Result<ExitCode> {
+fn run_sequences(
+    a: &Args,
+    cfg: &SynthConfig,
+    seq: SequenceConfig,
+    out: &std::path::Path,
+) -> Result<ExitCode> {
     let pb = bar((cfg.count * seq.frames) as u64, "synth");
     let t = Instant::now();
     let s = write_sequences(cfg, &seq, out, a.force, &|| pb.inc(1))?;

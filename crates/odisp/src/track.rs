@@ -142,7 +142,10 @@ pub fn track_source(
     while let Some(frame) = frames.next_frame()? {
         if frame.index == 0 {
             if let Some((reading, inputs)) = pair_check {
-                let p = frame.path.clone().unwrap_or_else(|| PathBuf::from(&frame.name));
+                let p = frame
+                    .path
+                    .clone()
+                    .unwrap_or_else(|| PathBuf::from(&frame.name));
                 crate::pair_check::check(&frame.pair, &p, reading, inputs)?;
             }
         }
@@ -178,11 +181,16 @@ fn calibration(a: &Args, src: &FrameSource, eye_width: u32) -> Result<Option<Cal
     }
     let first = src.files().first().map(|p| p.to_path_buf());
     if let Some(p) = first {
-        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let dir = p.parent().unwrap_or(Path::new("."));
         for c in [
             dir.join(format!("{stem}.calib.json")),
-            dir.join("..").join("Calibration").join(format!("{stem}.json")),
+            dir.join("..")
+                .join("Calibration")
+                .join(format!("{stem}.json")),
         ] {
             if c.is_file() {
                 return Ok(Some(Calibration::load_json(&c)?));
@@ -222,8 +230,12 @@ pub fn params(file: Option<&Path>, birth: Option<f32>, keep: f32) -> Result<Trac
             p.birth_score
         );
     }
-    p.validate()
-        .map_err(|e| anyhow::anyhow!("{}{e}", file.map_or(String::new(), |f| format!("{}: ", f.display()))))?;
+    p.validate().map_err(|e| {
+        anyhow::anyhow!(
+            "{}{e}",
+            file.map_or(String::new(), |f| format!("{}: ", f.display()))
+        )
+    })?;
     Ok(p)
 }
 
@@ -242,7 +254,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     crate::threads::init(a.threads)?;
     let params = params(a.tracker.as_deref(), a.score_threshold, a.keep_score)?;
-    let src = FrameSource::open(a.input.as_deref(), a.left.as_deref(), a.right.as_deref(), a.sbs, a.fps)?;
+    let src = FrameSource::open(
+        a.input.as_deref(),
+        a.left.as_deref(),
+        a.right.as_deref(),
+        a.sbs,
+        a.fps,
+    )?;
     let stdout_json = a.out.as_deref() == Some(Path::new("-"));
     let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
     det.decode.score_threshold = a.keep_score.max(1e-4);
@@ -257,7 +275,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     // outputs: never an input, never replaced without --force
     let inputs = crate::outputs::Inputs::new(src.files());
     let mut writer = match &a.out {
-        Some(p) if p == Path::new("-") => Some(TracksWriter::to_stream(Box::new(std::io::stdout()), "standard output")),
+        Some(p) if p == Path::new("-") => Some(TracksWriter::to_stream(
+            Box::new(std::io::stdout()),
+            "standard output",
+        )),
         Some(p) => {
             inputs.check_output(p, a.force)?;
             Some(TracksWriter::create(p)?)
@@ -327,7 +348,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         times.per_frame_ms(times.detect),
         times.per_frame_ms(times.track)
     ));
-    for (what, p) in [("tracks", &a.out), ("pictures", &a.draw), ("video", &a.video)] {
+    for (what, p) in [
+        ("tracks", &a.out),
+        ("pictures", &a.draw),
+        ("video", &a.video),
+    ] {
         if let Some(p) = p.as_ref().filter(|p| p.as_path() != Path::new("-")) {
             say(format!("{what}: {}", p.display()));
         }
@@ -358,6 +383,10 @@ fn frame_line(r: &FrameTracks) -> String {
         "frame {} ({:.2} s): {}",
         r.frame,
         r.time_s,
-        if objs.is_empty() { "-".into() } else { objs.join("; ") }
+        if objs.is_empty() {
+            "-".into()
+        } else {
+            objs.join("; ")
+        }
     )
 }

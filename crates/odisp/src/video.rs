@@ -73,12 +73,17 @@ pub fn probe(path: &Path) -> Result<VideoInfo> {
     };
     let (width, height): (u32, u32) = match (w.parse(), h.parse()) {
         (Ok(w), Ok(h)) if w > 0 && h > 0 => (w, h),
-        _ => bail!("{}: ffprobe reported a frame size of {w}x{h}", path.display()),
+        _ => bail!(
+            "{}: ffprobe reported a frame size of {w}x{h}",
+            path.display()
+        ),
     };
     let fps = field("avg_frame_rate")
         .and_then(|r| parse_rate(&r))
         .or_else(|| field("r_frame_rate").and_then(|r| parse_rate(&r)));
-    let frames = field("nb_frames").and_then(|n| n.trim().parse().ok()).filter(|&n| n > 0);
+    let frames = field("nb_frames")
+        .and_then(|n| n.trim().parse().ok())
+        .filter(|&n| n > 0);
     Ok(VideoInfo {
         width,
         height,
@@ -111,7 +116,11 @@ impl VideoReader {
             bail!("{}: no such video file", path.display());
         }
         let info = probe(path)?;
-        odisp_core::stereo::check_pixels(info.width as u64, info.height as u64, &path.display().to_string())?;
+        odisp_core::stereo::check_pixels(
+            info.width as u64,
+            info.height as u64,
+            &path.display().to_string(),
+        )?;
         let mut child = Command::new("ffmpeg")
             .args(["-nostdin", "-v", "error", "-i"])
             .arg(path)
@@ -127,7 +136,10 @@ impl VideoReader {
         let sink = errors.clone();
         let stderr_thread = std::thread::spawn(move || {
             use std::io::BufRead;
-            for line in std::io::BufReader::new(stderr).lines().map_while(|l| l.ok()) {
+            for line in std::io::BufReader::new(stderr)
+                .lines()
+                .map_while(|l| l.ok())
+            {
                 if !line.trim().is_empty() {
                     sink.lock().expect("error list").push(line);
                 }
@@ -170,7 +182,11 @@ impl VideoReader {
                 Ok(0) => break,
                 Ok(k) => got += k,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => bail!("{}: frame {}: cannot read from ffmpeg: {e}", self.path.display(), self.frame),
+                Err(e) => bail!(
+                    "{}: frame {}: cannot read from ffmpeg: {e}",
+                    self.path.display(),
+                    self.frame
+                ),
             }
         }
         if got < n {
@@ -205,7 +221,8 @@ impl VideoReader {
         }
         self.frame += 1;
         Ok(Some(
-            RgbImage::from_raw(self.info.width, self.info.height, buf).expect("buffer of the frame's size"),
+            RgbImage::from_raw(self.info.width, self.info.height, buf)
+                .expect("buffer of the frame's size"),
         ))
     }
 }
@@ -234,9 +251,23 @@ pub struct VideoWriter {
 impl VideoWriter {
     pub fn create(path: &Path, width: u32, height: u32, fps: f64) -> Result<Self> {
         let mut child = Command::new("ffmpeg")
-            .args(["-nostdin", "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24"])
-            .args(["-s", &format!("{width}x{height}"), "-r", &format!("{fps}"), "-i", "-"])
-            .args(["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-pix_fmt", "yuv420p"])
+            .args([
+                "-nostdin", "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
+            ])
+            .args([
+                "-s",
+                &format!("{width}x{height}"),
+                "-r",
+                &format!("{fps}"),
+                "-i",
+                "-",
+            ])
+            .args([
+                "-vf",
+                "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+                "-pix_fmt",
+                "yuv420p",
+            ])
             .arg(path)
             .stdin(Stdio::piped())
             .stdout(Stdio::null())
@@ -303,7 +334,10 @@ mod tests {
 
     #[test]
     fn frame_rates_as_ffprobe_writes_them() {
-        assert_eq!(parse_rate("30000/1001").map(|v| (v * 1000.0).round()), Some(29970.0));
+        assert_eq!(
+            parse_rate("30000/1001").map(|v| (v * 1000.0).round()),
+            Some(29970.0)
+        );
         assert_eq!(parse_rate("10/1"), Some(10.0));
         assert_eq!(parse_rate("0/0"), None);
         assert_eq!(parse_rate("25"), Some(25.0));

@@ -28,8 +28,21 @@ fn s(p: &Path) -> &str {
 fn sequence(dir: &Path, frames: usize) -> PathBuf {
     let n = frames.to_string();
     let o = odisp(&[
-        "synth", "--out", s(dir), "--frames", &n, "--fps", "10", "--seed", "11", "--eye-size",
-        "320x160", "--supersample", "1", "--ego-speed", "5",
+        "synth",
+        "--out",
+        s(dir),
+        "--frames",
+        &n,
+        "--fps",
+        "10",
+        "--seed",
+        "11",
+        "--eye-size",
+        "320x160",
+        "--supersample",
+        "1",
+        "--ego-speed",
+        "5",
     ]);
     assert!(o.status.success(), "{}", text(&o));
     dir.join("000")
@@ -38,9 +51,13 @@ fn sequence(dir: &Path, frames: usize) -> PathBuf {
 /// Every line of a tracks file parses; returns the number of frames.
 fn frames_in(p: &Path) -> usize {
     let t = std::fs::read_to_string(p).unwrap();
-    assert!(t.is_empty() || t.ends_with('\n'), "the file ends inside a line");
+    assert!(
+        t.is_empty() || t.ends_with('\n'),
+        "the file ends inside a line"
+    );
     for (i, line) in t.lines().enumerate() {
-        let v: serde_json::Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("line {}: {e}", i + 1));
+        let v: serde_json::Value =
+            serde_json::from_str(line).unwrap_or_else(|e| panic!("line {}: {e}", i + 1));
         assert_eq!(v["frame"].as_u64(), Some(i as u64));
     }
     t.lines().count()
@@ -70,16 +87,31 @@ fn a_synthetic_sequence_is_tracked_drawn_and_scored() {
     }
     // the output is not replaced without --force
     let again = odisp(&["track", s(&seq), "--out", s(&out)]);
-    assert!(!again.status.success() && text(&again).contains("--force"), "{}", text(&again));
+    assert!(
+        !again.status.success() && text(&again).contains("--force"),
+        "{}",
+        text(&again)
+    );
     // scoring the file written, and the truth against itself
     let e = odisp(&["eval-track", s(&seq), "--tracks", s(&out), "--json", "-"]);
     assert!(e.status.success(), "{}", text(&e));
     let m: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
     assert_eq!(m["frames"], 8);
     assert!(m["mota"].as_f64().unwrap() <= 1.0);
-    let t = odisp(&["eval-track", s(&seq), "--tracks", s(&seq.join("truth.jsonl")), "--json", "-"]);
+    let t = odisp(&[
+        "eval-track",
+        s(&seq),
+        "--tracks",
+        s(&seq.join("truth.jsonl")),
+        "--json",
+        "-",
+    ]);
     let m: serde_json::Value = serde_json::from_slice(&t.stdout).unwrap();
-    assert_eq!((m["mota"].as_f64(), m["idf1"].as_f64()), (Some(1.0), Some(1.0)), "{m}");
+    assert_eq!(
+        (m["mota"].as_f64(), m["idf1"].as_f64()),
+        (Some(1.0), Some(1.0)),
+        "{m}"
+    );
 }
 
 #[test]
@@ -91,7 +123,11 @@ fn a_plain_folder_of_frames_needs_its_frame_rate_and_a_single_image_is_refused()
     assert!(!o.status.success());
     assert!(text(&o).contains("--fps"), "{}", text(&o));
     let o = odisp(&["track", s(&frames.join("000000.png"))]);
-    assert!(!o.status.success() && text(&o).contains("not a sequence"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("not a sequence"),
+        "{}",
+        text(&o)
+    );
     // with --fps: one line of text per frame, distances from ../Calibration beside the frames
     let o = odisp(&["track", s(&frames), "--fps", "5"]);
     assert!(o.status.success(), "{}", text(&o));
@@ -106,7 +142,11 @@ fn ffmpeg(args: &[&str]) {
         .args(args)
         .output()
         .expect("ffmpeg is installed (.ci/run installs it)");
-    assert!(o.status.success(), "ffmpeg: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "ffmpeg: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 #[test]
@@ -116,22 +156,47 @@ fn a_video_is_tracked_and_a_truncated_one_stops_at_its_broken_frame_with_every_l
     let video = tmp.path().join("seq.avi");
     // lossless, one key frame per frame, so a cut loses only the frames after it
     ffmpeg(&[
-        "-framerate", "10", "-i", s(&seq.join("JPEGImages/%06d.png")), "-c:v", "ffv1", "-g", "1",
+        "-framerate",
+        "10",
+        "-i",
+        s(&seq.join("JPEGImages/%06d.png")),
+        "-c:v",
+        "ffv1",
+        "-g",
+        "1",
         s(&video),
     ]);
     let out = tmp.path().join("v.jsonl");
     let annotated = tmp.path().join("annotated.mp4");
     let o = odisp(&[
-        "track", s(&video), "--calib", s(&seq.join("Calibration/000000.json")), "--out", s(&out),
-        "--video", s(&annotated),
+        "track",
+        s(&video),
+        "--calib",
+        s(&seq.join("Calibration/000000.json")),
+        "--out",
+        s(&out),
+        "--video",
+        s(&annotated),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(frames_in(&out), 12);
     assert!(std::fs::metadata(&annotated).unwrap().len() > 1000);
     // the annotated video has the stacked size and every frame
     let probe = Command::new("ffprobe")
-        .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries"])
-        .args(["stream=width,height,nb_read_frames", "-of", "csv=p=0", s(&annotated)])
+        .args([
+            "-v",
+            "error",
+            "-count_frames",
+            "-select_streams",
+            "v:0",
+            "-show_entries",
+        ])
+        .args([
+            "stream=width,height,nb_read_frames",
+            "-of",
+            "csv=p=0",
+            s(&annotated),
+        ])
         .output()
         .unwrap();
     assert_eq!(String::from_utf8_lossy(&probe.stdout).trim(), "320,320,12");
@@ -143,23 +208,40 @@ fn a_video_is_tracked_and_a_truncated_one_stops_at_its_broken_frame_with_every_l
     let out2 = tmp.path().join("cut.jsonl");
     let o = odisp(&["track", s(&cut), "--out", s(&out2)]);
     let t = text(&o);
-    assert!(!o.status.success(), "a cut video must not pass silently: {t}");
+    assert!(
+        !o.status.success(),
+        "a cut video must not pass silently: {t}"
+    );
     assert!(!t.contains("panicked"), "{t}");
     assert!(t.contains("cut.avi") && t.contains("frame "), "{t}");
     let n = frames_in(&out2);
     assert!((1..12).contains(&n), "{n} frames before the cut");
-    assert!(t.contains(&format!("frame {n}")), "the error names the first frame not read: {t}");
+    assert!(
+        t.contains(&format!("frame {n}")),
+        "the error names the first frame not read: {t}"
+    );
 }
 
 #[test]
 fn a_missing_or_unreadable_video_is_a_one_line_error() {
     let tmp = tempfile::tempdir().unwrap();
     let o = odisp(&["track", s(&tmp.path().join("none.mp4"))]);
-    assert!(!o.status.success() && text(&o).contains("none.mp4"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("none.mp4"),
+        "{}",
+        text(&o)
+    );
     let junk = tmp.path().join("junk.mp4");
     std::fs::write(&junk, b"not a video at all").unwrap();
     let o = odisp(&["track", s(&junk)]);
     let t = text(&o);
-    assert!(!o.status.success() && t.contains("junk.mp4") && t.contains("frame 0"), "{t}");
-    assert_eq!(t.lines().filter(|l| l.starts_with("error:")).count(), 1, "{t}");
+    assert!(
+        !o.status.success() && t.contains("junk.mp4") && t.contains("frame 0"),
+        "{t}"
+    );
+    assert_eq!(
+        t.lines().filter(|l| l.starts_with("error:")).count(),
+        1,
+        "{t}"
+    );
 }

@@ -358,7 +358,9 @@ impl Sequence {
                     class: o.class.clone(),
                     score: 1.0,
                     left: o.left,
-                    right: o.right.unwrap_or_else(|| o.left.translate(-o.d, -sc.dy_rig)),
+                    right: o
+                        .right
+                        .unwrap_or_else(|| o.left.translate(-o.d, -sc.dy_rig)),
                     dx: o.d,
                     dx_sd: None,
                     dy: sc.dy_rig,
@@ -418,13 +420,17 @@ mod tests {
         let (cfg, seq) = small();
         let s = draw_sequence(&cfg, &seq, 3);
         let fb = (s.calibration.focal_px * s.calibration.baseline_m) as f32;
-        let frames: Vec<FrameTracks> = (0..seq.frames).map(|k| s.frame(&cfg, &seq, k).truth).collect();
+        let frames: Vec<FrameTracks> = (0..seq.frames)
+            .map(|k| s.frame(&cfg, &seq, k).truth)
+            .collect();
         let mut checked = 0;
         for pair in frames.windows(2) {
             for o in &pair[1].objects {
                 assert!((o.distance_m.unwrap() - fb / o.dx).abs() < 1e-3);
                 if let Some(ttc) = o.ttc_s {
-                    assert!((ttc * o.closing_speed_mps.unwrap() - o.distance_m.unwrap()).abs() < 1e-3);
+                    assert!(
+                        (ttc * o.closing_speed_mps.unwrap() - o.distance_m.unwrap()).abs() < 1e-3
+                    );
                 }
                 let Some(prev) = pair[0].objects.iter().find(|p| p.track == o.track) else {
                     continue;
@@ -432,7 +438,11 @@ mod tests {
                 // the distance moves by the closing speed (constant over the frame, or braking)
                 let dz = prev.distance_m.unwrap() - o.distance_m.unwrap();
                 let v = 0.5 * (prev.closing_speed_mps.unwrap() + o.closing_speed_mps.unwrap());
-                assert!((dz - v * 0.1).abs() < 0.02, "track {}: dz {dz}, v {v}", o.track);
+                assert!(
+                    (dz - v * 0.1).abs() < 0.02,
+                    "track {}: dz {dz}, v {v}",
+                    o.track
+                );
                 checked += 1;
             }
         }
@@ -451,7 +461,10 @@ mod tests {
         for (a, b) in f0.objects.iter().zip(&img.objects) {
             let la: [f32; 4] = a.left.into();
             let lb: [f32; 4] = b.left.into();
-            assert!(la.iter().zip(lb).all(|(x, y)| (x - y).abs() < 1e-2), "{la:?} vs {lb:?}");
+            assert!(
+                la.iter().zip(lb).all(|(x, y)| (x - y).abs() < 1e-2),
+                "{la:?} vs {lb:?}"
+            );
             assert!((a.d - b.d).abs() < 1e-4);
         }
     }
@@ -478,7 +491,10 @@ mod tests {
             assert_eq!(test.lines().count(), 12);
         }
         assert!(out.join(super::super::STYLE_FILE).is_file());
-        assert!(write_sequences(&cfg, &seq, &out, false, &|| {}).is_err(), "no overwrite without force");
+        assert!(
+            write_sequences(&cfg, &seq, &out, false, &|| {}).is_err(),
+            "no overwrite without force"
+        );
     }
 
     #[test]
@@ -489,7 +505,11 @@ mod tests {
         let b = s.frame(&cfg, &seq, 5);
         assert_ne!(a.pair.left.as_raw(), b.pair.left.as_raw());
         let again = s.frame(&cfg, &seq, 5);
-        assert_eq!(b.pair.left.as_raw(), again.pair.left.as_raw(), "frames are deterministic");
+        assert_eq!(
+            b.pair.left.as_raw(),
+            again.pair.left.as_raw(),
+            "frames are deterministic"
+        );
         for o in &b.truth.objects {
             assert!(o.track >= 1 && o.track as usize <= s.movers.len());
         }
