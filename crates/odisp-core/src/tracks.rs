@@ -207,6 +207,15 @@ mod tests {
         }
     }
 
+    fn frame(k: u64, objects: Vec<TrackedObject>) -> FrameTracks {
+        FrameTracks {
+            frame: k,
+            time_s: k as f64 * 0.1,
+            image: None,
+            objects,
+        }
+    }
+
     #[test]
     fn frames_written_line_by_line_read_back_equal() {
         let dir = tempfile::tempdir().unwrap();
@@ -242,13 +251,7 @@ mod tests {
 
     #[test]
     fn a_bad_line_is_named_by_number() {
-        let good = serde_json::to_string(&FrameTracks {
-            frame: 0,
-            time_s: 0.0,
-            image: None,
-            objects: vec![object(1)],
-        })
-        .unwrap();
+        let good = serde_json::to_string(&frame(0, vec![object(1)])).unwrap();
         let text =
             format!("{good}\n{{\"frame\": 1, \"time_s\": 0.1, \"objects\": [{{\"track\": 1}}]}}\n");
         let e = parse(&text, Path::new("x.jsonl")).unwrap_err().to_string();
@@ -261,13 +264,7 @@ mod tests {
         );
         let mut o = object(1);
         o.left = BBox::new(5.0, 5.0, 5.0, 9.0);
-        let degenerate = serde_json::to_string(&FrameTracks {
-            frame: 0,
-            time_s: 0.0,
-            image: None,
-            objects: vec![o],
-        })
-        .unwrap();
+        let degenerate = serde_json::to_string(&frame(0, vec![o])).unwrap();
         let e = parse(&degenerate, Path::new("x.jsonl"))
             .unwrap_err()
             .to_string();
@@ -276,13 +273,7 @@ mod tests {
 
     #[test]
     fn a_file_cut_inside_its_last_line_is_refused_at_that_line() {
-        let good = serde_json::to_string(&FrameTracks {
-            frame: 0,
-            time_s: 0.0,
-            image: None,
-            objects: vec![object(1)],
-        })
-        .unwrap();
+        let good = serde_json::to_string(&frame(0, vec![object(1)])).unwrap();
         let text = format!("{good}\n{}", &good[..good.len() / 2]);
         let e = parse(&text, Path::new("cut.jsonl"))
             .unwrap_err()

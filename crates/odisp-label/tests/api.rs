@@ -2,7 +2,6 @@
 //! proposing, saving, conflicts, racing saves, path traversal and malformed bodies.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
@@ -11,8 +10,6 @@ use http_body_util::BodyExt;
 use odisp_core::stereo::save_rgb;
 use odisp_data::synth::{generate, SynthConfig};
 use odisp_data::voc;
-use odisp_label::server::{router, PageSettings};
-use odisp_label::store::{Store, StoreConfig};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 

@@ -1,13 +1,13 @@
 //! `odisp detect [INPUT...]`: objects, their disparity and distance in stereo pairs.
 
 use crate::pair_check::Reading;
+use crate::rig::calibration_beside;
 use anyhow::{bail, Context, Result};
 use odisp_core::calib::Calibration;
 use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
 use odisp_core::draw::{draw_detections, tidy};
 use odisp_core::stereo::{save_rgb, StereoPair};
 use odisp_data::dataset::ground_truth;
-use odisp_data::kitti::calib::{stereo_calibration, CalibFile};
 use odisp_data::voc;
 use odisp_net::Detector;
 use std::path::{Path, PathBuf};
@@ -72,15 +72,8 @@ pub struct Args {
     /// Replace existing files written by --json or --draw
     #[arg(long)]
     pub force: bool,
-    /// Focal length in pixels at the input's per-eye width (with --baseline)
-    #[arg(long, requires = "baseline")]
-    pub focal: Option<f64>,
-    /// Stereo baseline in metres (with --focal)
-    #[arg(long, requires = "focal")]
-    pub baseline: Option<f64>,
-    /// Calibration file: odisp JSON, KITTI calib_cam_to_cam.txt, or KITTI object calib
-    #[arg(long, conflicts_with = "focal")]
-    pub calib: Option<PathBuf>,
+    #[command(flatten)]
+    pub rig: crate::rig::RigArgs,
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
@@ -126,18 +119,6 @@ pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-pub fn load_calibration(path: &Path, eye_width: u32) -> Result<Calibration> {
-    if path.extension().is_some_and(|e| e == "json") {
-        return Ok(Calibration::load_json(path)?);
-    }
-    let f = CalibFile::load(path)?;
-    let (l, r) = match f.p34(&["P_rect_02"], path) {
-        Ok(l) => (l, f.p34(&["P_rect_03"], path)?),
-        Err(_) => (f.p34(&["P2"], path)?, f.p34(&["P3"], path)?),
-    };
-    Ok(stereo_calibration(&l, &r, eye_width, path)?)
-}
-
 /// The ground truth beside an image: `stem.xml` next to it, or `../Annotations/stem.xml`.
 fn annotation_beside(img: &Path) -> Option<PathBuf> {
     let stem = img.file_stem()?;
@@ -151,21 +132,6 @@ fn annotation_beside(img: &Path) -> Option<PathBuf> {
         .join("Annotations")
         .join(stem)
         .with_extension("xml");
-    b.is_file().then_some(b)
-}
-
-/// A calibration beside an image: `stem.calib.json` next to it, or `../Calibration/stem.json`.
-fn calibration_beside(img: &Path) -> Option<PathBuf> {
-    let stem = img.file_stem()?.to_string_lossy().into_owned();
-    let dir = img.parent()?;
-    let a = dir.join(format!("{stem}.calib.json"));
-    if a.is_file() {
-        return Some(a);
-    }
-    let b = dir
-        .parent()?
-        .join("Calibration")
-        .join(format!("{stem}.json"));
     b.is_file().then_some(b)
 }
 
@@ -304,10 +270,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
             inputs.check_output(j, a.force)?;
         }
     }
-    let fixed_calib = match (a.focal, a.baseline) {
-        (Some(f), Some(b)) => Some(Calibration::new(f, b)?),
-        _ => None,
-    };
     let quiet = a.json.as_deref() == Some(Path::new("-"));
     let mut images = Vec::new();
     let mut total = Duration::ZERO;
@@ -316,10 +278,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         if *first && !a.no_pair_check {
             crate::pair_check::check(&pair, path, reading, &a.inputs)?;
         }
-        let calib = match (&a.calib, fixed_calib) {
-            (Some(c), _) => Some(load_calibration(c, pair.width())?),
-            (None, Some(c)) => Some(c),
-            (None, None) => match calibration_beside(path) {
+        let calib = match a.rig.given(pair.width())? {
+            Some(c) => Some(c),
+            None => match calibration_beside(path) {
                 Some(c) => Some(Calibration::load_json(&c)?),
                 None => None,
             },

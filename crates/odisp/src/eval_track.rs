@@ -1,7 +1,7 @@
 //! `odisp eval-track DATA...`: tracking scored against the ground truth of synthetic sequences.
 
 use crate::frames::FrameSource;
-use crate::track::{params, track_source, StageTimes};
+use crate::track::{track_source, StageTimes, TrackerArgs};
 use anyhow::{bail, Result};
 use odisp_core::tracks::{self, FrameTracks};
 use odisp_data::synth::sequence::TRUTH_FILE;
@@ -34,16 +34,8 @@ pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Smallest score of a detection that starts a track [default: 0.5, or the --tracker file's
-    /// birth_score]
-    #[arg(long)]
-    pub score_threshold: Option<f32>,
-    /// Smallest score of a detection that continues a confirmed track
-    #[arg(long, default_value_t = 0.3)]
-    pub keep_score: f32,
-    /// Tracker rules from a TOML file (see `odisp track --print-tracker`)
-    #[arg(long, value_name = "FILE", conflicts_with = "tracks")]
-    pub tracker: Option<PathBuf>,
+    #[command(flatten)]
+    pub rules: TrackerArgs,
     /// Smallest left-box IoU of a match
     #[arg(long, default_value_t = 0.5)]
     pub iou: f32,
@@ -115,12 +107,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 seqs.len()
             );
         }
+        if a.rules.given() {
+            bail!("--tracks scores a file already written: --score-threshold, --keep-score and --tracker do not apply");
+        }
         pairs.push((tracks::load(&seqs[0].join(TRUTH_FILE))?, tracks::load(t)?));
     } else {
-        let params = params(a.tracker.as_deref(), a.score_threshold, a.keep_score)?;
+        let params = a.rules.params()?;
         let (mut det, choice) =
             crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
-        det.decode.score_threshold = a.keep_score.max(1e-4);
+        det.decode.score_threshold = a.rules.keep_score.max(1e-4);
         if !quiet {
             println!("model {}", choice.describe(&det));
         }

@@ -19,6 +19,7 @@ mod models;
 mod outputs;
 mod pair_check;
 mod progress;
+mod rig;
 mod stack;
 mod synth;
 mod threads;

@@ -1,9 +1,9 @@
 //! `odisp track INPUT`: objects tracked over a stereo sequence, with distance, closing speed and
 //! time to collision per object and frame.
 
-use crate::detect::load_calibration;
 use crate::frames::{Frame, FrameSource, Prefetch};
 use crate::pair_check::Reading;
+use crate::rig::calibration_beside;
 use crate::video::VideoWriter;
 use anyhow::{bail, Context, Result};
 use odisp_core::calib::Calibration;
@@ -71,28 +71,13 @@ pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Smallest score of a detection that starts a track [default: 0.5, or the --tracker file's
-    /// birth_score]
-    #[arg(long)]
-    pub score_threshold: Option<f32>,
-    /// Smallest score of a detection that continues a confirmed track
-    #[arg(long, default_value_t = 0.3)]
-    pub keep_score: f32,
-    /// Tracker rules from a TOML file (any field of `--print-tracker`; the rest keep their defaults)
-    #[arg(long, value_name = "FILE")]
-    pub tracker: Option<PathBuf>,
+    #[command(flatten)]
+    pub rules: TrackerArgs,
     /// Print the tracker's rules with their defaults as TOML and exit
     #[arg(long)]
     pub print_tracker: bool,
-    /// Focal length in pixels at the input's per-eye width (with --baseline)
-    #[arg(long, requires = "baseline")]
-    pub focal: Option<f64>,
-    /// Stereo baseline in metres (with --focal)
-    #[arg(long, requires = "focal")]
-    pub baseline: Option<f64>,
-    /// Calibration file: odisp JSON, KITTI calib_cam_to_cam.txt, or KITTI object calib
-    #[arg(long, conflicts_with = "focal")]
-    pub calib: Option<PathBuf>,
+    #[command(flatten)]
+    pub rig: crate::rig::RigArgs,
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
@@ -101,6 +86,37 @@ pub struct Args {
     pub no_pair_check: bool,
     #[command(flatten)]
     pub engine: crate::models::EngineArgs,
+}
+
+/// The tracker flags `track` and `eval-track` share.
+#[derive(clap::Args)]
+pub struct TrackerArgs {
+    /// Smallest score of a detection that starts a track [default: 0.5, or the --tracker file's
+    /// birth_score]
+    #[arg(long)]
+    pub score_threshold: Option<f32>,
+    /// Smallest score of a detection that continues a confirmed track
+    #[arg(long, default_value_t = 0.3)]
+    pub keep_score: f32,
+    /// Tracker rules from a TOML file (any field of `odisp track --print-tracker`; the rest keep
+    /// their defaults)
+    #[arg(long, value_name = "FILE")]
+    pub tracker: Option<PathBuf>,
+}
+
+impl TrackerArgs {
+    pub fn params(&self) -> Result<TrackerParams> {
+        params(
+            self.tracker.as_deref(),
+            self.score_threshold,
+            self.keep_score,
+        )
+    }
+
+    /// Whether any flag differs from its default.
+    pub fn given(&self) -> bool {
+        self.score_threshold.is_some() || self.tracker.is_some() || self.keep_score != 0.3
+    }
 }
 
 /// Time spent per stage over a sequence.
@@ -168,40 +184,23 @@ pub fn track_source(
     Ok(times)
 }
 
-/// The rig for a sequence: the flags, else the sequence folder's, else one beside the first frame.
+/// The rig for a sequence: the flags, else the sequence folder's, else one beside the input (a
+/// video, or the first frame).
 fn calibration(a: &Args, src: &FrameSource, eye_width: u32) -> Result<Option<Calibration>> {
-    if let Some(c) = &a.calib {
-        return Ok(Some(load_calibration(c, eye_width)?));
-    }
-    if let (Some(f), Some(b)) = (a.focal, a.baseline) {
-        return Ok(Some(Calibration::new(f, b)?));
+    if let Some(c) = a.rig.given(eye_width)? {
+        return Ok(Some(c));
     }
     if let Some(info) = &src.sequence {
         return Ok(Some(info.calibration));
     }
-    let first = src.files().first().map(|p| p.to_path_buf());
-    if let Some(p) = first {
-        let stem = p
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let dir = p.parent().unwrap_or(Path::new("."));
-        for c in [
-            dir.join(format!("{stem}.calib.json")),
-            dir.join("..")
-                .join("Calibration")
-                .join(format!("{stem}.json")),
-        ] {
-            if c.is_file() {
-                return Ok(Some(Calibration::load_json(&c)?));
-            }
-        }
+    match src.files().first().and_then(|p| calibration_beside(p)) {
+        Some(c) => Ok(Some(Calibration::load_json(&c)?)),
+        None => Ok(None),
     }
-    Ok(None)
 }
 
 /// The tracker's rules: defaults, changed by a TOML file (`--tracker`), then by the score flags.
-pub fn params(file: Option<&Path>, birth: Option<f32>, keep: f32) -> Result<TrackerParams> {
+fn params(file: Option<&Path>, birth: Option<f32>, keep: f32) -> Result<TrackerParams> {
     if !birth.is_none_or(|b| (0.0..=1.0).contains(&b)) || !(0.0..=1.0).contains(&keep) {
         bail!("--score-threshold and --keep-score must lie in [0, 1]");
     }
@@ -253,7 +252,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     crate::threads::init(a.threads)?;
-    let params = params(a.tracker.as_deref(), a.score_threshold, a.keep_score)?;
+    let params = a.rules.params()?;
     let src = FrameSource::open(
         a.input.as_deref(),
         a.left.as_deref(),
@@ -263,7 +262,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     )?;
     let stdout_json = a.out.as_deref() == Some(Path::new("-"));
     let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
-    det.decode.score_threshold = a.keep_score.max(1e-4);
+    det.decode.score_threshold = a.rules.keep_score.max(1e-4);
     let say = |s: String| {
         if stdout_json {
             eprintln!("{s}")

@@ -179,6 +179,20 @@ pub fn annotation_of(cfg: &SynthConfig, id: &str, objects: &[SynthObject]) -> An
 /// The file in a synthetic dataset's root that records its style (every knob).
 pub const STYLE_FILE: &str = "synth-style.toml";
 
+/// Write `STYLE_FILE` into `root`: the style `cfg` drew `what` from, every knob.
+pub(crate) fn write_style_file(root: &Path, cfg: &SynthConfig, what: &str) -> Result<()> {
+    let path = root.join(STYLE_FILE);
+    std::fs::write(
+        &path,
+        format!(
+            "# the style `odisp synth` drew these {what} from (seed {}); `--style {STYLE_FILE}` redraws it\n{}",
+            cfg.seed,
+            cfg.style.to_toml()
+        ),
+    )
+    .map_err(crate::error::io(&path))
+}
+
 /// What a synth run wrote.
 #[derive(Debug, Clone, Default)]
 pub struct SynthSummary {
@@ -226,16 +240,7 @@ pub fn write_dataset(
             *summary.per_class.entry(n).or_default() += 1;
         }
     }
-    let style_path = writer.root.join(STYLE_FILE);
-    std::fs::write(
-        &style_path,
-        format!(
-            "# the style `odisp synth` drew this dataset from (seed {}); `--style {STYLE_FILE}` redraws it\n{}",
-            cfg.seed,
-            cfg.style.to_toml()
-        ),
-    )
-    .map_err(crate::error::io(&style_path))?;
+    write_style_file(&writer.root, cfg, "images")?;
     let ids: Vec<String> = (0..cfg.count).map(image_id).collect();
     summary.splits = writer.write_splits(&ids, cfg.val_fraction, cfg.test_fraction)?;
     writer.commit()?;

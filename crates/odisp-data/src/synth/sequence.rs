@@ -608,17 +608,7 @@ pub fn write_sequences(
         summary.sequences += 1;
         summary.frames += seq.frames;
     }
-    let style_path = root.root.join(super::STYLE_FILE);
-    std::fs::write(
-        &style_path,
-        format!(
-            "# the style `odisp synth` drew these sequences from (seed {}); `--style {}` redraws it\n{}",
-            cfg.seed,
-            super::STYLE_FILE,
-            cfg.style.to_toml()
-        ),
-    )
-    .map_err(crate::error::io(&style_path))?;
+    super::write_style_file(&root.root, cfg, "sequences")?;
     root.commit()?;
     Ok(summary)
 }
