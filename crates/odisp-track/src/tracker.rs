@@ -229,8 +229,7 @@ impl Tracker {
         let mut used = vec![false; detections.len()];
         for (ti, di) in matches {
             used[di] = true;
-            let p = self.params.clone();
-            update_track(&mut self.tracks[ti], &detections[di], time_s, &p);
+            update_track(&mut self.tracks[ti], &detections[di], time_s, &self.params);
         }
         self.end_tracks(time_s);
         self.birth(detections, &used, time_s);

@@ -182,7 +182,7 @@ pub struct SceneConfig {
     pub style: SynthStyle,
 }
 
-pub fn shape_size(shape: Shape) -> (f32, f32) {
+fn shape_size(shape: Shape) -> (f32, f32) {
     // (height, width) in metres
     match shape {
         Shape::CarSide => (1.5, 4.2),

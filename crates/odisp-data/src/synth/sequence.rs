@@ -24,7 +24,7 @@
 //! `-dZ/dt`, and TTC is `Z / closing speed` while the object closes.
 
 use super::render::{annotate, render};
-use super::scene::{sample_scene, shape_size, Scene, SceneConfig, SceneObject, Shape};
+use super::scene::{sample_scene, Scene, SceneConfig, SceneObject, Shape};
 use super::{annotation_of, stream_seed, SynthConfig, SynthObject};
 use crate::voc::Annotation;
 use odisp_core::calib::Calibration;
@@ -260,13 +260,9 @@ fn add_arrivals(
         let Some(o) = donor.objects.iter().find(|o| o.labelled) else {
             continue;
         };
-        // the donor's look and size, at this scene's scale
-        let (hm, wm) = shape_size(o.shape);
-        let mut look = o.clone();
-        look.d = 1.0;
-        look.amodal = BBox::new(0.0, 0.0, wm * f / base.focal, hm);
+        // the donor's look, shape and size in metres; its place and motion are drawn here
         let id = movers.len() as u64 + 1;
-        let mut m = mover(&look, base, id, rng);
+        let mut m = mover(o, base, id, rng);
         m.height_m = o.amodal.height() * donor.baseline / o.d;
         m.width_m = o.amodal.width() * donor.baseline / o.d;
         m.lift_m = 0.0;
