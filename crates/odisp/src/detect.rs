@@ -270,6 +270,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             inputs.check_output(j, a.force)?;
         }
     }
+    a.rig.check()?;
     let quiet = a.json.as_deref() == Some(Path::new("-"));
     let mut images = Vec::new();
     let mut total = Duration::ZERO;

@@ -20,6 +20,14 @@ pub struct RigArgs {
 }
 
 impl RigArgs {
+    /// Refuse a focal length or baseline that is not a positive number, before any work.
+    pub fn check(&self) -> Result<()> {
+        if let (Some(f), Some(b)) = (self.focal, self.baseline) {
+            Calibration::new(f, b)?;
+        }
+        Ok(())
+    }
+
     /// The rig the flags give, for images `eye_width` pixels wide per eye; `None` without flags.
     pub fn given(&self, eye_width: u32) -> Result<Option<Calibration>> {
         if let Some(c) = &self.calib {

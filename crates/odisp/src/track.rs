@@ -253,6 +253,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     crate::threads::init(a.threads)?;
     let params = a.rules.params()?;
+    a.rig.check()?;
     let src = FrameSource::open(
         a.input.as_deref(),
         a.left.as_deref(),
