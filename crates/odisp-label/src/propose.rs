@@ -95,7 +95,8 @@ pub fn propose(
     let rw = right_eye.width() as i32;
     let rh = right_eye.height() as i32;
     let rraw = right_eye.as_raw();
-    let dmax = cfg.max_disparity as i32;
+    // no shift beyond the eye's width keeps any of the patch inside the right eye
+    let dmax = cfg.max_disparity.min(w) as i32;
     let dys = cfg.dy_search as i32;
     let rows = (2 * dys + 1) as usize;
     let cols = (dmax + 1) as usize;

@@ -597,6 +597,13 @@ impl Store {
         Self::check_box(left, w, h, "left box")?;
         let mut cfg = self.propose.clone();
         if let Some(m) = max_disparity {
+            // a disparity beyond the eye's width leaves nothing to match, and the search costs
+            // memory and time in proportion to it
+            if m > w {
+                return Err(StoreError::Invalid(format!(
+                    "max_disparity {m}: expected at most the eye width ({w} px)"
+                )));
+            }
             cfg.max_disparity = m;
         }
         propose::propose(&g.0, &g.1, left, &cfg).ok_or_else(|| {

@@ -118,6 +118,19 @@ async fn list_load_propose_save_round_trip() {
     let dx = o.delta.unwrap().0;
     let got = p["shift_x"].as_f64().unwrap() as f32;
     assert!((got - dx).abs() <= 2.0, "proposed {got}, true {dx}");
+    // a search range beyond the eye's width is refused at once (it once allocated and scanned
+    // 5 x max_disparity scores: gigabytes and minutes for a u32 near its maximum)
+    let t = std::time::Instant::now();
+    let (s, e, _) = call(
+        &app,
+        "POST",
+        "/api/propose",
+        Some(&json!({ "id": "000000", "left": o.left, "max_disparity": 4_000_000_000u32 }).to_string()),
+    )
+    .await;
+    assert_eq!(s, StatusCode::BAD_REQUEST, "{e}");
+    assert!(e["error"].as_str().unwrap().contains("max_disparity 4000000000"), "{e}");
+    assert!(t.elapsed().as_secs_f64() < 5.0);
 
     // the live disparity is the library's: a box touching the left edge uses the far sides
     let (s, d, _) = call(
