@@ -125,11 +125,20 @@ async fn list_load_propose_save_round_trip() {
         &app,
         "POST",
         "/api/propose",
-        Some(&json!({ "id": "000000", "left": o.left, "max_disparity": 4_000_000_000u32 }).to_string()),
+        Some(
+            &json!({ "id": "000000", "left": o.left, "max_disparity": 4_000_000_000u32 })
+                .to_string(),
+        ),
     )
     .await;
-    assert_eq!(s, StatusCode::BAD_REQUEST, "{e}");
-    assert!(e["error"].as_str().unwrap().contains("max_disparity 4000000000"), "{e}");
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{e}");
+    assert!(
+        e["error"]
+            .as_str()
+            .unwrap()
+            .contains("max_disparity 4000000000"),
+        "{e}"
+    );
     assert!(t.elapsed().as_secs_f64() < 5.0);
 
     // the live disparity is the library's: a box touching the left edge uses the far sides
