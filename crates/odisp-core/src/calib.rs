@@ -49,6 +49,15 @@ impl Calibration {
         }
     }
 
+    /// This calibration for images `eye_width` pixels wide per eye (rescaled when it records
+    /// another width, unchanged when it records none).
+    pub fn at_width(&self, eye_width: u32) -> Calibration {
+        match self.image_width {
+            Some(w) if w != eye_width => self.scaled(eye_width as f64 / w as f64),
+            _ => *self,
+        }
+    }
+
     /// Read odisp's calibration JSON (`{"focal_px": .., "baseline_m": .., "image_width": ..}`).
     pub fn load_json(path: &Path) -> Result<Self> {
         let c: Calibration = read_json(path, "expected {\"focal_px\": F, \"baseline_m\": B}")?;

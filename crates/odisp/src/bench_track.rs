@@ -26,7 +26,7 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
         let fb = src
             .sequence
             .as_ref()
-            .map(|i| i.calibration.focal_px * i.calibration.baseline_m);
+            .map(|i| crate::track::fb_at(&i.calibration, i.eye_width));
         let mut src = Prefetch::new(src, 2);
         let mut tracker = Tracker::new(TrackerParams::default());
         passes += 1;

@@ -137,10 +137,7 @@ fn annotation_beside(img: &Path) -> Option<PathBuf> {
 
 fn apply_distance(dets: &mut [Detection], calib: Option<&Calibration>, eye_width: u32) {
     let Some(c) = calib else { return };
-    let c = match c.image_width {
-        Some(w) if w != eye_width => c.scaled(eye_width as f64 / w as f64),
-        _ => *c,
-    };
+    let c = c.at_width(eye_width);
     for d in dets {
         d.distance_m = c.distance(d.dx as f64).map(|z| z as f32);
     }

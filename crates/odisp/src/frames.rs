@@ -156,13 +156,6 @@ impl FrameSource {
         let k = self.next;
         let time_s = k as f64 / self.fps;
         let sbs = self.sbs;
-        let load = |img: image::RgbImage, what: &str| -> Result<StereoPair> {
-            Ok(if sbs {
-                StereoPair::from_sbs(&img, what)?
-            } else {
-                StereoPair::from_stacked(&img, what)?
-            })
-        };
         let frame = match &mut self.kind {
             Kind::Files(files) => {
                 let Some(p) = files.get(k) else {
@@ -198,7 +191,11 @@ impl FrameSource {
                     return Ok(None);
                 };
                 let name = format!("{}#{k}", path.display());
-                let pair = load(img, &name)?;
+                let pair = if sbs {
+                    StereoPair::from_sbs(&img, &name)?
+                } else {
+                    StereoPair::from_stacked(&img, &name)?
+                };
                 Frame {
                     index: k,
                     time_s,

@@ -135,10 +135,7 @@ impl StageTimes {
 
 /// Focal length times baseline at the frames' width.
 pub fn fb_at(calib: &Calibration, eye_width: u32) -> f64 {
-    let c = match calib.image_width {
-        Some(w) if w != eye_width => calib.scaled(eye_width as f64 / w as f64),
-        _ => *calib,
-    };
+    let c = calib.at_width(eye_width);
     c.focal_px * c.baseline_m
 }
 
