@@ -1,5 +1,5 @@
 //! The dense percentile code on real data: Middlebury Cones' ground truth, compared with NumPy
-//! (`scripts/reference_percentiles.py`, numpy.percentile with linear interpolation).
+//! (`tests/fixtures/middlebury-cones/reference_percentiles.py`, numpy.percentile with linear interpolation).
 
 use odisp_core::dispmap::DispMap;
 use odisp_core::BBox;

@@ -2,7 +2,7 @@
 //! valid files: bytes replaced, inserted, deleted and repeated, and tokens that broke readers
 //! before (numbers out of range, NaN, entities, nested and repeated elements) spliced in. No input
 //! may panic; what a reader accepts must hold its invariants. Cases per reader: `PROPTEST_CASES`
-//! (256 by default; `scripts/fuzz.sh` runs a million each in release). A failing case is saved under
+//! (256 by default; `tests/fuzz.sh` runs a million each in release). A failing case is saved under
 //! `tests/robustness.proptest-regressions` and replayed first on every later run.
 
 use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};

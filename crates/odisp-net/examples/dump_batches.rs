@@ -1,5 +1,5 @@
 //! Write training batches exactly as `odisp train` makes them (same config, same seed, same steps),
-//! for an independent re-implementation of the training step (scripts/torch_probe.py) to train on.
+//! for an independent re-implementation of the training step (docs/experiments/studies/torch_probe.py) to train on.
 //! `cargo run --release -p odisp-net --example dump_batches -- DATA CONFIG.toml OUT_DIR FIRST LAST`
 //!
 //! OUT_DIR/priors.f32: P x 4 (cx, cy, w, h); OUT_DIR/bSTEP.bin per step: u8 input [N,3,2H,W]

@@ -108,8 +108,8 @@ impl Default for AugmentSettings {
             max_expand: 1.6,
             min_crop: 0.5,
             vertical_offset: 2,
-            disparity_shift: 0,
-            disparity_shift_probability: 0.0,
+            disparity_shift: 24,
+            disparity_shift_probability: 0.7,
             object_shift: 0,
             object_shift_probability: 0.0,
             photometric: true,
@@ -117,6 +117,7 @@ impl Default for AugmentSettings {
     }
 }
 
+/// The defaults are `configs/od320.toml` (the from-scratch recipe; a test checks that they agree).
 impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig {
@@ -124,23 +125,23 @@ impl Default for TrainConfig {
             classes: Vec::new(),
             train_split: "train".into(),
             val_split: "val".into(),
-            val_images: 100,
+            val_images: 50,
             batch: 16,
-            epochs: 8,
+            epochs: 6,
             patience: 0,
             lr: 1e-3,
             weight_decay: 1e-4,
-            warmup_steps: 100,
+            warmup_steps: 50,
             min_lr: 1e-5,
-            grad_clip: 0.0,
+            grad_clip: 5.0,
             seed: 1,
-            checkpoint_steps: 100,
+            checkpoint_steps: 50,
             checkpoint_every: 0,
             iou_threshold: 0.5,
             relative_positive: 0.7,
             ignore_cap: odisp_ssd::DEFAULT_IGNORE_CAP,
             neg_pos_ratio: 3.0,
-            dx_weight: 1.0,
+            dx_weight: 2.0,
             dx_unit: 0.0,
             quality_target: false,
             quality_low: 0.25,
@@ -148,8 +149,8 @@ impl Default for TrainConfig {
             use_difficult: false,
             augment: AugmentSettings::default(),
             val_score_threshold: 0.5,
-            val_every_steps: 0,
-            background_prior: 0.0,
+            val_every_steps: 100,
+            background_prior: 0.99,
         }
     }
 }
@@ -370,6 +371,28 @@ mod tests {
         assert!(!e.contains('\n'), "{e}");
         let e = TrainConfig::parse("epochs = \"x\"\n", Path::new("c.toml")).unwrap_err();
         assert!(e.starts_with("c.toml:1: ") && !e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn the_defaults_are_the_documented_from_scratch_recipe() {
+        let file = TrainConfig::parse(
+            include_str!("../../../configs/od320.toml"),
+            Path::new("configs/od320.toml"),
+        )
+        .unwrap();
+        assert_eq!(file, TrainConfig::default());
+        // and the fine-tune recipe names every field too, so no default leaks into it unseen
+        let text = FINETUNE_RECIPE;
+        for field in toml::to_string(&TrainConfig::default())
+            .unwrap()
+            .lines()
+            .filter_map(|l| l.split_once(" = ").map(|(k, _)| k.to_string()))
+        {
+            assert!(
+                text.lines().any(|l| l.starts_with(&format!("{field} = "))),
+                "finetune.toml lacks {field}"
+            );
+        }
     }
 
     #[test]

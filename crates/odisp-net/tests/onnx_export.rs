@@ -1,7 +1,7 @@
 //! The exported ONNX model against burn: the bundled model is exported (fixed size, and free size
 //! at the preset's size and at twice it), burn's raw head outputs for a fixed input (a synthetic
 //! pair) are written beside it, and ONNX Runtime (PyPI
-//! `onnxruntime`, run by `scripts/onnx_check.py`, an independent implementation of every layer)
+//! `onnxruntime`, run by `tests/onnx_check.py`, an independent implementation of every layer)
 //! must reproduce them within 1e-4 (absolute, on values scaled by max(1, |burn|)).
 //! `.ci/run` installs onnxruntime; without it the test fails and says how to get it
 //! (`ODISP_SKIP_ONNX_TEST=1` skips it explicitly).
@@ -109,7 +109,7 @@ fn check(root: &Path, det: &Detector, bytes: &[u8], input: &[f32], eye: Option<(
         f32_file(&dir.path().join(format!("{}.f32", onnx::loc_name(k))), loc);
     }
     let out = Command::new("python3")
-        .arg(root.join("scripts/onnx_check.py"))
+        .arg(root.join("crates/odisp-net/tests/onnx_check.py"))
         .arg(&path)
         .arg(dir.path())
         .output()

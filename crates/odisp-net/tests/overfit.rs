@@ -31,6 +31,11 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
         val_images: 2,
         checkpoint_steps: 1000,
         checkpoint_every: 1000,
+        // the recipe this test was written for, not the from-scratch defaults
+        grad_clip: 0.0,
+        dx_weight: 1.0,
+        val_every_steps: 0,
+        background_prior: 0.0,
         classes: vec![
             "car".into(),
             "cyclist".into(),
@@ -43,6 +48,8 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
     cfg.augment.crop = 0.0;
     cfg.augment.expand = 0.0;
     cfg.augment.vertical_offset = 0;
+    cfg.augment.disparity_shift = 0;
+    cfg.augment.disparity_shift_probability = 0.0;
     cfg.augment.photometric = false;
     let out = tmp.path().join("run");
     let run = TrainRun {

@@ -36,6 +36,11 @@ fn config() -> TrainConfig {
         val_images: 2,
         warmup_steps: 2,
         checkpoint_steps: 1,
+        // the recipe this test was written for, not the from-scratch defaults
+        grad_clip: 0.0,
+        dx_weight: 1.0,
+        val_every_steps: 0,
+        background_prior: 0.0,
         classes: vec![
             "car".into(),
             "cyclist".into(),
@@ -45,6 +50,8 @@ fn config() -> TrainConfig {
         ..TrainConfig::default()
     };
     c.augment.photometric = true;
+    c.augment.disparity_shift = 0;
+    c.augment.disparity_shift_probability = 0.0;
     c
 }
 

@@ -56,7 +56,7 @@ impl PriorConfig {
         })
     }
 
-    /// The first layout (models trained before the 2026-12-14 change): squares geometric from
+    /// The first layout (kept so that older model files load): squares geometric from
     /// 7 px (at 320 px width) to 1.5 eye heights.
     pub fn geometric_from_7px(p: &Preset) -> Self {
         let s = p.eye_width as f32 / 320.0;

@@ -12,7 +12,7 @@ use odisp_ssd::input::prepare;
 use crate::progress;
 
 /// The INT8 quantiser, embedded so that the command works from any folder.
-const QUANTIZE_SCRIPT: &str = include_str!("../../../scripts/quantize_int8.py");
+const QUANTIZE_SCRIPT: &str = include_str!("quantize_int8.py");
 
 #[derive(clap::Args)]
 #[command(
