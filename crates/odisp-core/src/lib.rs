@@ -28,9 +28,11 @@ pub mod metrics;
 pub mod nms;
 pub mod outcomes;
 pub mod pair_check;
+pub mod plural;
 pub mod refine;
 pub mod stereo;
 pub mod tracks;
+pub mod zncc;
 
 pub use error::{CoreError, Result};
 pub use geometry::BBox;

@@ -44,7 +44,8 @@ use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
 use crate::geometry::BBox;
 use crate::stereo::StereoPair;
-use image::RgbImage;
+pub use crate::zncc::Luma;
+use crate::zncc::{parabola_vertex, Sums};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -131,40 +132,6 @@ impl RefineConfig {
     }
 }
 
-/// One eye as luma (`0.299 R + 0.587 G + 0.114 B`), row-major.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Luma {
-    pub width: usize,
-    pub height: usize,
-    pub data: Vec<f32>,
-}
-
-impl Luma {
-    pub fn from_rgb(img: &RgbImage) -> Luma {
-        Luma::from_rgb_rows(img, 0..img.height() as usize)
-    }
-
-    /// The luma of `rows` only (clamped to the image), the other rows left 0: the refinement reads
-    /// only the rows of the boxes it matches.
-    pub fn from_rgb_rows(img: &RgbImage, rows: std::ops::Range<usize>) -> Luma {
-        let (width, height) = (img.width() as usize, img.height() as usize);
-        let mut data = vec![0f32; width * height];
-        let (y0, y1) = (rows.start.min(height), rows.end.min(height));
-        let src = &img.as_raw()[y0 * width * 3..y1 * width * 3];
-        for (v, p) in data[y0 * width..y1 * width]
-            .iter_mut()
-            .zip(src.chunks_exact(3))
-        {
-            *v = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
-        }
-        Luma {
-            width,
-            height,
-            data,
-        }
-    }
-}
-
 /// The refined disparity and how well the box matched there.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Refined {
@@ -174,50 +141,6 @@ pub struct Refined {
     /// The match score at the best whole-pixel offset: the mean normalised cross-correlation of
     /// the box's cells, in [-1, 1].
     pub correlation: f32,
-}
-
-/// Running sums for a zero-mean normalised cross-correlation.
-#[derive(Debug, Clone, Copy, Default)]
-struct Sums {
-    n: f64,
-    sa: f64,
-    sb: f64,
-    saa: f64,
-    sbb: f64,
-    sab: f64,
-}
-
-impl Sums {
-    fn add(&mut self, a: f64, b: f64) {
-        self.n += 1.0;
-        self.sa += a;
-        self.sb += b;
-        self.saa += a * a;
-        self.sbb += b * b;
-        self.sab += a * b;
-    }
-    fn merge(&mut self, o: &Sums) {
-        self.n += o.n;
-        self.sa += o.sa;
-        self.sb += o.sb;
-        self.saa += o.saa;
-        self.sbb += o.sbb;
-        self.sab += o.sab;
-    }
-    /// `None` where fewer than 4 samples overlap or either side is flat.
-    fn ncc(&self) -> Option<f64> {
-        let n = self.n;
-        if n < 4.0 {
-            return None;
-        }
-        let va = self.saa - self.sa * self.sa / n;
-        let vb = self.sbb - self.sb * self.sb / n;
-        // A flat window (variance under a hundredth of a grey level squared per sample) has no match.
-        if va <= 0.01 * n || vb <= 0.01 * n {
-            return None;
-        }
-        Some((self.sab - self.sa * self.sb / n) / (va * vb).sqrt())
-    }
 }
 
 /// The box's sample grid: sampled rows with their cell row, and for each cell column the run of
@@ -514,10 +437,7 @@ fn peak(
     let mut v = offsets[best] as f64;
     if best > 0 && best + 1 < offsets.len() {
         if let (Some(a), Some(c)) = (scores[best - 1], scores[best + 1]) {
-            let den = a - 2.0 * score + c;
-            if den < 0.0 {
-                v += (0.5 * (a - c) / den).clamp(-0.5, 0.5);
-            }
+            v += parabola_vertex(a, score, c);
         }
     }
     Some((v, score, best))
@@ -704,7 +624,7 @@ pub fn refine_detections_with(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use image::Rgb;
+    use image::{Rgb, RgbImage};
 
     /// A deterministic texture value at continuous `x` (linear interpolation between whole
     /// pixels), varying from pixel to pixel along a row and smoothly over rows (a cycle of 4

@@ -1,13 +1,14 @@
 //! Right-box proposal: given a left box, find where its patch lies in the right eye.
 //!
-//! The left patch (grey) is compared with right-eye patches shifted by every integer disparity
+//! The left patch (luma, `odisp_core::zncc`, the same matcher pieces as the dx refinement) is compared with right-eye patches shifted by every integer disparity
 //! `d` in `0..=max_disparity` and every vertical offset in `-dy_search..=dy_search` (a few rows, for
 //! uncalibrated rigs) by zero-mean normalised cross-correlation (ZNCC) over the pixels of the shifted
 //! patch that fall inside the right eye (at least half of them must). The best integer match is
 //! refined to sub-pixel precision with a parabola through its neighbours. Large patches are
 //! sampled every second (or fourth) pixel to bound the cost.
 
-use image::{GrayImage, RgbImage};
+use image::RgbImage;
+use odisp_core::zncc::{parabola_vertex, Luma, Sums};
 use odisp_core::BBox;
 
 #[derive(Debug, Clone)]
@@ -46,19 +47,20 @@ pub struct Proposal {
     pub score: f32,
 }
 
-pub fn to_grey(img: &RgbImage) -> GrayImage {
-    image::imageops::grayscale(img)
+/// One eye as the proposer reads it.
+pub fn to_grey(img: &RgbImage) -> Luma {
+    Luma::from_rgb(img)
 }
 
 /// Propose the right box for `left` (per-eye coordinates). `None` when the box has fewer than
 /// 4 pixels or no shift keeps half of the patch inside the right eye.
 pub fn propose(
-    left_eye: &GrayImage,
-    right_eye: &GrayImage,
+    left_eye: &Luma,
+    right_eye: &Luma,
     left: &BBox,
     cfg: &ProposeConfig,
 ) -> Option<Proposal> {
-    let (w, h) = left_eye.dimensions();
+    let (w, h) = (left_eye.width as u32, left_eye.height as u32);
     let (bx0, by0, bx1, by1) = left.pixel_range(w, h);
     let (bw, bh) = (bx1.saturating_sub(bx0), by1.saturating_sub(by0));
     if bw < 2 || bh < 2 {
@@ -88,13 +90,13 @@ pub fn propose(
         for x in (x0..x1).step_by(step) {
             tx.push(x as i32);
             ty.push(y as i32);
-            tv.push(left_eye.get_pixel(x, y)[0] as f32);
+            tv.push(left_eye.data[y as usize * left_eye.width + x as usize]);
         }
     }
     let n = tv.len();
-    let rw = right_eye.width() as i32;
-    let rh = right_eye.height() as i32;
-    let rraw = right_eye.as_raw();
+    let rw = right_eye.width as i32;
+    let rh = right_eye.height as i32;
+    let rraw = &right_eye.data;
     // no shift beyond the eye's width keeps any of the patch inside the right eye
     let dmax = cfg.max_disparity.min(w) as i32;
     let dys = cfg.dy_search as i32;
@@ -104,34 +106,23 @@ pub fn propose(
     let (mut best, mut best_i) = (f32::NEG_INFINITY, usize::MAX);
     for (ri, dy) in (-dys..=dys).enumerate() {
         for d in 0..=dmax {
-            let (mut sa, mut sb, mut saa, mut sbb, mut sab, mut m) =
-                (0f64, 0f64, 0f64, 0f64, 0f64, 0usize);
+            let mut sums = Sums::default();
             for k in 0..n {
                 let xr = tx[k] - d;
                 let yr = ty[k] - dy;
                 if xr < 0 || yr < 0 || xr >= rw || yr >= rh {
                     continue;
                 }
-                let a = tv[k] as f64;
-                let b = rraw[(yr * rw + xr) as usize] as f64;
-                sa += a;
-                sb += b;
-                saa += a * a;
-                sbb += b * b;
-                sab += a * b;
-                m += 1;
+                sums.add(tv[k] as f64, rraw[(yr * rw + xr) as usize] as f64);
             }
-            if m * 2 < n || m < 4 {
+            if sums.n * 2.0 < n as f64 {
                 continue;
             }
-            let mf = m as f64;
-            let cov = sab - sa * sb / mf;
-            let va = saa - sa * sa / mf;
-            let vb = sbb - sb * sb / mf;
-            let z = if va <= 1e-9 || vb <= 1e-9 {
-                -1.0
-            } else {
-                (cov / (va * vb).sqrt()) as f32
+            // fewer than 4 samples inside: no score; a flat side: the worst score
+            let z = match sums.ncc() {
+                Some(z) => z as f32,
+                None if sums.n >= 4.0 => -1.0,
+                None => continue,
             };
             let i = ri * cols + d as usize;
             scores[i] = z;
@@ -147,12 +138,10 @@ pub fn propose(
     let (ri, di) = (best_i / cols, best_i % cols);
     let refine = |c: f32, l: f32, r: f32| {
         if l.is_finite() && r.is_finite() {
-            let den = l - 2.0 * c + r;
-            if den < -1e-6 {
-                return (0.5 * (l - r) / den).clamp(-0.5, 0.5);
-            }
+            parabola_vertex(l as f64, c as f64, r as f64) as f32
+        } else {
+            0.0
         }
-        0.0
     };
     let at = |r: usize, d: usize| scores[r * cols + d];
     let sub_x = if di > 0 && di + 1 < cols {

@@ -9,8 +9,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, RwLock};
 
-use image::GrayImage;
 use odisp_core::disparity::{object_disparity, EdgeTolerance, ObjectDisparity};
+use odisp_core::zncc::Luma;
 use odisp_core::BBox;
 use odisp_data::dataset::{Dataset, Layout};
 use odisp_data::voc::{self, Annotation, ObjectPair};
@@ -150,7 +150,7 @@ impl Default for StoreConfig {
     }
 }
 
-type GreyPair = Arc<(GrayImage, GrayImage)>;
+type GreyPair = Arc<(Luma, Luma)>;
 
 /// The folder being labelled.
 pub struct Store {
@@ -593,7 +593,7 @@ impl Store {
     /// Propose the right box of `left` in image `id`.
     pub fn propose(&self, id: &str, left: &BBox, max_disparity: Option<u32>) -> Result<Proposal> {
         let g = self.grey_pair(id)?;
-        let (w, h) = g.0.dimensions();
+        let (w, h) = (g.0.width as u32, g.0.height as u32);
         Self::check_box(left, w, h, "left box")?;
         let mut cfg = self.propose.clone();
         if let Some(m) = max_disparity {

@@ -166,8 +166,9 @@ impl OrtEngine {
                 eye: (p.eye_width as usize, p.eye_height as usize),
                 any_size,
                 label: format!(
-                    "onnxruntime CPU {} ({threads} threads)",
-                    if int8 { "INT8" } else { "FP32" }
+                    "onnxruntime CPU {} ({})",
+                    if int8 { "INT8" } else { "FP32" },
+                    odisp_core::plural::count_s(threads, "thread")
                 ),
             },
             meta,

@@ -11,13 +11,13 @@ use std::time::Duration;
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "Runs the detector on a synthetic 640x320-per-eye pair (seed 7) --iters times after --warmup\n\
-untimed runs and prints median and 90th percentile per frame of: preprocessing (resize to the preset,\n\
-normalise), inference (the network), decode + NMS, dx refinement (matching each detection's box in the\n\
-right eye; 0 with --no-refine), and the total; with the backend, thread count,\n\
-whether --flip runs a second pass on the stereo mirror image (inference and refinement then cover both),\n\
-parameter count and model size. With no --model it uses the bundled model when its preset matches,\n\
-else freshly initialised weights of the preset (same cost for preprocessing and inference; decode +\n\
+    after_help = "Runs the detector on a synthetic 640x320-per-eye pair (seed 7) --iters times after --warmup \
+untimed runs and prints median and 90th percentile per frame of: preprocessing (resize to the preset, \
+normalise), inference (the network), decode + NMS, dx refinement (matching each detection's box in the \
+right eye; 0 with --no-refine), and the total; with the backend, thread count, \
+whether --flip runs a second pass on the stereo mirror image (inference and refinement then cover both), \
+parameter count and model size. With no --model it uses the bundled model when its preset matches, \
+else freshly initialised weights of the preset (same cost for preprocessing and inference; decode + \
 NMS then sees few candidates, so say so when quoting it).\n\n\
 Examples:\n  odisp bench\n  odisp bench --preset od640 --iters 20 --threads 2"
 )]
@@ -39,9 +39,11 @@ pub struct Args {
     pub threads: Option<usize>,
     #[command(flatten)]
     pub engine: crate::models::EngineArgs,
-    /// Print JSON
+    #[command(flatten)]
+    pub json: crate::json_report::JsonArg,
+    /// Replace an existing --json file
     #[arg(long)]
-    pub json: bool,
+    pub force: bool,
     /// Time a training step instead of detection: upload, forward, loss (with hard-negative
     /// mining), backward and the AdamW update, on batches of synthetic pairs augmented and
     /// matched as `odisp train` does (the recipe of --config, default configs/od320.toml's
@@ -79,6 +81,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.iters == 0 {
         bail!("--iters must be at least 1");
     }
+    a.json.check(a.force, None)?;
     if a.train {
         return crate::bench_train::run(&a);
     }
@@ -150,7 +153,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         ("total", stats(t.4)),
     ];
     let threads = rayon::current_num_threads();
-    if a.json {
+    if a.json.json.is_some() {
         let mut v = serde_json::json!({
             "preset": det.meta.preset.name, "model": source, "backend": backend,
             "threads": threads, "iters": a.iters, "parameters": params, "fp32_bytes": bytes,
@@ -160,8 +163,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             v[k.replace(" + ", "_").replace(' ', "_")] =
                 serde_json::json!({"median_ms": m, "p90_ms": p});
         }
-        println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(ExitCode::SUCCESS);
+        a.json.write(&v)?;
+        if a.json.to_stdout() {
+            return Ok(ExitCode::SUCCESS);
+        }
     }
     println!(
         "preset {} ({}x{} per eye), model {source}",

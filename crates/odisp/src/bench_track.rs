@@ -6,6 +6,7 @@
 use crate::bench::{stats, Args};
 use crate::frames::{FrameSource, Prefetch};
 use anyhow::{bail, Result};
+use odisp_core::plural::{count, count_s};
 use odisp_track::{Tracker, TrackerParams};
 use std::path::Path;
 use std::process::ExitCode;
@@ -66,7 +67,7 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
         ("track", &track),
         ("total", &total),
     ];
-    if a.json {
+    if a.json.json.is_some() {
         let mut m = serde_json::Map::new();
         m.insert("engine".into(), choice.describe(&det).into());
         m.insert("frames".into(), total.len().into());
@@ -78,17 +79,19 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
             );
         }
         m.insert("frames_per_s".into(), (1e3 / mean(&total)).into());
-        println!("{}", serde_json::to_string_pretty(&m)?);
-        return Ok(ExitCode::SUCCESS);
+        a.json.write(&m)?;
+        if a.json.to_stdout() {
+            return Ok(ExitCode::SUCCESS);
+        }
     }
     println!("model {}", choice.describe(&det));
     println!(
-        "{} frames timed ({} passes over {}, {} warm-up frames untimed), {} threads",
-        total.len(),
-        passes,
+        "{} timed ({} over {}, {} untimed), {}",
+        count_s(total.len(), "frame"),
+        count(passes, "pass", "passes"),
         input.display(),
-        a.warmup,
-        rayon::current_num_threads()
+        count_s(a.warmup, "warm-up frame"),
+        count_s(rayon::current_num_threads(), "thread")
     );
     println!(
         "  {:<14} {:>9} {:>9} {:>9}",

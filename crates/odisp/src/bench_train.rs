@@ -136,7 +136,7 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         d => format!("burn on --device {d}, autodiff"),
     };
     let losses: Vec<f32> = times.iter().map(|t| t.loss_value).collect();
-    if a.json {
+    if a.json.json.is_some() {
         let mut v = serde_json::json!({
             "mode": "train", "preset": preset.name, "model": source, "backend": backend,
             "threads": threads, "batch": cfg.batch, "iters": a.iters,
@@ -146,8 +146,10 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         for (k, (m, p)) in rows {
             v[k] = serde_json::json!({"median_ms": m, "p90_ms": p});
         }
-        println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(ExitCode::SUCCESS);
+        a.json.write(&v)?;
+        if a.json.to_stdout() {
+            return Ok(ExitCode::SUCCESS);
+        }
     }
     println!(
         "training step, preset {} ({}x{} per eye), batch {}, model {source}",

@@ -10,17 +10,19 @@ use std::process::ExitCode;
 pub enum Command {
     /// Validate every file of a dataset and print a summary; exits with 1 if problems were found
     #[command(
-        after_help = "Decodes every image, parses every annotation and disparity map, and checks that sizes agree,\n\
-that left boxes lie in the top half and right boxes in the bottom half, that boxes are non-degenerate,\n\
+        after_help = "Decodes every image, parses every annotation and disparity map, and checks that sizes agree, \
+that left boxes lie in the top half and right boxes in the bottom half, that boxes are non-degenerate, \
 that each <delta> agrees with its boxes, and that the splits list existing images without overlap.\n\n\
 Example:\n  odisp dataset check data/synth"
     )]
     Check {
         /// Dataset folder (VOC layout or flat labelImg folder)
         dir: PathBuf,
-        /// Print the report as JSON
+        #[command(flatten)]
+        json: crate::json_report::JsonArg,
+        /// Replace an existing --json file
         #[arg(long)]
-        json: bool,
+        force: bool,
         /// Print every warning (by default the first 10)
         #[arg(long)]
         all_warnings: bool,
@@ -106,15 +108,16 @@ pub fn run(c: Command) -> Result<ExitCode> {
         Command::Check {
             dir,
             json,
+            force,
             all_warnings,
         } => {
+            json.check(force, None)?;
             let ds = Dataset::open(&dir)?;
             let pb = bar(ds.items.len() as u64, "check");
             let r = check(&ds, &|| pb.inc(1));
             pb.finish_and_clear();
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
+            json.write(&r)?;
+            if !json.to_stdout() {
                 print_report(&r, all_warnings);
             }
             Ok(if r.problems.is_empty() {

@@ -42,7 +42,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let s = write_dataset(&cfg, &a.out, true, &|| pb.inc(1))?;
     pb.finish_and_clear();
     std::fs::write(a.out.join(MARKER), "made by odisp demo\n")?;
-    println!("    {} objects", s.objects);
+    println!("    {}", odisp_core::plural::count_s(s.objects, "object"));
     println!("2/2 checking the dataset");
     let ds = Dataset::open(&a.out)?;
     let r = check(&ds, &|| {});

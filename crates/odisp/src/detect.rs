@@ -20,25 +20,25 @@ const MARKER: &str = ".odisp-detect";
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "Inputs are stacked stereo images (left eye on top), side-by-side frames with --sbs, or one pair\n\
-with --left/--right; a folder means every image in it, sorted by name (the frames of a video exported\n\
-as an image sequence). Without inputs the bundled model runs on the bundled sample pairs (samples/)\n\
+    after_help = "Inputs are stacked stereo images (left eye on top), side-by-side frames with --sbs, or one pair \
+with --left/--right; a folder means every image in it, sorted by name (the frames of a video exported \
+as an image sequence). Without inputs the bundled model runs on the bundled sample pairs (samples/) \
 and draws them into ./odisp-detect/.\n\n\
-The first pair of each input is checked to look like two views of one scene (its eyes' row\n\
-derivatives matched tile by tile at small offsets); one picture taken for a stacked pair, a\n\
-side-by-side frame without --sbs, or two unrelated images stop with an error that names the\n\
+The first pair of each input is checked to look like two views of one scene (its eyes' row \
+derivatives matched tile by tile at small offsets); one picture taken for a stacked pair, a \
+side-by-side frame without --sbs, or two unrelated images stop with an error that names the \
 reading that fits. Flat, textureless pairs are not judged; --no-pair-check skips the check.\n\n\
-The network gives each object's class, left box and (dx, dy). Its dx is then refined by matching the\n\
-left box's pixels in the right eye at whole-pixel offsets within dx +- (dx + 4) px (at most 96, never\n\
-below 0), and its dy within +- 2 rows (mean normalised cross-correlation of the box's 3 x 3 cells, sub-pixel\n\
-parabola). A match far from the network's dx must correlate better (--refine-penalty); where nothing\n\
-in that range correlates 0.5, offsets up to a quarter of the width are tried too (--refine-wide);\n\
-where nothing correlates the network's values stay. --no-refine reports the network's\n\
+The network gives each object's class, left box and (dx, dy). Its dx is then refined by matching the \
+left box's pixels in the right eye at whole-pixel offsets within dx +- (dx + 4) px (at most 96, never \
+below 0), and its dy within +- 2 rows (mean normalised cross-correlation of the box's 3 x 3 cells, sub-pixel \
+parabola). A match far from the network's dx must correlate better (--refine-penalty); where nothing \
+in that range correlates 0.5, offsets up to a quarter of the width are tried too (--refine-wide); \
+where nothing correlates the network's values stay. --no-refine reports the network's \
 values alone; --json keeps them as dx_net, dy_net.\n\n\
-Boxes, dx and dy are in the input's own per-eye pixels. Distance Z = f * B / dx needs --focal and\n\
---baseline (f in pixels at the input's width) or --calib: odisp's calibration JSON (written by\n\
-`odisp kitti`), KITTI's calib_cam_to_cam.txt (P_rect_02/P_rect_03) or an object calib file (P2/P3).\n\
-Without them, a calibration beside the image is used: NAME.calib.json next to it or\n\
+Boxes, dx and dy are in the input's own per-eye pixels. Distance Z = f * B / dx needs --focal and \
+--baseline (f in pixels at the input's width) or --calib: odisp's calibration JSON (written by \
+`odisp kitti`), KITTI's calib_cam_to_cam.txt (P_rect_02/P_rect_03) or an object calib file (P2/P3). \
+Without them, a calibration beside the image is used: NAME.calib.json next to it or \
 ../Calibration/NAME.json (as `odisp synth` and `odisp kitti` write them).\n\n\
 Examples:\n  odisp detect\n  odisp detect pair.png --focal 721.5 --baseline 0.54\n  odisp detect --sbs frames/ --json dets.json --draw out/\n  odisp detect --left L.png --right R.png --model runs/od320/best.odisp"
 )]
@@ -63,9 +63,9 @@ pub struct Args {
     /// Smallest class score to report
     #[arg(long, default_value_t = 0.5)]
     pub score_threshold: f32,
-    /// Write the detections as JSON (docs/FORMAT.md) to this file, or `-` for standard output
-    #[arg(long)]
-    pub json: Option<PathBuf>,
+    /// The detections as JSON (docs/FORMAT.md, "Detections file")
+    #[command(flatten)]
+    pub json: crate::json_report::JsonArg,
     /// Draw each pair with its detections (and ground truth when an annotation is beside it) into DIR
     #[arg(long, value_name = "DIR")]
     pub draw: Option<PathBuf>,
@@ -188,7 +188,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let (mut det, choice): (Detector, _) =
         models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
     // the header: which file runs on which engine, and why (not with --json -: stdout is JSON)
-    if a.json.as_deref() != Some(Path::new("-")) {
+    if !a.json.to_stdout() {
         println!("model {}", choice.describe(&det));
     }
     det.decode.score_threshold = a.score_threshold.max(1e-4);
@@ -262,13 +262,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     // every input file, resolved once: no output (--json, a drawing) may be one of them
     let inputs =
         crate::outputs::Inputs::new(jobs.iter().map(|j| j.1.as_path()).chain(a.right.as_deref()));
-    if let Some(j) = &a.json {
-        if j != Path::new("-") {
-            inputs.check_output(j, a.force)?;
-        }
-    }
+    a.json.check(a.force, Some(&inputs))?;
     a.rig.check()?;
-    let quiet = a.json.as_deref() == Some(Path::new("-"));
+    let quiet = a.json.to_stdout();
     let mut images = Vec::new();
     let mut total = Duration::ZERO;
     for (name, path, load, first) in &jobs {
@@ -312,14 +308,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         });
     }
     let summary = detection_summary(&images, a.score_threshold);
-    if let Some(j) = &a.json {
-        let f = DetectionsFile::new(images);
-        if j == Path::new("-") {
-            println!("{}", serde_json::to_string_pretty(&f)?);
-        } else {
-            f.save(j)?;
-            eprintln!("wrote {}", j.display());
-        }
+    if a.json.json.is_some() {
+        a.json.write(&DetectionsFile::new(images))?;
     }
     if !quiet {
         if let Some(d) = &draw {

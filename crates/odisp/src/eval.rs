@@ -15,19 +15,19 @@ use std::process::ExitCode;
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "Matches detections (docs/FORMAT.md, 'Detections file') to the split's annotations by image id\n\
-at IoU >= --iou (greedy by score, each ground truth once, difficult objects ignored), and reports\n\
-precision, recall and AP per class, the absolute dx error of matched objects (mean, max, share within\n\
-1/2/3/5 px, 1-px histogram as the paper's Table 2), recall by object height, and, where Disparity/\n\
-maps exist, the 95th / 97th percentile of ground-truth disparity inside each predicted left box.\n\
+    after_help = "Matches detections (docs/FORMAT.md, 'Detections file') to the split's annotations by image id \
+at IoU >= --iou (greedy by score, each ground truth once, difficult objects ignored), and reports \
+precision, recall and AP per class, the absolute dx error of matched objects (mean, max, share within \
+1/2/3/5 px, 1-px histogram as the paper's Table 2), recall by object height, and, where Disparity/ \
+maps exist, the 95th / 97th percentile of ground-truth disparity inside each predicted left box. \
 Disparity errors are in the dataset's per-eye pixels: detections made at another size are rescaled.\n\n\
-With --model (or neither --model nor --detections: the bundled model) the detector runs over the split\n\
-first. --shift-probe 20,40,60 repeats the paper's Figure 13 test: for each annotated object in turn, its\n\
-right-eye patch is moved k further pixels to the left (the hole it leaves is filled by interpolating\n\
-each row between the pixels beside it), and the report says how far the predicted dx moved: mean\n\
-|change - k| per k. A network that reads disparity from the pair follows the shift; one that guesses\n\
+With --model (or neither --model nor --detections: the bundled model) the detector runs over the split \
+first. --shift-probe 20,40,60 repeats the paper's Figure 13 test: for each annotated object in turn, its \
+right-eye patch is moved k further pixels to the left (the hole it leaves is filled by interpolating \
+each row between the pixels beside it), and the report says how far the predicted dx moved: mean \
+|change - k| per k. A network that reads disparity from the pair follows the shift; one that guesses \
 disparity from the object's size does not.\n\n\
-Disparities are refined by matching each box in the right eye (see `odisp detect --help`) unless\n\
+Disparities are refined by matching each box in the right eye (see `odisp detect --help`) unless \
 --no-refine is given; the report then also shows the network's own dx error (JSON: network_disparity).\n\n\
 Examples:\n  odisp eval --data data/synth-test --split test\n  odisp eval --data data/synth-test --model runs/od320/best.odisp --json\n  odisp eval --data data/synth-test --detections dets.json --split test\n  odisp eval --data data/synth-test --shift-probe 20,40,60"
 )]
@@ -58,9 +58,11 @@ pub struct Args {
     /// IoU threshold for a match
     #[arg(long, default_value_t = 0.5)]
     pub iou: f32,
-    /// Print one JSON object instead of tables
+    #[command(flatten)]
+    pub json: crate::json_report::JsonArg,
+    /// Replace an existing --json file
     #[arg(long)]
-    pub json: bool,
+    pub force: bool,
     /// Also draw the evaluation into this folder: pr.png (precision against recall per class),
     /// dx-error.png (|dx error| histogram), recall-by-height.png, misses.png and false-alarms.png
     /// (both eyes around the largest misses and the highest-scoring false alarms). Existing
@@ -414,6 +416,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(dir) = &a.plots {
         odisp_plot::report::check_free(dir)?;
     }
+    let inputs = crate::outputs::Inputs::new(a.detections.iter().map(|p| p.as_path()));
+    a.json.check(a.force, Some(&inputs))?;
     let (by_id, source, det) = match &a.detections {
         Some(p) => (load_detections(p)?, p.display().to_string(), None),
         None => {
@@ -462,7 +466,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         _ => None,
     };
-    if a.json {
+    if a.json.json.is_some() {
         let mut v = serde_json::to_value(&r)?;
         v["dx_refined"] = serde_json::Value::Bool(network.is_some());
         if let Some(s) = &settings {
@@ -477,8 +481,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         if !per_rig.is_empty() {
             v["per_rig"] = serde_json::to_value(&per_rig)?;
         }
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
+        a.json.write(&v)?;
+    }
+    if !a.json.to_stdout() {
         if let Some(s) = &settings {
             println!("Detector                            {s}");
         }

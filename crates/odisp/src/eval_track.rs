@@ -6,21 +6,21 @@ use anyhow::{bail, Result};
 use odisp_core::tracks::{self, FrameTracks};
 use odisp_data::synth::sequence::TRUTH_FILE;
 use odisp_track::evaluate::{evaluate_sequences, EvalParams, TrackMetrics};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "DATA is a sequence folder (with truth.jsonl, as `odisp synth --frames` writes it) or a\n\
-folder of them. The model and tracker run over every sequence (as `odisp track` does), or --tracks\n\
+    after_help = "DATA is a sequence folder (with truth.jsonl, as `odisp synth --frames` writes it) or a \
+folder of them. The model and tracker run over every sequence (as `odisp track` does), or --tracks \
 scores a tracks file already written (one sequence only).\n\n\
-A predicted and a true object match in a frame when their classes agree and their left boxes overlap\n\
-with IoU >= --iou. CLEAR MOT: pairs matched in the previous frame are kept while they still match,\n\
-the rest are assigned by the Kuhn-Munkres method; an id switch is a true object matched to another\n\
-track than before; MOTA = 1 - (misses + false positives + id switches) / true objects. IDF1 matches\n\
-whole true tracks to whole predicted tracks, one to one, maximising shared frames. Objects marked\n\
-difficult (mostly occluded or tiny) are not required and a prediction on one is not counted.\n\
-Distance error is reported by true distance (0-10, 10-20, 20-30, 30+ m), closing-speed error over\n\
+A predicted and a true object match in a frame when their classes agree and their left boxes overlap \
+with IoU >= --iou. CLEAR MOT: pairs matched in the previous frame are kept while they still match, \
+the rest are assigned by the Kuhn-Munkres method; an id switch is a true object matched to another \
+track than before; MOTA = 1 - (misses + false positives + id switches) / true objects. IDF1 matches \
+whole true tracks to whole predicted tracks, one to one, maximising shared frames. Objects marked \
+difficult (mostly occluded or tiny) are not required and a prediction on one is not counted. \
+Distance error is reported by true distance (0-10, 10-20, 20-30, 30+ m), closing-speed error over \
 matched objects, TTC error (relative) where the true TTC is under 5 s.\n\n\
 Examples:\n  odisp synth --out data/seq-test --frames 60 --fps 10 --count 5 --seed 3001\n  odisp eval-track data/seq-test\n  odisp eval-track data/seq-test/000 --tracks tracks.jsonl --json -"
 )]
@@ -39,9 +39,8 @@ pub struct Args {
     /// Smallest left-box IoU of a match
     #[arg(long, default_value_t = 0.5)]
     pub iou: f32,
-    /// Write the metrics as JSON to FILE, or `-` for standard output
-    #[arg(long, value_name = "FILE")]
-    pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub json: crate::json_report::JsonArg,
     /// Replace an existing --json file
     #[arg(long)]
     pub force: bool,
@@ -94,10 +93,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
         bail!("--iou {}: expected a number in (0, 1]", a.iou);
     }
     let seqs = sequences(&a.data)?;
-    if let Some(j) = a.json.as_deref().filter(|j| *j != Path::new("-")) {
-        crate::outputs::refuse_overwrite(j, a.force)?;
-    }
-    let quiet = a.json.as_deref() == Some(Path::new("-"));
+    a.json.check(a.force, None)?;
+    let quiet = a.json.to_stdout();
     let mut pairs: Vec<(Vec<FrameTracks>, Vec<FrameTracks>)> = Vec::new();
     let mut times = StageTimes::default();
     if let Some(t) = &a.tracks {
@@ -157,14 +154,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         detection_ms_per_frame: timed.then(|| times.per_frame_ms(times.detect)),
         tracking_ms_per_frame: timed.then(|| times.per_frame_ms(times.track)),
     };
-    if let Some(j) = &a.json {
-        let text = serde_json::to_string_pretty(&report)? + "\n";
-        if j == Path::new("-") {
-            print!("{text}");
-        } else {
-            std::fs::write(j, text).map_err(|e| anyhow::anyhow!("{}: {e}", j.display()))?;
-        }
-    }
+    a.json.write(&report)?;
     if !quiet {
         print_report(&report, &ep);
     }

@@ -18,28 +18,32 @@ const QUANTIZE_SCRIPT: &str = include_str!("quantize_int8.py");
 #[command(
     after_help = "Export a model to ONNX for ONNX Runtime, TensorRT (trtexec) or Rockchip's converter.\n\n\
 The graph ends at the raw per-map head outputs (conf_K [1, anchors*(classes+1), h, w] and loc_K [1, anchors*6, h, w], NCHW); decoding and NMS stay in odisp (`odisp detect --engine ort`), identical for every engine. The input `image` is the stacked pair [1, 3, 2H, W], normalised as (x - 127) / 128; shapes are static (one file per preset, as NPU toolchains want), or with --any-size the height and width are free (the same file then also runs `detect --zoom 2` on ONNX Runtime; the bundled models/od320*.onnx are made so). The model's preset, classes, priors, variances and normalisation are stored in the ONNX metadata (key `odisp`).\n\n\
---int8 writes QDQ INT8 (u8 activations, per-channel s8 weights) calibrated on real frames of --calib DATASET with ONNX Runtime's quantiser; it needs python3 with `pip install onnxruntime onnx numpy`.\n\n\
-Examples:\n  odisp export models/od320.odisp --onnx od320.onnx\n  odisp export models/od320.odisp --onnx od320-any.onnx --any-size\n  odisp export models/od320.odisp --onnx od320-int8.onnx --int8 --calib data/synth-train --calib-count 300"
+--int8 writes QDQ INT8 (u8 activations, per-channel s8 weights) calibrated on real frames of --calib-data DIR with ONNX Runtime's quantiser; it needs python3 with `pip install onnxruntime onnx numpy`.\n\n\
+Examples:\n  odisp export --out od320.onnx\n  odisp export --model runs/mine/best.odisp --out mine.onnx --any-size\n  odisp export --out od320-int8.onnx --int8 --calib-data data/train --calib-count 300"
 )]
 pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
-    pub model: Option<PathBuf>,
-    /// Output ONNX file
     #[arg(long)]
-    pub onnx: PathBuf,
+    pub model: Option<PathBuf>,
+    /// The model file as a positional argument (the older spelling of --model)
+    #[arg(hide = true, conflicts_with = "model")]
+    pub model_positional: Option<PathBuf>,
+    /// Output ONNX file (--onnx is the older spelling)
+    #[arg(long, alias = "onnx", value_name = "FILE")]
+    pub out: PathBuf,
     /// Refuse unless the model is of this preset (od320 or od640)
     #[arg(long)]
     pub preset: Option<String>,
     /// Quantise to INT8 (QDQ, u8 activations, per-channel s8 weights)
-    #[arg(long, requires = "calib")]
+    #[arg(long, requires = "calib_data")]
     pub int8: bool,
-    /// Dataset whose frames calibrate the INT8 ranges
-    #[arg(long)]
-    pub calib: Option<PathBuf>,
+    /// Dataset whose frames calibrate the INT8 ranges (--calib is the older spelling)
+    #[arg(long, alias = "calib", value_name = "DIR")]
+    pub calib_data: Option<PathBuf>,
     /// Frames used for calibration (spread evenly over the split)
     #[arg(long, default_value_t = 200)]
     pub calib_count: usize,
-    /// Split of --calib to take the frames from (`all` for every image)
+    /// Split of --calib-data to take the frames from (`all` for every image)
     #[arg(long, default_value = "train")]
     pub calib_split: String,
     /// Python interpreter with onnxruntime and onnx
@@ -61,13 +65,8 @@ fn write_f32(path: &Path, v: &[f32]) -> Result<()> {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let path = crate::models::model_path(a.model.as_deref())?;
-    if a.onnx.exists() && !a.force {
-        bail!(
-            "{} exists; pass --force to replace it or choose another path",
-            a.onnx.display()
-        );
-    }
+    let path = crate::models::model_path(a.model.as_deref().or(a.model_positional.as_deref()))?;
+    crate::outputs::check_output(&a.out, a.force, [path.as_path()])?;
     let model = modelfile::load(&path, &Device::flex())
         .with_context(|| format!("cannot load {}", path.display()))?;
     if let Some(p) = &a.preset {
@@ -95,11 +94,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         format!("input image [1, 3, {h2}, {w}]")
     };
     if !a.int8 {
-        std::fs::write(&a.onnx, &fp32)
-            .with_context(|| format!("cannot write {}", a.onnx.display()))?;
+        std::fs::write(&a.out, &fp32)
+            .with_context(|| format!("cannot write {}", a.out.display()))?;
         println!(
             "wrote {} ({} bytes, FP32, preset {}, {input}, {} outputs)",
-            a.onnx.display(),
+            a.out.display(),
             fp32.len(),
             meta.preset.name,
             2 * meta.preset.feature_maps().len()
@@ -108,7 +107,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
 
     // INT8: FP32 graph + calibration inputs in a temporary folder, then ONNX Runtime's quantiser
-    let calib = a.calib.as_ref().expect("clap requires --calib with --int8");
+    let calib = a
+        .calib_data
+        .as_ref()
+        .expect("clap requires --calib-data with --int8");
     let ds = Dataset::open(calib).with_context(|| format!("cannot open {}", calib.display()))?;
     let items = ds.split(&a.calib_split)?;
     if items.is_empty() {
@@ -152,11 +154,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if !status.success() {
         bail!("the INT8 quantiser failed ({status}); it needs python3 with `pip install onnxruntime onnx numpy`");
     }
-    std::fs::copy(&out, &a.onnx).with_context(|| format!("cannot write {}", a.onnx.display()))?;
-    let size = std::fs::metadata(&a.onnx)?.len();
+    std::fs::copy(&out, &a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    let size = std::fs::metadata(&a.out)?.len();
     println!(
         "wrote {} ({size} bytes, INT8 QDQ: u8 activations, per-channel s8 weights, {input}; FP32 was {} bytes)",
-        a.onnx.display(),
+        a.out.display(),
         fp32.len()
     );
     Ok(ExitCode::SUCCESS)

@@ -1,4 +1,4 @@
-//! `odisp info MODEL`: what a model file holds.
+//! `odisp info --model MODEL`: what a model file holds.
 
 use anyhow::Result;
 use burn::tensor::Device;
@@ -9,26 +9,38 @@ use std::process::ExitCode;
 #[derive(clap::Args)]
 pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
-    pub model: Option<PathBuf>,
-    /// Print the header as JSON
     #[arg(long)]
-    pub json: bool,
+    pub model: Option<PathBuf>,
+    /// The model file as a positional argument (the older spelling of --model)
+    #[arg(hide = true, conflicts_with = "model")]
+    pub model_positional: Option<PathBuf>,
+    #[command(flatten)]
+    pub json: crate::json_report::JsonArg,
+    /// Replace an existing --json file
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let path = crate::models::model_path(a.model.as_deref())?;
+    let path = crate::models::model_path(a.model.as_deref().or(a.model_positional.as_deref()))?;
+    a.json.check(
+        a.force,
+        Some(&crate::outputs::Inputs::new([path.as_path()])),
+    )?;
     let m = modelfile::load(&path, &Device::flex())?;
     let (params, bytes) = modelfile::size(&m.net);
     let file = std::fs::metadata(&path)?.len();
     let priors = m.meta.priors.priors().len();
-    if a.json {
+    if a.json.json.is_some() {
         let mut v = serde_json::to_value(&m.meta)?;
         v["parameters"] = params.into();
         v["fp32_bytes"] = bytes.into();
         v["file_bytes"] = file.into();
         v["prior_count"] = priors.into();
-        println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(ExitCode::SUCCESS);
+        a.json.write(&v)?;
+        if a.json.to_stdout() {
+            return Ok(ExitCode::SUCCESS);
+        }
     }
     let p = &m.meta.preset;
     println!("model        {}", path.display());

@@ -11,9 +11,7 @@ use std::sync::Mutex;
 pub enum Command {
     /// Import KITTI Stereo 2015: stacked images, dense disparity (disp_occ_0 or disp_noc_0), calibration
     #[command(
-        after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN_10.png, disp_occ_0/ (or disp_noc_0/) and\n\
-calib_cam_to_cam/NNNNNN.txt (f = P_rect_02[0,0], B = (P_rect_02[0,3] - P_rect_03[0,3]) / f).\n\
-The result has no object annotations: label it with the annotation tool.\n\n\
+        after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN_10.png, disp_occ_0/ (or disp_noc_0/) and calib_cam_to_cam/NNNNNN.txt (f = P_rect_02[0,0], B = (P_rect_02[0,3] - P_rect_03[0,3]) / f). The result has no object annotations: label it with the annotation tool.\n\n\
 Example:\n  odisp kitti stereo2015 --root ~/kitti/data_scene_flow --out data/kitti2015"
     )]
     Stereo2015 {
@@ -32,15 +30,17 @@ Example:\n  odisp kitti stereo2015 --root ~/kitti/data_scene_flow --out data/kit
     },
     /// Import the KITTI object benchmark: left boxes from label_2, right boxes by projecting the 3-D boxes with P3
     #[command(
-        after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN.png, label_2/NNNNNN.txt and calib/NNNNNN.txt.\n\
-DontCare is skipped; truncated > 0 -> <truncated>1, occluded >= 2 -> <difficult>1; class names lowercased.\n\n\
+        after_help = "Reads ROOT/training/{image_2,image_3}/NNNNNN.png, label_2/NNNNNN.txt and calib/NNNNNN.txt. DontCare is skipped; truncated > 0 -> <truncated>1, occluded >= 2 -> <difficult>1; class names lowercased.\n\n\
 Example:\n  odisp kitti object --root ~/kitti/object --out data/kitti-object"
     )]
     Object {
+        /// KITTI object folder holding training/ (or training/ itself)
         #[arg(long)]
         root: PathBuf,
+        /// Output dataset folder (empty or absent)
         #[arg(long)]
         out: PathBuf,
+        /// Write into a non-empty output folder
         #[arg(long)]
         force: bool,
     },

@@ -13,6 +13,7 @@ mod export;
 mod frames;
 mod heap;
 mod info;
+mod json_report;
 mod kitti;
 mod label;
 mod models;
@@ -35,8 +36,8 @@ use std::process::ExitCode;
     name = "odisp",
     version,
     about = "Find objects in a stereo pair and measure each object's disparity (and distance) directly",
-    long_about = "odisp works on stacked stereo images: the left eye on top, the right eye below, one image of W x 2H.\n\
-Objects are annotated as pairs of boxes (left box, right box) in an extended Pascal VOC file, and their\n\
+    long_about = "odisp works on stacked stereo images: the left eye on top, the right eye below, one image of W x 2H. \
+Objects are annotated as pairs of boxes (left box, right box) in an extended Pascal VOC file, and their \
 object disparity (dx, dy) follows the definition of 'Object Disparity' (Wang, 2021), section 2.\n\n\
 Start with `odisp detect` (the bundled model on the bundled samples), then see `odisp <command> --help`.",
     after_help = "Examples:\n  odisp detect\n  odisp detect pair.png --focal 721.5 --baseline 0.54 --draw out/\n  odisp train --data data/train --config configs/od320.toml --out runs/od320\n  odisp eval --data data/test --model runs/od320/best.odisp\n  odisp demo\n  odisp synth --out data/synth --count 500 --seed 1\n  odisp dataset check data/synth\n  odisp stack left.png right.png -o pair.png\n  odisp eval --data data/synth --detections dets.json"
@@ -48,6 +49,10 @@ struct Cli {
     /// decompression bombs and typos in --resize)
     #[arg(long, global = true, value_name = "N", default_value_t = 100)]
     max_megapixels: u64,
+    /// No progress bars or progress lines on long jobs (train, synth, eval, track, ...); results,
+    /// warnings and errors are still printed
+    #[arg(long, short = 'q', global = true)]
+    quiet: bool,
 }
 
 #[derive(Subcommand)]
@@ -89,6 +94,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     odisp_core::stereo::set_max_pixels(cli.max_megapixels.saturating_mul(1_000_000));
+    progress::set_quiet(cli.quiet);
     let result = match cli.command {
         Command::Demo(a) => demo::run(a),
         Command::Stack(a) => stack::run_stack(a),

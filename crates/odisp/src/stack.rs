@@ -17,7 +17,7 @@ pub struct StackArgs {
     /// Right-eye image (not with --sbs)
     pub right: Option<PathBuf>,
     /// Output stacked image (png or jpg, by extension)
-    #[arg(short, long)]
+    #[arg(short = 'o', long = "out", alias = "output", value_name = "FILE")]
     pub output: PathBuf,
     /// The input is one side-by-side frame: left eye in the left half, right eye in the right half
     #[arg(long)]
@@ -38,7 +38,7 @@ pub struct UnstackArgs {
     /// Stacked image (left on top, right below; even height)
     pub stacked: PathBuf,
     /// Output folder for NAME_left.png and NAME_right.png
-    #[arg(short, long)]
+    #[arg(short = 'o', long = "out", alias = "output", value_name = "DIR")]
     pub output: PathBuf,
     /// Overwrite existing files
     #[arg(long)]

@@ -11,22 +11,22 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "Writes DIR/JPEGImages (stacked images), DIR/Annotations (extended VOC), DIR/Disparity (exact dense\n\
-left disparity, KITTI 16-bit encoding), DIR/Calibration (focal length and baseline of each scene's rig, for distances)\n\
-and DIR/ImageSets/Main/{train,val,test}.txt, and DIR/synth-style.toml (the style used, every knob). The same\n\
-seed and style give the same images. Objects: cars, pedestrians, cyclists, trucks, at disparities of about 1\n\
+    after_help = "Writes DIR/JPEGImages (stacked images), DIR/Annotations (extended VOC), DIR/Disparity (exact dense \
+left disparity, KITTI 16-bit encoding), DIR/Calibration (focal length and baseline of each scene's rig, for distances) \
+and DIR/ImageSets/Main/{train,val,test}.txt, and DIR/synth-style.toml (the style used, every knob). The same \
+seed and style give the same images. Objects: cars, pedestrians, cyclists, trucks, at disparities of about 1 \
 to 60 px at 640 px width, occluding each other and cut by all four image edges.\n\n\
-Styles (--style): `street` (default) is a road under sky and buildings. `broad` randomises the world for\n\
-pretraining a detector that transfers to real cameras: streets, parking lots, yards and rooms, real\n\
-photographs as backdrops and floors, unlabelled distractors (boxes, poles, signs, fences, blobs, lone wheels,\n\
-window rows, tables), greyscale frames, JPEG artefacts, vignetting, focal lengths and camera heights over a\n\
-wide range. `heldout` is a world no training style draws from (greyscale rooms and yards over photographs\n\
+Styles (--style): `street` (default) is a road under sky and buildings. `broad` randomises the world for \
+pretraining a detector that transfers to real cameras: streets, parking lots, yards and rooms, real \
+photographs as backdrops and floors, unlabelled distractors (boxes, poles, signs, fences, blobs, lone wheels, \
+window rows, tables), greyscale frames, JPEG artefacts, vignetting, focal lengths and camera heights over a \
+wide range. `heldout` is a world no training style draws from (greyscale rooms and yards over photographs \
 kept apart), for measuring transfer. A TOML file changes any knob of a built-in style; see docs/SYNTH.md.\n\n\
-With --frames N, writes --count sequences (default 1) as folders DIR/000, DIR/001, ...: each is\n\
-a dataset of its N frames (all in the test split) with truth.jsonl (per frame: track id, boxes,\n\
-disparity, distance, closing speed and time to collision; the format `odisp track` writes) and\n\
-sequence.json (fps, rig, camera speed). Parked, leading, braking, overtaking, oncoming and crossing\n\
-objects, a camera moving at --ego-speed, and objects arriving over time (docs/FORMAT.md,\n\
+With --frames N, writes --count sequences (default 1) as folders DIR/000, DIR/001, ...: each is \
+a dataset of its N frames (all in the test split) with truth.jsonl (per frame: track id, boxes, \
+disparity, distance, closing speed and time to collision; the format `odisp track` writes) and \
+sequence.json (fps, rig, camera speed). Parked, leading, braking, overtaking, oncoming and crossing \
+objects, a camera moving at --ego-speed, and objects arriving over time (docs/FORMAT.md, \
 \"Sequences\").\n\n\
 Examples:\n  odisp synth --out data/train --count 2000 --seed 1\n  odisp synth --out data/broad --count 4000 --seed 21 --style broad\n  odisp synth --out data/test --count 200 --seed 1001 --eye-size 640x320 --dy-max 2\n  odisp synth --out data/rigs --count 240 --seed 1002 --rig rectified:0 --rig misaligned:2\n  odisp synth --print-style broad > my-style.toml\n  odisp synth --out data/seq-test --frames 60 --fps 10 --count 5 --seed 3001"
 )]

@@ -8,6 +8,7 @@ use crate::video::VideoWriter;
 use anyhow::{bail, Context, Result};
 use odisp_core::calib::Calibration;
 use odisp_core::draw::draw_tracks;
+use odisp_core::plural::count_s;
 use odisp_core::stereo::save_rgb;
 use odisp_core::tracks::{FrameTracks, TracksWriter};
 use odisp_net::Detector;
@@ -18,25 +19,25 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "INPUT is a sequence: a folder of stacked frames (left eye on top; side-by-side\n\
-frames with --sbs), a sequence folder written by `odisp synth --frames` (its frames, fps and rig\n\
-are used), or a video file (mp4, mkv, avi, mov, webm, m4v, mpg; stacked or --sbs) decoded by the\n\
-ffmpeg program (`apt-get install ffmpeg`). Or two folders of left and right frames with --left\n\
+    after_help = "INPUT is a sequence: a folder of stacked frames (left eye on top; side-by-side \
+frames with --sbs), a sequence folder written by `odisp synth --frames` (its frames, fps and rig \
+are used), or a video file (mp4, mkv, avi, mov, webm, m4v, mpg; stacked or --sbs) decoded by the \
+ffmpeg program (`apt-get install ffmpeg`). Or two folders of left and right frames with --left \
 and --right. Frames are taken in file-name order; a folder has no timing, so give --fps.\n\n\
-Each frame runs the detector (see `odisp detect --help`), then the tracker: a Kalman filter per\n\
-object on its box and on its disparity (filtered in disparity, with the motion of an object whose\n\
-depth changes at a constant rate), detections assigned to tracks by the Kuhn-Munkres method on box\n\
-overlap and disparity agreement. Detections scoring --score-threshold or more start tracks; weaker\n\
-ones down to --keep-score only continue confirmed tracks. A track is reported (and gets its id)\n\
-after 2 hits and survives 0.5 s without a detection. Every rule of the tracker is listed by\n\
+Each frame runs the detector (see `odisp detect --help`), then the tracker: a Kalman filter per \
+object on its box and on its disparity (filtered in disparity, with the motion of an object whose \
+depth changes at a constant rate), detections assigned to tracks by the Kuhn-Munkres method on box \
+overlap and disparity agreement. Detections scoring --score-threshold or more start tracks; weaker \
+ones down to --keep-score only continue confirmed tracks. A track is reported (and gets its id) \
+after 2 hits and survives 0.5 s without a detection. Every rule of the tracker is listed by \
 --print-tracker and can be changed with --tracker FILE.\n\n\
-Distance Z = f * B / dx, closing speed -dZ/dt and time to collision Z / closing speed (TTC, only\n\
-while the object closes) come from the filtered disparity and its rate, each with its standard\n\
-deviation. TTC needs no calibration (it equals dx over its rate); distance and speed need --focal\n\
-and --baseline, --calib, a sequence folder's rig, or a calibration beside the input: NAME.calib.json\n\
+Distance Z = f * B / dx, closing speed -dZ/dt and time to collision Z / closing speed (TTC, only \
+while the object closes) come from the filtered disparity and its rate, each with its standard \
+deviation. TTC needs no calibration (it equals dx over its rate); distance and speed need --focal \
+and --baseline, --calib, a sequence folder's rig, or a calibration beside the input: NAME.calib.json \
 next to a video or the first frame, or ../Calibration/NAME.json.\n\n\
---out writes JSON lines, one frame per line (docs/FORMAT.md, \"Tracks file\"), each line whole and\n\
-flushed: a run stopped by a broken frame leaves every line before it valid. --draw writes each frame\n\
+--out writes JSON lines, one frame per line (docs/FORMAT.md, \"Tracks file\"), each line whole and \
+flushed: a run stopped by a broken frame leaves every line before it valid. --draw writes each frame \
 with its tracks as PNG; --video writes them as a video (through ffmpeg).\n\n\
 Examples:\n  odisp track samples/street-sequence.mp4 --out tracks.jsonl --video tracks.mp4\n  odisp track frames/ --fps 30 --focal 721.5 --baseline 0.54 --out tracks.jsonl\n  odisp track --sbs clip.mp4 --calib calib.json --draw out/\n  odisp track --left left/ --right right/ --fps 15 --out -"
 )]
@@ -338,10 +339,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let times = times?;
     say(format!(
-        "{} frames at {fps} fps: {} tracks, {} objects with a time to collision; detection {:.1} ms, tracking {:.3} ms per frame",
-        times.frames,
-        ids.len(),
-        with_ttc,
+        "{} at {fps} fps: {}, {} with a time to collision; detection {:.1} ms, tracking {:.3} ms per frame",
+        count_s(times.frames, "frame"),
+        count_s(ids.len(), "track"),
+        count_s(with_ttc, "object"),
         times.per_frame_ms(times.detect),
         times.per_frame_ms(times.track)
     ));

@@ -119,7 +119,7 @@ impl Bars {
 
     /// The plain line for the bar's position, when one is due.
     fn plain_line(&self, pb: &ProgressBar) {
-        if !pb.is_hidden() {
+        if !pb.is_hidden() || crate::progress::quiet() {
             return;
         }
         let (pos, len) = (pb.position(), pb.length().unwrap_or(0));
@@ -157,7 +157,7 @@ fn clock(secs: f64) -> String {
 impl Progress for Bars {
     fn stage(&self, msg: &str, len: u64) {
         *self.plain.lock().expect("plain") = Plain::new();
-        let pb = ProgressBar::new(len);
+        let pb = crate::progress::new_bar(len);
         pb.set_style(
             ProgressStyle::with_template(
                 "{prefix} [{bar:30}] {pos}/{len} {msg} ({per_sec}, eta {eta})",
@@ -300,8 +300,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let curve = out.join("curve.png");
     odisp_net::curve::draw(&out, &curve)?;
     println!(
-        "trained {} steps ({:.0} s); best epoch {}; models in {} (best.odisp, last.odisp); curve {}",
-        state.step,
+        "trained {} ({:.0} s); best epoch {}; models in {} (best.odisp, last.odisp); curve {}",
+        odisp_core::plural::count_s(state.step, "step"),
         state.seconds,
         state.best_epoch.map_or("-".into(), |e| e.to_string()),
         out.display(),

@@ -238,7 +238,7 @@ fn eval_with_model_info_and_bench() {
     assert_eq!(v["images"], 3);
     assert!(v["recall_by_height"]["64+"].is_object(), "{out}");
     assert_eq!(v["shift_probe"].as_array().unwrap().len(), 2);
-    let o = odisp(&["info", s(&m)]);
+    let o = odisp(&["info", "--model", s(&m)]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(

@@ -36,11 +36,14 @@ fn ort_engine_detects_what_burn_detects() {
     let onnx = tmp.path().join("od320.onnx");
     let out = ok(&odisp(&[
         "export",
+        "--model",
         "models/od320.odisp",
-        "--onnx",
+        "--out",
         onnx.to_str().unwrap(),
     ]));
     assert!(out.contains("FP32"), "{out}");
+    // the older spelling (positional model, --onnx) still works: refused here only for the
+    // existing output
     // an existing output is not replaced without --force
     let o = odisp(&[
         "export",

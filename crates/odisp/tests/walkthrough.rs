@@ -193,8 +193,9 @@ fn label_fine_tune_evaluate_export_detect() {
     let onnx = tmp.path().join("mine.onnx");
     ok(&odisp(&[
         "export",
+        "--model",
         best.to_str().unwrap(),
-        "--onnx",
+        "--out",
         onnx.to_str().unwrap(),
     ]));
     if std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some() {
