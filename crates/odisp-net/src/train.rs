@@ -871,7 +871,113 @@ fn choose_starts(
     }
 }
 
+/// What [`prepare`] makes ready: the run's configuration (classes filled in), the model's
+/// header, the images in memory and the schedule.
+struct Prepared {
+    cfg: TrainConfig,
+    preset: odisp_ssd::Preset,
+    meta: ModelMeta,
+    data: Vec<TrainSample>,
+    val: Vec<ValSample>,
+    steps_per_epoch: usize,
+    total_steps: usize,
+}
+
+/// Train (or, with `run.resume`, continue) a run: [`prepare`] the data, [`start`] or restore the
+/// network and optimiser, then per step of the loader: the optimiser step, its logs, a
+/// [`Checkpoints::save`] when due and a validation ([`Validation::after`]) when due.
 pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
+    let mut p = prepare(run, progress)?;
+    let device = run.device.clone().autodiff();
+    let checkpoints = Checkpoints::new(&run.out);
+    let (mut net, mut optim, mut state) = match start(run, &mut p, &checkpoints, &device, progress)?
+    {
+        Start::Train(net, optim, state) => (net, optim, state),
+        Start::Finished(state) => return Ok(state),
+    };
+    let (cfg, meta) = (&p.cfg, &mut p.meta);
+    let end_step = run
+        .max_steps
+        .map_or(p.total_steps, |m| (state.step + m).min(p.total_steps));
+    let rx = spawn_loader(
+        std::sync::Arc::new(std::mem::take(&mut p.data)),
+        cfg.clone(),
+        augment_config(cfg, p.preset.eye_width, p.preset.eye_height),
+        meta.priors.priors(),
+        state.step,
+        end_step,
+        p.steps_per_epoch,
+    );
+    let loss_cfg = cfg.loss();
+    // the bar (and its ETA) covers what this invocation trains: to --max-steps where given
+    progress.stage("training", end_step as u64);
+    progress.set_position(state.step as u64);
+    let input = (
+        2 * p.preset.eye_height as usize,
+        p.preset.eye_width as usize,
+    );
+    let mut steps = StepLog::new(run, state.step, state.seconds);
+    let mut validation = Validation::new(run, &p.val);
+    for (step, batch) in rx {
+        let lr = cfg.lr_at(step, p.total_steps);
+        let (next, t) = crate::train_bench::timed_step(
+            net,
+            &mut optim,
+            batch,
+            input,
+            meta.anchors,
+            &loss_cfg,
+            lr,
+            &device,
+        );
+        net = next;
+        if !t.loss_value.is_finite() {
+            bail!(
+                "loss became {} at step {step} (lr {lr:.2e}); stopped. The last good checkpoint (step {}) is named in {}; lower lr or set grad_clip and --resume",
+                t.loss_value,
+                state.step,
+                checkpoints.state_path().display()
+            );
+        }
+        state.step = step + 1;
+        steps.record(&mut state, &t, lr, end_step, progress)?;
+        let epoch_done = state.step % p.steps_per_epoch == 0;
+        if state.step % cfg.checkpoint_steps == 0 || epoch_done || state.step == end_step {
+            meta.training = training_record(run, &state, state.step / p.steps_per_epoch);
+            checkpoints.save(&net, &optim, &mut state, meta)?;
+        }
+        let val_now =
+            epoch_done || (cfg.val_every_steps > 0 && state.step % cfg.val_every_steps == 0);
+        if val_now {
+            let train_loss = steps.take_epoch_loss();
+            let stop = validation.after(&net, meta, &mut state, train_loss, lr, progress)?;
+            if stop && state.step < p.total_steps {
+                state.stopped_early = true;
+                meta.training = training_record(run, &state, state.step / p.steps_per_epoch);
+                checkpoints.save(&net, &optim, &mut state, meta)?;
+                progress.println(format!(
+                    "stopping early at step {} of {}: {} validations without a better score (patience {}); best.odisp is epoch {}",
+                    state.step,
+                    p.total_steps,
+                    state.stale,
+                    cfg.patience,
+                    state.best_epoch.map_or("-".into(), |e| e.to_string())
+                ));
+                break;
+            }
+            save_json(&checkpoints.state_path(), &state)?;
+        }
+    }
+    progress.finish();
+    if state.step < end_step && !state.stopped_early {
+        bail!("the data loader stopped early at step {}", state.step);
+    }
+    Ok(state)
+}
+
+/// Check the run folder, choose the classes, write the config (a new run), and load the training
+/// and validation images; the schedule follows from the number of training images.
+fn prepare(run: &TrainRun, progress: &dyn Progress) -> Result<Prepared> {
     let mut cfg = run.cfg.clone();
     cfg.validate().map_err(|e| anyhow!(e))?;
     check_run_folder(run)?;
@@ -885,8 +991,6 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
     cfg.classes = classes;
 
     std::fs::create_dir_all(&run.out).with_context(|| run.out.display().to_string())?;
-    let state_path = run.out.join("state.json");
-    let last_model = run.out.join("last.odisp");
     if !run.resume {
         std::fs::write(run.out.join("config.toml"), run.cfg.to_toml())?;
     }
@@ -917,171 +1021,215 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             crate::config::AUTO_EPOCH_IMAGES
         ));
     }
-    let total_steps = steps_per_epoch * epochs;
+    Ok(Prepared {
+        cfg,
+        preset,
+        meta,
+        data,
+        val,
+        steps_per_epoch,
+        total_steps: steps_per_epoch * epochs,
+    })
+}
 
-    let device = run.device.clone().autodiff();
-    let (mut net, class_map) = if run.resume {
-        // the checkpoint's weights replace these below
-        (OdSsd::new(&meta.net_config(), &device), None)
-    } else {
-        initial_net(run, &cfg, &meta, &data, &device, progress)?
-    };
-    let mut optim: ModuleOptimizer = cfg.optimizer();
-    let mut state = RunState {
-        step: 0,
-        steps_per_epoch,
-        best_score: None,
-        best_epoch: None,
-        seconds: 0.0,
-        checkpoint: None,
-        init: run.init.as_ref().map(|p| p.display().to_string()),
-        class_map,
-        stale: 0,
-        stopped_early: false,
-    };
-    if run.resume {
-        let text = std::fs::read_to_string(&state_path)
-            .with_context(|| format!("--resume: {}", state_path.display()))?;
-        state = serde_json::from_str(&text)
-            .with_context(|| format!("--resume: {}", state_path.display()))?;
-        if state.steps_per_epoch != steps_per_epoch {
-            bail!(
-                "--resume: the training split changed ({} steps per epoch, the run had {})",
-                steps_per_epoch,
-                state.steps_per_epoch
-            );
-        }
-        if state.stopped_early {
-            progress.println(format!(
-                "the run stopped early at step {} ({} validations without a better score); nothing to resume",
-                state.step, cfg.patience
-            ));
-            return Ok(state);
-        }
-        // Runs from before named checkpoints kept one last.odisp + last.optim pair.
-        let ck = state.checkpoint.clone().unwrap_or_else(|| "last".into());
-        let ck_model = run.out.join(format!("{ck}.odisp"));
-        let ck_optim = run.out.join(format!("{ck}.optim"));
-        let m = modelfile::load(&ck_model, &device)?;
-        check_fits("--resume", &ck_model, &m.meta, &cfg, &preset)?;
-        net = m.net;
-        // A run keeps the prior layout it started with, also across a change of the default.
-        meta.priors = m.meta.priors;
-        if m.meta.variances != meta.variances {
-            bail!(
-                "--resume: {} encodes its targets with {:?}, the config asks for {:?}",
-                ck_model.display(),
-                m.meta.variances,
-                meta.variances
-            );
-        }
-        optim = optim
-            .load(&ck_optim)
-            .map_err(|e| anyhow!("--resume: {}: {e}", ck_optim.display()))?;
-        // Lines a killed run logged after its last checkpoint are logged again on the way back.
-        for f in ["steps.jsonl", "log.jsonl"] {
-            truncate_log(&run.out.join(f), state.step)?;
-        }
-        progress.println(format!(
-            "resuming at step {} of {total_steps} (epoch {})",
-            state.step,
-            state.step / steps_per_epoch + 1
-        ));
+/// Where [`start`] leaves a run.
+enum Start {
+    /// The network, optimiser and run state to train from.
+    Train(OdSsd, ModuleOptimizer, RunState),
+    /// A resumed run that had already stopped early: nothing to train.
+    Finished(RunState),
+}
+
+/// The network, optimiser and run state to train from: fresh (or from `--init`) for a new run,
+/// the current checkpoint's for `--resume`.
+fn start(
+    run: &TrainRun,
+    p: &mut Prepared,
+    checkpoints: &Checkpoints,
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<Start> {
+    let optim: ModuleOptimizer = p.cfg.optimizer();
+    if !run.resume {
+        let (net, class_map) = initial_net(run, &p.cfg, &p.meta, &p.data, device, progress)?;
+        let state = RunState {
+            step: 0,
+            steps_per_epoch: p.steps_per_epoch,
+            best_score: None,
+            best_epoch: None,
+            seconds: 0.0,
+            checkpoint: None,
+            init: run.init.as_ref().map(|p| p.display().to_string()),
+            class_map,
+            stale: 0,
+            stopped_early: false,
+        };
+        return Ok(Start::Train(net, optim, state));
     }
-    let priors = meta.priors.priors();
-    let aug = augment_config(&cfg, preset.eye_width, preset.eye_height);
-    let data = std::sync::Arc::new(data);
-    let end_step = run
-        .max_steps
-        .map_or(total_steps, |m| (state.step + m).min(total_steps));
-    let rx = spawn_loader(
-        data.clone(),
-        cfg.clone(),
-        aug,
-        priors,
+    let state = checkpoints.state()?;
+    if state.steps_per_epoch != p.steps_per_epoch {
+        bail!(
+            "--resume: the training split changed ({} steps per epoch, the run had {})",
+            p.steps_per_epoch,
+            state.steps_per_epoch
+        );
+    }
+    if state.stopped_early {
+        progress.println(format!(
+            "the run stopped early at step {} ({} validations without a better score); nothing to resume",
+            state.step, p.cfg.patience
+        ));
+        return Ok(Start::Finished(state));
+    }
+    let (ck_model, ck_optim) = checkpoints.current(&state);
+    let m = modelfile::load(&ck_model, device)?;
+    check_fits("--resume", &ck_model, &m.meta, &p.cfg, &p.preset)?;
+    // A run keeps the prior layout it started with, also across a change of the default.
+    p.meta.priors = m.meta.priors;
+    if m.meta.variances != p.meta.variances {
+        bail!(
+            "--resume: {} encodes its targets with {:?}, the config asks for {:?}",
+            ck_model.display(),
+            m.meta.variances,
+            p.meta.variances
+        );
+    }
+    let optim = optim
+        .load(&ck_optim)
+        .map_err(|e| anyhow!("--resume: {}: {e}", ck_optim.display()))?;
+    // Lines a killed run logged after its last checkpoint are logged again on the way back.
+    for f in ["steps.jsonl", "log.jsonl"] {
+        truncate_log(&run.out.join(f), state.step)?;
+    }
+    progress.println(format!(
+        "resuming at step {} of {} (epoch {})",
         state.step,
-        end_step,
-        steps_per_epoch,
-    );
-    let loss_cfg = cfg.loss();
-    // the bar (and its ETA) covers what this invocation trains: to --max-steps where given
-    progress.stage("training", end_step as u64);
-    progress.set_position(state.step as u64);
-    let (h2, w) = (2 * preset.eye_height as usize, preset.eye_width as usize);
-    let mut epoch_loss = (0.0f64, 0usize);
-    let mut recent = std::collections::VecDeque::new();
-    let mut recent_iou = std::collections::VecDeque::new();
-    // mean of the last 20 values pushed (the progress bar's and steps.jsonl's smoothing)
-    let window_mean = |w: &mut std::collections::VecDeque<f32>, v: f32| {
-        w.push_back(v);
-        if w.len() > 20 {
-            w.pop_front();
+        p.total_steps,
+        state.step / p.steps_per_epoch + 1
+    ));
+    Ok(Start::Train(m.net, optim, state))
+}
+
+/// A run's checkpoints. A checkpoint is the pair `ckpt-STEP.odisp` + `ckpt-STEP.optim`, made
+/// current by the atomic rewrite of `state.json` that names it; only then is the previous pair
+/// removed, so a kill at any point leaves `state.json` naming a complete pair. `last.odisp` is a
+/// convenience copy of the current model.
+struct Checkpoints {
+    out: PathBuf,
+}
+
+impl Checkpoints {
+    fn new(out: &Path) -> Checkpoints {
+        Checkpoints {
+            out: out.to_path_buf(),
         }
-        w.iter().sum::<f32>() / w.len() as f32
-    };
-    let t_run = Instant::now();
-    let start_step = state.step;
-    let seconds_before = state.seconds;
-    // A checkpoint is the pair ckpt-STEP.odisp + ckpt-STEP.optim, made current by the atomic rewrite
-    // of state.json that names it; only then is the previous pair removed. A kill at any point
-    // leaves state.json naming a complete pair.
-    let out_dir = run.out.clone();
-    let save_last = |net: &OdSsd,
-                     optim: &ModuleOptimizer,
-                     state: &mut RunState,
-                     meta: &ModelMeta|
-     -> Result<()> {
+    }
+
+    fn state_path(&self) -> PathBuf {
+        self.out.join("state.json")
+    }
+
+    /// The run's `state.json`.
+    fn state(&self) -> Result<RunState> {
+        let path = self.state_path();
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("--resume: {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("--resume: {}", path.display()))
+    }
+
+    /// The current checkpoint's model and optimiser files (runs from before named checkpoints
+    /// kept one `last.odisp` + `last.optim` pair).
+    fn current(&self, state: &RunState) -> (PathBuf, PathBuf) {
+        let ck = state.checkpoint.clone().unwrap_or_else(|| "last".into());
+        (
+            self.out.join(format!("{ck}.odisp")),
+            self.out.join(format!("{ck}.optim")),
+        )
+    }
+
+    fn save(
+        &self,
+        net: &OdSsd,
+        optim: &ModuleOptimizer,
+        state: &mut RunState,
+        meta: &ModelMeta,
+    ) -> Result<()> {
         let name = format!("ckpt-{:06}", state.step);
-        let model = out_dir.join(format!("{name}.odisp"));
-        let opt = out_dir.join(format!("{name}.optim"));
+        let model = self.out.join(format!("{name}.odisp"));
+        let opt = self.out.join(format!("{name}.optim"));
         modelfile::save(&model, meta, net.clone())?;
-        let tmp = out_dir.join(format!("{name}.optim.tmp"));
+        let tmp = self.out.join(format!("{name}.optim.tmp"));
         optim
             .save(&tmp)
             .map_err(|e| anyhow!("{}: {e}", tmp.display()))?;
         std::fs::rename(&tmp, &opt)?;
         let previous = state.checkpoint.replace(name.clone());
-        save_json(&state_path, state)?;
+        save_json(&self.state_path(), state)?;
         if let Some(p) = previous.filter(|p| *p != name) {
-            let _ = std::fs::remove_file(out_dir.join(format!("{p}.odisp")));
-            let _ = std::fs::remove_file(out_dir.join(format!("{p}.optim")));
+            let _ = std::fs::remove_file(self.out.join(format!("{p}.odisp")));
+            let _ = std::fs::remove_file(self.out.join(format!("{p}.optim")));
         }
-        // a convenience copy for `odisp detect --model RUN/last.odisp`
-        let tmp = out_dir.join("last.odisp.tmp");
+        let tmp = self.out.join("last.odisp.tmp");
         std::fs::copy(&model, &tmp)?;
-        std::fs::rename(&tmp, &last_model)?;
+        std::fs::rename(&tmp, self.out.join("last.odisp"))?;
         Ok(())
-    };
-    for (step, batch) in rx {
-        let lr = cfg.lr_at(step, total_steps);
-        let (next, t) = crate::train_bench::timed_step(
-            net,
-            &mut optim,
-            batch,
-            (h2, w),
-            meta.anchors,
-            &loss_cfg,
-            lr,
-            &device,
-        );
-        net = next;
-        let value = t.loss_value;
-        if !value.is_finite() {
-            bail!(
-                "loss became {value} at step {step} (lr {lr:.2e}); stopped. The last good checkpoint (step {}) is named in {}; lower lr or set grad_clip and --resume",
-                state.step,
-                state_path.display()
-            );
+    }
+}
+
+/// The per-step record: the smoothed loss and positive IoU (the mean of the last 20 steps) on
+/// the progress bar and in `steps.jsonl` every 10 steps, the epoch's mean loss, and the run's time.
+struct StepLog {
+    path: PathBuf,
+    batch: usize,
+    start_step: usize,
+    seconds_before: f64,
+    t_run: Instant,
+    epoch_loss: (f64, usize),
+    recent: std::collections::VecDeque<f32>,
+    recent_iou: std::collections::VecDeque<f32>,
+}
+
+impl StepLog {
+    fn new(run: &TrainRun, start_step: usize, seconds_before: f64) -> StepLog {
+        StepLog {
+            path: run.out.join("steps.jsonl"),
+            batch: run.cfg.batch,
+            start_step,
+            seconds_before,
+            t_run: Instant::now(),
+            epoch_loss: (0.0, 0),
+            recent: Default::default(),
+            recent_iou: Default::default(),
         }
-        state.step = step + 1;
-        state.seconds = seconds_before + t_run.elapsed().as_secs_f64();
-        epoch_loss.0 += value as f64;
-        epoch_loss.1 += 1;
-        let avg = window_mean(&mut recent, value);
+    }
+
+    /// Mean of the last 20 values pushed.
+    fn window_mean(w: &mut std::collections::VecDeque<f32>, v: f32) -> f32 {
+        w.push_back(v);
+        if w.len() > 20 {
+            w.pop_front();
+        }
+        w.iter().sum::<f32>() / w.len() as f32
+    }
+
+    fn record(
+        &mut self,
+        state: &mut RunState,
+        t: &crate::train_bench::StepTimes,
+        lr: f64,
+        end_step: usize,
+        progress: &dyn Progress,
+    ) -> Result<()> {
+        state.seconds = self.seconds_before + self.t_run.elapsed().as_secs_f64();
+        self.epoch_loss.0 += t.loss_value as f64;
+        self.epoch_loss.1 += 1;
+        let avg = Self::window_mean(&mut self.recent, t.loss_value);
         progress.set_position(state.step as u64);
-        let avg_iou = t.positive_iou.map(|iou| window_mean(&mut recent_iou, iou));
-        let rate = (state.step - start_step) as f64 * cfg.batch as f64
-            / t_run.elapsed().as_secs_f64().max(1e-9);
+        let avg_iou = t
+            .positive_iou
+            .map(|iou| Self::window_mean(&mut self.recent_iou, iou));
+        let rate = (state.step - self.start_step) as f64 * self.batch as f64
+            / self.t_run.elapsed().as_secs_f64().max(1e-9);
         progress.message(match avg_iou {
             Some(iou) => format!(
                 "loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}, {rate:.1} img/s",
@@ -1097,79 +1245,86 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             if let Some(iou) = avg_iou {
                 line["positive_iou"] = serde_json::json!(iou);
             }
-            write_json_line(&run.out.join("steps.jsonl"), &line)?;
+            write_json_line(&self.path, &line)?;
         }
-        let epoch_done = state.step % steps_per_epoch == 0;
-        if state.step % cfg.checkpoint_steps == 0 || epoch_done || state.step == end_step {
-            meta.training = training_record(run, &state, state.step / steps_per_epoch);
-            save_last(&net, &optim, &mut state, &meta)?;
-        }
-        let val_now =
-            epoch_done || (cfg.val_every_steps > 0 && state.step % cfg.val_every_steps == 0);
-        if val_now {
-            let epoch = state.step / steps_per_epoch;
-            let mut det = Detector::from_training(&meta, &net, run.device.clone());
-            det.decode.score_threshold = cfg.val_score_threshold;
-            let v = validate(&det, &val, cfg.val_score_threshold);
-            let log = EpochLog {
-                epoch,
-                step: state.step,
-                samples: state.step * cfg.batch,
-                train_loss: epoch_loss.0 / epoch_loss.1.max(1) as f64,
-                lr,
-                val_precision: v.precision,
-                val_recall: v.recall,
-                val_mean_abs_dx: v.mean_abs_dx,
-                val_within_3px: v.within_3px,
-                seconds: state.seconds,
-            };
-            epoch_loss = (0.0, 0);
-            write_json_line(&run.out.join("log.jsonl"), &log)?;
-            progress.println(format!(
-                "epoch {epoch} step {}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}",
-                state.step,
-                log.train_loss,
-                v.precision,
-                v.recall,
-                v.mean_abs_dx.map_or("-".into(), |x| format!("{x:.2} px"))
-            ));
-            if epoch_done && cfg.checkpoint_every > 0 && epoch % cfg.checkpoint_every == 0 {
-                modelfile::save(
-                    &run.out.join(format!("epoch-{epoch:03}.odisp")),
-                    &meta,
-                    net.clone(),
-                )?;
-            }
-            let score = v.score();
-            if state.best_score.map_or(true, |b| score > b) {
-                state.best_score = Some(score);
-                state.best_epoch = Some(epoch);
-                modelfile::save(&run.out.join("best.odisp"), &meta, net.clone())?;
-                state.stale = 0;
-            } else {
-                state.stale += 1;
-            }
-            if cfg.patience > 0 && state.stale >= cfg.patience && state.step < total_steps {
-                state.stopped_early = true;
-                meta.training = training_record(run, &state, epoch);
-                save_last(&net, &optim, &mut state, &meta)?;
-                progress.println(format!(
-                    "stopping early at step {} of {total_steps}: {} validations without a better score (patience {}); best.odisp is epoch {}",
-                    state.step,
-                    state.stale,
-                    cfg.patience,
-                    state.best_epoch.map_or("-".into(), |e| e.to_string())
-                ));
-                break;
-            }
-            save_json(&state_path, &state)?;
-        }
+        Ok(())
     }
-    progress.finish();
-    if state.step < end_step && !state.stopped_early {
-        bail!("the data loader stopped early at step {}", state.step);
+
+    /// The mean training loss since the last call, and a fresh start for the next.
+    fn take_epoch_loss(&mut self) -> f64 {
+        let (sum, n) = std::mem::take(&mut self.epoch_loss);
+        sum / n.max(1) as f64
     }
-    Ok(state)
+}
+
+/// A validation and what follows from it: the `log.jsonl` line, an `epoch-NNN.odisp` copy where
+/// the config asks for one, `best.odisp` on a better score, and the early-stopping count.
+struct Validation<'a> {
+    run: &'a TrainRun,
+    val: &'a [ValSample],
+}
+
+impl Validation<'_> {
+    fn new<'a>(run: &'a TrainRun, val: &'a [ValSample]) -> Validation<'a> {
+        Validation { run, val }
+    }
+
+    /// Validate the network as it stands; true when the run should stop early.
+    fn after(
+        &mut self,
+        net: &OdSsd,
+        meta: &ModelMeta,
+        state: &mut RunState,
+        train_loss: f64,
+        lr: f64,
+        progress: &dyn Progress,
+    ) -> Result<bool> {
+        let cfg = &self.run.cfg;
+        let out = &self.run.out;
+        let epoch = state.step / state.steps_per_epoch;
+        let epoch_done = state.step % state.steps_per_epoch == 0;
+        let mut det = Detector::from_training(meta, net, self.run.device.clone());
+        det.decode.score_threshold = cfg.val_score_threshold;
+        let v = validate(&det, self.val, cfg.val_score_threshold);
+        let log = EpochLog {
+            epoch,
+            step: state.step,
+            samples: state.step * cfg.batch,
+            train_loss,
+            lr,
+            val_precision: v.precision,
+            val_recall: v.recall,
+            val_mean_abs_dx: v.mean_abs_dx,
+            val_within_3px: v.within_3px,
+            seconds: state.seconds,
+        };
+        write_json_line(&out.join("log.jsonl"), &log)?;
+        progress.println(format!(
+            "epoch {epoch} step {}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}",
+            state.step,
+            log.train_loss,
+            v.precision,
+            v.recall,
+            v.mean_abs_dx.map_or("-".into(), |x| format!("{x:.2} px"))
+        ));
+        if epoch_done && cfg.checkpoint_every > 0 && epoch % cfg.checkpoint_every == 0 {
+            modelfile::save(
+                &out.join(format!("epoch-{epoch:03}.odisp")),
+                meta,
+                net.clone(),
+            )?;
+        }
+        let score = v.score();
+        if state.best_score.map_or(true, |b| score > b) {
+            state.best_score = Some(score);
+            state.best_epoch = Some(epoch);
+            modelfile::save(&out.join("best.odisp"), meta, net.clone())?;
+            state.stale = 0;
+        } else {
+            state.stale += 1;
+        }
+        Ok(cfg.patience > 0 && state.stale >= cfg.patience)
+    }
 }
 
 #[cfg(test)]
