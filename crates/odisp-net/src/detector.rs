@@ -390,7 +390,10 @@ impl Detector {
     }
 
     /// Detect objects in one pair of any size; boxes and disparities in the pair's own pixels,
-    /// dx and dy refined by box matching unless `refine` is `None`.
+    /// dx and dy refined by box matching unless `refine` is `None`. The steps: preprocessing and
+    /// inference of the pair (and of its stereo mirror image with `--flip`), decoding (the
+    /// [`flip_pass`](Self::flip_pass) merged in), the [`zoom_pass`](Self::zoom_pass) merged in
+    /// by [`merge_zoom`](Self::merge_zoom), and the refinement.
     pub fn detect(&self, pair: &StereoPair) -> (Vec<Detection>, Timing) {
         let t0 = Instant::now();
         let norm = self.meta.normalisation;
@@ -412,122 +415,31 @@ impl Detector {
             None => self.raw(std::slice::from_ref(input)),
         };
         let t2 = Instant::now();
-        let back = |dets: Vec<Detection>| to_pair_pixels(dets, &scale);
         // time spent refining the flipped pass (reported as refinement, not decoding)
-        let mut flip_refine = Duration::ZERO;
-        let dets = if let Some((fpair, _)) = &flipped {
-            // Each pass keeps its detections down to a low score, so that a detection one pass
-            // scores just under the threshold still counts for its pair in the merge.
-            let pass = DecodeConfig {
-                score_threshold: self.decode.score_threshold.min(FLIP_PASS_SCORE),
-                ..self.decode
-            };
-            let mut b = back(self.decode_raw_with(&raw.pop().expect("two"), &pass));
-            let a = back(self.decode_raw_with(&raw.pop().expect("two"), &pass));
-            // The flipped pass's left boxes map back through its right boxes, which are only as
-            // good as its dx: refine them in the flipped pair first, then merge the network's
-            // own values (the merged detections are refined below like any others). Only those
-            // scoring at least half the threshold: a lower one matters only beside a confident
-            // partner, and refining all of them cost 6 ms per frame (bench, od320 INT8).
-            if let Some(cfg) = &self.refine {
-                let cfg = RefineConfig {
-                    min_score: cfg.min_score.max(self.decode.score_threshold / 2.0),
-                    ..*cfg
-                };
-                let t = Instant::now();
-                refine_detections(fpair, &mut b, &cfg);
-                flip_refine = t.elapsed();
+        let (mut dets, flip_refine) = match &flipped {
+            Some((fpair, _)) => {
+                let b = raw.pop().expect("two");
+                let a = raw.pop().expect("two");
+                self.flip_pass(pair, fpair, &a, &b, &scale)
             }
-            let (w, h) = (pair.width() as f32, pair.height() as f32);
-            let b: Vec<Detection> = b.iter().map(|d| flip::unflip(d, w, h)).collect();
-            flip::merge_flipped(
-                &a,
-                &b,
-                &flip::MergeConfig {
-                    pair_iou: 0.5,
-                    nms_iou: self.decode.nms_iou,
-                    score_threshold: self.decode.score_threshold,
-                    max_detections: self.decode.max_detections,
-                },
-            )
-        } else {
             // With the zoomed pass and refinement on, the first pass is decoded down to a low
             // score: those under the threshold only lend their dx to the zoomed pass's below.
-            back(self.decode_raw_with(&raw.pop().expect("one image"), &self.pool_decode()))
+            None => (
+                to_pair_pixels(
+                    self.decode_raw_with(&raw.pop().expect("one image"), &self.pool_decode()),
+                    &scale,
+                ),
+                Duration::ZERO,
+            ),
         };
-        let mut dets = dets;
         // other estimates of each detection's dx, for the refinement to try (the zoomed pass's)
         let mut alternatives: Vec<Vec<f32>> = Vec::new();
         // the zoomed pass: its own preprocessing and inference, added to those stages' times
         let mut zoom_time = (Duration::ZERO, Duration::ZERO);
         if let Some(z) = &self.zoom {
-            let tz0 = Instant::now();
-            let zscale = prepare_into(pair, &z.preset, norm.mean, norm.scale, zin);
-            let tz1 = Instant::now();
-            let mut zraw = self
-                .engine
-                .raw_at(
-                    std::slice::from_ref(zin),
-                    z.preset.eye_width as usize,
-                    z.preset.eye_height as usize,
-                )
-                .expect("set_zoom checked that the engine runs other sizes");
-            let tz2 = Instant::now();
-            zoom_time = (tz1 - tz0, tz2 - tz1);
-            let eye = (z.preset.eye_width as f32, z.preset.eye_height as f32);
-            let low = self.pool_decode();
-            let zoom_pool = to_pair_pixels(
-                self.decode_on(
-                    &zraw.pop().expect("one image"),
-                    &z.maps,
-                    &z.priors,
-                    eye,
-                    &low,
-                ),
-                &zscale,
-            );
-            let first_pool = dets;
-            let eye_h = pair.height() as f32;
-            let thr = self.decode.score_threshold;
-            let first: Vec<Detection> = first_pool
-                .iter()
-                .filter(|d| d.score >= thr && d.left.height() >= z.zoom.first_min_height * eye_h)
-                .cloned()
-                .collect();
-            let zoomed: Vec<Detection> = zoom_pool
-                .iter()
-                .filter(|d| {
-                    let h = d.left.height();
-                    d.score >= thr
-                        && h >= z.zoom.min_height * eye_h
-                        && h < z.zoom.max_height * eye_h
-                })
-                .cloned()
-                .collect();
-            let merged = merge_passes(
-                first,
-                zoomed,
-                self.decode.nms_iou,
-                self.decode.max_detections,
-            );
-            // Each detection's best-scoring counterpart in the other pass (same class, IoU >= 0.5,
-            // any score down to ZOOM_ALT_SCORE) lends its dx as a second start for the
-            // refinement: the zoomed pass sees small objects better, but disparities twice as
-            // large in its own pixels as the first pass, beyond what training showed it.
-            alternatives = merged
-                .iter()
-                .map(|(d, from_zoom)| {
-                    let pool = if *from_zoom { &first_pool } else { &zoom_pool };
-                    pool.iter()
-                        .filter(|o| o.class == d.class && o.left.iou(&d.left) >= 0.5)
-                        .max_by(|a, b| a.score.total_cmp(&b.score))
-                        .map(|o| o.dx)
-                        .filter(|dx| (dx - d.dx).abs() >= 1.0)
-                        .into_iter()
-                        .collect()
-                })
-                .collect();
-            dets = merged.into_iter().map(|(d, _)| d).collect();
+            let zoom_pool;
+            (zoom_pool, zoom_time) = self.zoom_pass(pair, z, zin);
+            (dets, alternatives) = self.merge_zoom(dets, zoom_pool, &z.zoom, pair.height() as f32);
         }
         let t3 = Instant::now();
         if let Some(cfg) = &self.refine {
@@ -545,6 +457,142 @@ impl Detector {
                 refine: t4 - t3 + flip_refine,
             },
         )
+    }
+
+    /// `--flip`: decode the pair's pass (`raw`) and its mirror image's (`flipped_raw`, the pass
+    /// over `fpair`), refine the mirror pass in its own pair, map it back and merge the two
+    /// (pair pixels). Returns the detections and the time its refinement took.
+    fn flip_pass(
+        &self,
+        pair: &StereoPair,
+        fpair: &StereoPair,
+        raw: &RawOutputs,
+        flipped_raw: &RawOutputs,
+        scale: &Scale,
+    ) -> (Vec<Detection>, Duration) {
+        // Each pass keeps its detections down to a low score, so that a detection one pass
+        // scores just under the threshold still counts for its pair in the merge.
+        let pass = DecodeConfig {
+            score_threshold: self.decode.score_threshold.min(FLIP_PASS_SCORE),
+            ..self.decode
+        };
+        let mut b = to_pair_pixels(self.decode_raw_with(flipped_raw, &pass), scale);
+        let a = to_pair_pixels(self.decode_raw_with(raw, &pass), scale);
+        // The flipped pass's left boxes map back through its right boxes, which are only as
+        // good as its dx: refine them in the flipped pair first, then merge the network's
+        // own values (the merged detections are refined later like any others). Only those
+        // scoring at least half the threshold: a lower one matters only beside a confident
+        // partner, and refining all of them cost 6 ms per frame (bench, od320 INT8).
+        let mut flip_refine = Duration::ZERO;
+        if let Some(cfg) = &self.refine {
+            let cfg = RefineConfig {
+                min_score: cfg.min_score.max(self.decode.score_threshold / 2.0),
+                ..*cfg
+            };
+            let t = Instant::now();
+            refine_detections(fpair, &mut b, &cfg);
+            flip_refine = t.elapsed();
+        }
+        let (w, h) = (pair.width() as f32, pair.height() as f32);
+        let b: Vec<Detection> = b.iter().map(|d| flip::unflip(d, w, h)).collect();
+        let merged = flip::merge_flipped(
+            &a,
+            &b,
+            &flip::MergeConfig {
+                pair_iou: 0.5,
+                nms_iou: self.decode.nms_iou,
+                score_threshold: self.decode.score_threshold,
+                max_detections: self.decode.max_detections,
+            },
+        );
+        (merged, flip_refine)
+    }
+
+    /// `--zoom`: preprocess and run the network over the pair at the zoomed size and decode it
+    /// down to a low score (pair pixels). Returns them and the pass's preprocessing and
+    /// inference times.
+    fn zoom_pass(
+        &self,
+        pair: &StereoPair,
+        z: &ZoomPass,
+        zin: &mut Vec<f32>,
+    ) -> (Vec<Detection>, (Duration, Duration)) {
+        let norm = self.meta.normalisation;
+        let tz0 = Instant::now();
+        let zscale = prepare_into(pair, &z.preset, norm.mean, norm.scale, zin);
+        let tz1 = Instant::now();
+        let mut zraw = self
+            .engine
+            .raw_at(
+                std::slice::from_ref(zin),
+                z.preset.eye_width as usize,
+                z.preset.eye_height as usize,
+            )
+            .expect("set_zoom checked that the engine runs other sizes");
+        let tz2 = Instant::now();
+        let eye = (z.preset.eye_width as f32, z.preset.eye_height as f32);
+        let pool = to_pair_pixels(
+            self.decode_on(
+                &zraw.pop().expect("one image"),
+                &z.maps,
+                &z.priors,
+                eye,
+                &self.pool_decode(),
+            ),
+            &zscale,
+        );
+        (pool, (tz1 - tz0, tz2 - tz1))
+    }
+
+    /// Merge the first pass's detections (all of `first_pool` at the threshold and at least
+    /// `first_min_height` tall) with the zoomed pass's in its height band, per-class NMS over
+    /// both; for each, the dx of its best counterpart in the other pass as an alternative start
+    /// for the refinement.
+    fn merge_zoom(
+        &self,
+        first_pool: Vec<Detection>,
+        zoom_pool: Vec<Detection>,
+        zoom: &Zoom,
+        eye_h: f32,
+    ) -> (Vec<Detection>, Vec<Vec<f32>>) {
+        let thr = self.decode.score_threshold;
+        let first: Vec<Detection> = first_pool
+            .iter()
+            .filter(|d| d.score >= thr && d.left.height() >= zoom.first_min_height * eye_h)
+            .cloned()
+            .collect();
+        let zoomed: Vec<Detection> = zoom_pool
+            .iter()
+            .filter(|d| {
+                let h = d.left.height();
+                d.score >= thr && h >= zoom.min_height * eye_h && h < zoom.max_height * eye_h
+            })
+            .cloned()
+            .collect();
+        let merged = merge_passes(
+            first,
+            zoomed,
+            self.decode.nms_iou,
+            self.decode.max_detections,
+        );
+        // Each detection's best-scoring counterpart in the other pass (same class, IoU >= 0.5,
+        // any score down to ZOOM_ALT_SCORE) lends its dx as a second start for the
+        // refinement: the zoomed pass sees small objects better, but disparities twice as
+        // large in its own pixels as the first pass, beyond what training showed it.
+        let alternatives = merged
+            .iter()
+            .map(|(d, from_zoom)| {
+                let pool = if *from_zoom { &first_pool } else { &zoom_pool };
+                pool.iter()
+                    .filter(|o| o.class == d.class && o.left.iou(&d.left) >= 0.5)
+                    .max_by(|a, b| a.score.total_cmp(&b.score))
+                    .map(|o| o.dx)
+                    .filter(|dx| (dx - d.dx).abs() >= 1.0)
+                    .into_iter()
+                    .collect()
+            })
+            .collect();
+        (merged.into_iter().map(|(d, _)| d).collect(), alternatives)
     }
 }
 
