@@ -8,6 +8,7 @@
 pub mod dataset;
 pub mod error;
 pub mod kitti;
+pub mod scoring;
 pub mod synth;
 pub mod voc;
 

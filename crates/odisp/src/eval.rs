@@ -2,11 +2,11 @@
 
 use crate::progress::bar;
 use anyhow::{bail, Result};
-use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
-use odisp_core::dispmap::DispMap;
-use odisp_core::metrics::{evaluate, DisparityReport, EvalConfig, EvalImage, EvalReport, GtObject};
+use odisp_core::detection::{DetectionsFile, ImageDetections};
+use odisp_core::metrics::{DisparityReport, EvalConfig, EvalReport};
 use odisp_core::stereo::StereoPair;
 use odisp_data::dataset::{ground_truth, Dataset};
+use odisp_data::scoring::{DetsById, SplitScoring};
 use odisp_net::shift_probe::{run_probe, ProbeImage, ProbeShift};
 use odisp_net::Detector;
 use std::collections::BTreeMap;
@@ -72,7 +72,6 @@ pub struct Args {
 }
 
 /// Detections by image id, in any per-eye size (rescaled to the dataset's).
-type DetsById = BTreeMap<String, ImageDetections>;
 
 fn pct(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x))
@@ -237,172 +236,32 @@ pub struct Scored {
 }
 
 /// The rig name in an item's calibration file, if any.
-fn rig_of(it: &odisp_data::dataset::Item) -> Result<Option<String>> {
-    Ok(match &it.calibration {
-        Some(p) => odisp_core::calib::rig_name(p)?,
-        None => None,
-    })
-}
-
-/// The split's images `keep` selects, as the metrics see them.
-fn eval_images<'a>(
-    items: &[&odisp_data::dataset::Item],
-    gts: &'a [Vec<GtObject>],
-    dets: &'a [Vec<Detection>],
-    dense: &'a [Option<DispMap>],
-    keep: &dyn Fn(usize) -> bool,
-) -> Vec<EvalImage<'a>> {
-    items
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| keep(*i))
-        .map(|(i, it)| EvalImage {
-            id: it.id.clone(),
-            gt: &gts[i],
-            detections: &dets[i],
-            dense: dense[i].as_ref(),
-        })
-        .collect()
-}
-
 /// Evaluate detections against a dataset split. `measured`: the detections' eye sizes are the
 /// images' own (the model ran on them), so each annotation's `<size>` is checked against them.
 pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Result<Scored> {
     let ds = Dataset::open(&a.data)?;
-    let items = ds.split(&a.split)?;
-    if items.is_empty() {
-        bail!(
-            "{}: split `{}` has no images (splits: {}); choose one with --split",
-            a.data.display(),
-            a.split,
-            ds.describe_splits()
-        );
-    }
-    let mut notes = Vec::new();
-    let rigs: Vec<Option<String>> = items.iter().map(|it| rig_of(it)).collect::<Result<_>>()?;
-    let mut gts: Vec<Vec<GtObject>> = Vec::new();
-    let mut ds_dets: Vec<Vec<Detection>> = Vec::new();
-    let mut dense: Vec<Option<DispMap>> = Vec::new();
-    let mut missing = 0;
-    let mut warnings = Vec::new();
-    for it in &items {
-        let Some(l) = it.load_annotation()? else {
-            bail!("{}: image has no annotation ({}); eval needs ground truth for every image of the split", it.image.display(), it.id);
-        };
-        warnings.extend(l.warnings);
-        let (ew, eh) = (l.annotation.eye_width(), l.annotation.eye_height());
-        gts.push(ground_truth(&l.annotation));
-        let d = match by_id.get(it.id.as_str()) {
-            None => {
-                missing += 1;
-                Vec::new()
-            }
-            Some(im) => {
-                if measured && (im.eye_width, im.eye_height) != (ew, eh) {
-                    bail!(
-                        "{}: its <size> says {}x{} ({ew}x{eh} per eye), but the image {} is {}x{} ({}x{} per eye); fix the <size> (or re-save the file with `odisp label`)",
-                        it.annotation.as_ref().map_or(it.id.clone(), |p| p.display().to_string()),
-                        l.annotation.width,
-                        l.annotation.height,
-                        it.image.display(),
-                        im.eye_width,
-                        2 * im.eye_height,
-                        im.eye_width,
-                        im.eye_height
-                    );
-                }
-                let (sx, sy) = (
-                    ew as f32 / im.eye_width as f32,
-                    eh as f32 / im.eye_height as f32,
-                );
-                im.detections
-                    .iter()
-                    .map(|d| Detection {
-                        left: d.left.scale(sx, sy),
-                        right: d.right.scale(sx, sy),
-                        dx: d.dx * sx,
-                        dy: d.dy * sy,
-                        dx_net: d.dx_net.map(|v| v * sx),
-                        dy_net: d.dy_net.map(|v| v * sy),
-                        ..d.clone()
-                    })
-                    .collect()
-            }
-        };
-        ds_dets.push(d);
-        let m = it.load_dense()?;
-        if let Some(m) = &m {
-            it.check_dense_size(m, ew, eh)?;
-        }
-        dense.push(m);
-    }
-    notes.extend(odisp_data::dataset::warnings_note(&warnings, &a.data));
-    if missing > 0 {
-        notes.push(format!(
-            "{missing} of {} images have no entry in {source} (counted as no detections)",
-            items.len(),
-        ));
-    }
-    let ids: std::collections::BTreeSet<&str> = items.iter().map(|i| i.id.as_str()).collect();
-    let extra = by_id.keys().filter(|i| !ids.contains(i.as_str())).count();
-    if extra > 0 {
-        notes.push(format!(
-            "{extra} images of {source} are not in split `{}` and were ignored",
-            a.split
-        ));
-    }
+    let split = SplitScoring::load(&ds, &a.split, by_id, source, measured)?;
+    let mut notes = split.notes.clone();
     let cfg = EvalConfig {
         iou_threshold: a.iou,
         score_threshold: a.score_threshold,
     };
-    let score_where = |dets: &[Vec<Detection>], keep: &dyn Fn(usize) -> bool| {
-        evaluate(&eval_images(&items, &gts, dets, &dense, keep), &cfg)
-    };
-    let score = |dets: &[Vec<Detection>]| score_where(dets, &|_| true);
-    let report = score(&ds_dets);
+    let report = split.report(&cfg);
     if let Some(dir) = &a.plots {
-        let images = eval_images(&items, &gts, &ds_dets, &dense, &|_| true);
-        let load = |i: usize| StereoPair::load_stacked(&items[i].image).map_err(|e| e.to_string());
-        let files = odisp_plot::report::write(dir, &images, &cfg, &load)?;
+        let load =
+            |i: usize| StereoPair::load_stacked(split.image_path(i)).map_err(|e| e.to_string());
+        let files = odisp_plot::report::write(dir, &split.images(), &cfg, &load)?;
         notes.push(format!(
             "drew {} pictures into {}",
             files.len(),
             dir.display()
         ));
     }
-    let names: std::collections::BTreeSet<&String> = rigs.iter().flatten().collect();
-    let mut per_rig = BTreeMap::new();
-    if names.len() >= 2 {
-        for name in names {
-            let r = score_where(&ds_dets, &|i| rigs[i].as_ref() == Some(name));
-            per_rig.insert(name.clone(), r);
-        }
-        let unnamed = rigs.iter().filter(|r| r.is_none()).count();
-        if unnamed > 0 {
-            notes.push(format!(
-                "{unnamed} images name no rig in their calibration and are in no per-rig row"
-            ));
-        }
-    }
-    let refined = ds_dets.iter().flatten().any(|d| d.dx_net.is_some());
-    let network = refined.then(|| {
-        let raw: Vec<Vec<Detection>> = ds_dets
-            .iter()
-            .map(|im| {
-                im.iter()
-                    .map(|d| Detection {
-                        dx: d.dx_net.unwrap_or(d.dx),
-                        dy: d.dy_net.unwrap_or(d.dy),
-                        ..d.clone()
-                    })
-                    .collect()
-            })
-            .collect();
-        score(&raw).disparity
-    });
+    let (per_rig, note) = split.per_rig(&cfg);
+    notes.extend(note);
     Ok(Scored {
         report,
-        network,
+        network: split.network_disparity(&cfg),
         per_rig,
         notes,
     })
