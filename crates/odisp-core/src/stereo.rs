@@ -168,6 +168,16 @@ impl StereoPair {
     }
 }
 
+/// Extensions of the image files odisp reads (lower case; matched case-insensitively).
+pub const IMAGE_EXTENSIONS: [&str; 4] = ["png", "jpg", "jpeg", "bmp"];
+
+/// Whether `p` names an image file odisp reads, by its extension.
+pub fn is_image_file(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
 /// The default of [`max_pixels`]: 100 megapixels (a 10000 x 10000 image, 300 MB as RGB).
 pub const DEFAULT_MAX_PIXELS: u64 = 100_000_000;
 

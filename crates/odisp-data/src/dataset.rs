@@ -15,13 +15,14 @@ use crate::voc::{self, Annotation, Loaded};
 use odisp_core::calib::Calibration;
 use odisp_core::dispmap::DispMap;
 use odisp_core::metrics::GtObject;
+use odisp_core::stereo::is_image_file;
 use odisp_core::stereo::{load_rgb, StereoPair};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-pub const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
+pub use odisp_core::stereo::IMAGE_EXTENSIONS;
 pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -61,12 +62,6 @@ pub struct Sample {
     pub calibration: Option<Calibration>,
 }
 
-fn is_image(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
-}
-
 fn stem(p: &Path) -> String {
     p.file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -97,7 +92,10 @@ impl Dataset {
         if jpeg.is_dir() {
             let mut items = Vec::new();
             let mut seen = BTreeSet::new();
-            for p in sorted_files(&jpeg)?.into_iter().filter(|p| is_image(p)) {
+            for p in sorted_files(&jpeg)?
+                .into_iter()
+                .filter(|p| is_image_file(p))
+            {
                 let id = stem(&p);
                 if !seen.insert(id.clone()) {
                     return Err(invalid(
@@ -140,7 +138,7 @@ impl Dataset {
         } else {
             let items: Vec<Item> = sorted_files(root)?
                 .into_iter()
-                .filter(|p| is_image(p))
+                .filter(|p| is_image_file(p))
                 .map(|p| {
                     let id = stem(&p);
                     Item {

@@ -1,6 +1,7 @@
 //! The training configuration: every hyperparameter in one TOML file (see `configs/od320.toml`);
 //! command-line flags override single fields.
 
+use crate::error::{invalid, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -156,13 +157,13 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    pub fn load(path: &Path) -> Result<Self, String> {
+    pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         Self::parse(&text, path)
     }
 
     /// Parse a configuration's text (not yet validated); `path` only names it in messages.
-    pub fn parse(text: &str, path: &Path) -> Result<Self, String> {
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
         toml::from_str(text).map_err(|e| {
             // one line: FILE:LINE: message (toml's own text spans several lines)
             let line = e.span().map_or(String::new(), |s| {
@@ -171,7 +172,7 @@ impl TrainConfig {
                     text.get(..s.start).unwrap_or(text).matches('\n').count() + 1
                 )
             });
-            format!("{}{line}: {}", path.display(), e.message().trim())
+            invalid!("{}{line}: {}", path.display(), e.message().trim())
         })
     }
 
@@ -184,40 +185,44 @@ impl TrainConfig {
         toml::to_string_pretty(self).expect("config serialises")
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<()> {
         if odisp_ssd::Preset::by_name(&self.preset).is_none() {
-            return Err(format!("preset `{}`: expected od320 or od640", self.preset));
+            return Err(invalid!(
+                "preset `{}`: expected od320 or od640",
+                self.preset
+            ));
         }
         if self.batch == 0 {
-            return Err("batch = 0: expected at least 1".into());
+            return Err(invalid!("batch = 0: expected at least 1"));
         }
         in_range("epochs", self.epochs as f64, 0.0, 100_000.0)?;
         if !(self.lr > 0.0 && self.lr.is_finite()) || self.min_lr < 0.0 || self.min_lr > self.lr {
-            return Err(format!(
+            return Err(invalid!(
                 "lr {} / min_lr {}: need 0 <= min_lr <= lr, lr > 0",
-                self.lr, self.min_lr
+                self.lr,
+                self.min_lr
             ));
         }
         if !(self.relative_positive > 0.0 && self.relative_positive <= 1.0) {
-            return Err(format!(
+            return Err(invalid!(
                 "relative_positive {}: expected a fraction in (0, 1]",
                 self.relative_positive
             ));
         }
         if !(0.0..=1.0).contains(&self.ignore_cap) {
-            return Err(format!(
+            return Err(invalid!(
                 "ignore_cap {}: expected an IoU in [0, 1] (0 = no ignore zone)",
                 self.ignore_cap
             ));
         }
         if !(0.0..1.0).contains(&self.background_prior) {
-            return Err(format!(
+            return Err(invalid!(
                 "background_prior {}: expected 0 (off) or a probability below 1",
                 self.background_prior
             ));
         }
         if !(self.dx_unit >= 0.0 && self.dx_unit.is_finite()) {
-            return Err(format!(
+            return Err(invalid!(
                 "dx_unit {}: expected 0 (relative to the prior width) or a positive number of pixels",
                 self.dx_unit
             ));
@@ -226,20 +231,21 @@ impl TrainConfig {
             && self.quality_low < self.quality_high
             && self.quality_high <= 1.0)
         {
-            return Err(format!(
+            return Err(invalid!(
                 "quality_low {} / quality_high {}: need 0 <= quality_low < quality_high <= 1",
-                self.quality_low, self.quality_high
+                self.quality_low,
+                self.quality_high
             ));
         }
         if self.checkpoint_steps == 0 {
-            return Err("checkpoint_steps = 0: expected at least 1".into());
+            return Err(invalid!("checkpoint_steps = 0: expected at least 1"));
         }
         self.validate_ranges()
     }
 
     /// Every numeric field inside its range (NaN and infinities refused): the first field out
     /// of range, its value and the range allowed.
-    fn validate_ranges(&self) -> Result<(), String> {
+    fn validate_ranges(&self) -> Result<()> {
         let a = &self.augment;
         let fraction = [
             ("weight_decay", self.weight_decay as f64),
@@ -280,7 +286,7 @@ impl TrainConfig {
         in_range("augment.object_shift", a.object_shift as f64, 0.0, 640.0)?;
         in_range("batch", self.batch as f64, 1.0, 1024.0)?;
         if self.iou_threshold <= 0.0 {
-            return Err(format!(
+            return Err(invalid!(
                 "iou_threshold {}: expected an IoU in (0, 1]",
                 self.iou_threshold
             ));
@@ -350,11 +356,11 @@ impl TrainConfig {
 }
 
 /// `name = v` must lie in `[lo, hi]` (NaN never does).
-fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
     if v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(format!(
+        Err(invalid!(
             "{name} = {v}: expected a finite number in [{lo}, {hi}]"
         ))
     }
@@ -366,10 +372,14 @@ mod tests {
 
     #[test]
     fn a_toml_error_is_one_line_naming_the_file_and_line() {
-        let e = TrainConfig::parse("epochs = 3\nbogus = 1\n", Path::new("c.toml")).unwrap_err();
+        let e = TrainConfig::parse("epochs = 3\nbogus = 1\n", Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("c.toml:2: unknown field `bogus`"), "{e}");
         assert!(!e.contains('\n'), "{e}");
-        let e = TrainConfig::parse("epochs = \"x\"\n", Path::new("c.toml")).unwrap_err();
+        let e = TrainConfig::parse("epochs = \"x\"\n", Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("c.toml:1: ") && !e.contains('\n'), "{e}");
     }
 
@@ -403,7 +413,9 @@ mod tests {
         assert_eq!(p.batch, 4);
         assert_eq!(p.augment.flip, 0.0);
         assert_eq!(p.epochs, c.epochs);
-        let e = toml::from_str::<TrainConfig>("bacth = 4\n").unwrap_err();
+        let e = toml::from_str::<TrainConfig>("bacth = 4\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.to_string().contains("bacth"), "{e}");
     }
 
@@ -425,7 +437,7 @@ mod tests {
             quality_high: 0.5,
             ..on
         };
-        let e = bad.validate().unwrap_err();
+        let e = bad.validate().unwrap_err().to_string();
         assert!(e.contains("quality_low 0.6"), "{e}");
     }
 
@@ -467,7 +479,7 @@ mod tests {
         ];
         for (toml_text, field) in cases {
             let cfg: TrainConfig = toml::from_str(toml_text).expect(toml_text);
-            let err = cfg.validate().expect_err(toml_text);
+            let err = cfg.validate().expect_err(toml_text).to_string();
             assert!(err.starts_with(field), "{toml_text}: {err}");
         }
         assert!(TrainConfig::default().validate().is_ok());

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use crate::error::{Context, Result};
 use image::{Rgb, RgbImage};
 use odisp_core::draw::label;
 

@@ -223,25 +223,28 @@ impl Detector {
 
     /// Turn the zoomed pass on (or off with `None`). Errors when the engine runs one input size
     /// only, or the factor is not 2 to 4.
-    pub fn set_zoom(&mut self, zoom: Option<Zoom>) -> Result<(), String> {
+    pub fn set_zoom(&mut self, zoom: Option<Zoom>) -> crate::error::Result<()> {
         let Some(z) = zoom else {
             self.zoom = None;
             return Ok(());
         };
         if !(2..=4).contains(&z.factor) {
-            return Err(format!("zoom factor {}: expected 2, 3 or 4", z.factor));
+            return Err(crate::error::invalid!(
+                "zoom factor {}: expected 2, 3 or 4",
+                z.factor
+            ));
         }
         let fraction = |v: f32| (0.0..=1.0).contains(&v);
         if !(fraction(z.min_height) && fraction(z.max_height) && fraction(z.first_min_height))
             || z.max_height <= z.min_height
         {
-            return Err(format!(
+            return Err(crate::error::invalid!(
                 "zoom heights {} to {} (first pass from {}): expected fractions of the eye height in [0, 1], the zoomed pass's range not empty",
                 z.min_height, z.max_height, z.first_min_height
             ));
         }
         if !self.engine.any_size() {
-            return Err(format!(
+            return Err(crate::error::invalid!(
                 "the zoomed pass needs an engine that runs other input sizes than the model's; {} runs a graph of one size (export one of any size with `odisp export MODEL.odisp --any-size --onnx OUT.onnx`, or use --engine burn with the .odisp model)",
                 self.engine.describe()
             ));
@@ -687,10 +690,12 @@ mod tests {
         assert!(det
             .set_zoom(Some(z(1, 0.2)))
             .unwrap_err()
+            .to_string()
             .contains("2, 3 or 4"));
         assert!(det
             .set_zoom(Some(z(2, 0.0)))
             .unwrap_err()
+            .to_string()
             .contains("fraction"));
         assert!(det.set_zoom(Some(z(2, 0.2))).is_ok());
         assert!(det.zoom().is_some());

@@ -54,7 +54,12 @@ fn missing(spec: &str, feature: &str) -> String {
 }
 
 /// Parse a `--device` value.
-pub fn parse_device(spec: &str) -> Result<Device, String> {
+/// The device a `--device` name means; a name this build lacks is an error naming the feature.
+pub fn parse_device(spec: &str) -> crate::error::Result<Device> {
+    device_of(spec).map_err(crate::error::NetError::Invalid)
+}
+
+fn device_of(spec: &str) -> Result<Device, String> {
     let lower = spec.trim().to_ascii_lowercase();
     let (kind, rest) = match lower.split_once(':') {
         Some((k, r)) => (k, Some(r)),
@@ -126,21 +131,36 @@ mod tests {
     fn cpu_parses_and_the_rest_say_what_is_wrong() {
         assert!(parse_device("cpu").is_ok());
         assert!(parse_device("FLEX").is_ok());
-        assert!(parse_device("cpu:1").unwrap_err().contains("no index"));
-        assert!(parse_device("npu").unwrap_err().contains("unknown device"));
+        assert!(parse_device("cpu:1")
+            .unwrap_err()
+            .to_string()
+            .contains("no index"));
+        assert!(parse_device("npu")
+            .unwrap_err()
+            .to_string()
+            .contains("unknown device"));
         assert!(parse_device("cuda:x")
             .unwrap_err()
+            .to_string()
             .contains("not a device index"));
-        assert!(parse_device("tch:gpu").unwrap_err().contains("tch:cuda"));
+        assert!(parse_device("tch:gpu")
+            .unwrap_err()
+            .to_string()
+            .contains("tch:cuda"));
         #[cfg(not(feature = "cuda"))]
         assert!(parse_device("cuda:0")
             .unwrap_err()
+            .to_string()
             .contains("--features cuda"));
         #[cfg(not(feature = "wgpu"))]
         assert!(parse_device("wgpu")
             .unwrap_err()
+            .to_string()
             .contains("--features wgpu"));
         #[cfg(not(feature = "tch"))]
-        assert!(parse_device("tch").unwrap_err().contains("--features tch"));
+        assert!(parse_device("tch")
+            .unwrap_err()
+            .to_string()
+            .contains("--features tch"));
     }
 }

@@ -19,6 +19,7 @@ pub mod config;
 pub mod curve;
 pub mod detector;
 pub mod device;
+pub mod error;
 pub mod fold;
 pub mod loss;
 pub mod model;

@@ -21,8 +21,13 @@ use crate::onnx::{conf_name, loc_name, INPUT};
 /// How to get ONNX Runtime, for error messages.
 pub const HOW_TO_GET: &str = "install it with `pip install onnxruntime` (then it is found through python3), or point ORT_DYLIB_PATH or --ort-lib at libonnxruntime.so";
 
-/// Find the ONNX Runtime shared library.
-pub fn find_library(explicit: Option<&Path>) -> Result<PathBuf, String> {
+/// The ONNX Runtime library to load: `explicit` (`--ort-lib`), `ORT_DYLIB_PATH`, or the
+/// `onnxruntime` package of `python3`.
+pub fn find_library(explicit: Option<&Path>) -> crate::error::Result<PathBuf> {
+    locate_library(explicit).map_err(crate::error::NetError::Engine)
+}
+
+fn locate_library(explicit: Option<&Path>) -> Result<PathBuf, String> {
     if let Some(p) = explicit {
         return if p.is_file() {
             Ok(p.to_path_buf())
@@ -72,7 +77,7 @@ static ENV: OnceLock<Result<(Environment, PathBuf), String>> = OnceLock::new();
 
 fn environment(lib: Option<&Path>) -> Result<&'static Environment, String> {
     let r = ENV.get_or_init(|| {
-        let path = find_library(lib)?;
+        let path = locate_library(lib)?;
         let env = ort::init_from(&path)
             .map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", path.display()))?
             .with_name("odisp")
@@ -236,7 +241,15 @@ impl OrtEngine {
 }
 
 /// A detector on ONNX Runtime for an exported model.
-pub fn detector(model: &Path, lib: Option<&Path>, threads: usize) -> Result<Detector, String> {
+pub fn detector(
+    model: &Path,
+    lib: Option<&Path>,
+    threads: usize,
+) -> crate::error::Result<Detector> {
+    ort_detector(model, lib, threads).map_err(crate::error::NetError::Engine)
+}
+
+fn ort_detector(model: &Path, lib: Option<&Path>, threads: usize) -> Result<Detector, String> {
     let (engine, meta) = OrtEngine::load(model, lib, threads)?;
     Ok(Detector::with_engine(meta, Box::new(engine)))
 }

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use crate::error::{bail, Context, Result};
 use odisp_core::detection::Detection;
 use odisp_core::draw::draw_detections;
 use odisp_core::metrics::GtObject;

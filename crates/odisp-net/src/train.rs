@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, Receiver};
 use std::time::Instant;
 
-use anyhow::{anyhow, bail, Context, Result};
+use crate::error::{bail, invalid, Context, Result};
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, GtObject};
@@ -687,7 +687,7 @@ fn check_run_folder(run: &TrainRun) -> Result<()> {
     }
     if run.resume {
         let saved = run.out.join("config.toml");
-        let prev = TrainConfig::load(&saved).map_err(|e| anyhow!("--resume: {e}"))?;
+        let prev = TrainConfig::load(&saved).map_err(|e| invalid!("--resume: {e}"))?;
         if prev != run.cfg {
             bail!(
                 "--resume: the configuration differs from the run's {} (resume with the same config and flags, or start a new --out)",
@@ -979,7 +979,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
 /// and validation images; the schedule follows from the number of training images.
 fn prepare(run: &TrainRun, progress: &dyn Progress) -> Result<Prepared> {
     let mut cfg = run.cfg.clone();
-    cfg.validate().map_err(|e| anyhow!(e))?;
+    cfg.validate()?;
     check_run_folder(run)?;
     let ds = Dataset::open(&run.data_dir)?;
     let RunData {
@@ -1096,7 +1096,7 @@ fn start(
     }
     let optim = optim
         .load(&ck_optim)
-        .map_err(|e| anyhow!("--resume: {}: {e}", ck_optim.display()))?;
+        .map_err(|e| invalid!("--resume: {}: {e}", ck_optim.display()))?;
     // Lines a killed run logged after its last checkpoint are logged again on the way back.
     for f in ["steps.jsonl", "log.jsonl"] {
         truncate_log(&run.out.join(f), state.step)?;
@@ -1161,7 +1161,7 @@ impl Checkpoints {
         let tmp = self.out.join(format!("{name}.optim.tmp"));
         optim
             .save(&tmp)
-            .map_err(|e| anyhow!("{}: {e}", tmp.display()))?;
+            .map_err(|e| invalid!("{}: {e}", tmp.display()))?;
         std::fs::rename(&tmp, &opt)?;
         let previous = state.checkpoint.replace(name.clone());
         save_json(&self.state_path(), state)?;

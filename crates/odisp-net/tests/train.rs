@@ -61,7 +61,7 @@ fn run(
     cfg: &TrainConfig,
     resume: bool,
     max: Option<usize>,
-) -> anyhow::Result<RunState> {
+) -> odisp_net::error::Result<RunState> {
     run_from(data, out, cfg, resume, max, None)
 }
 
@@ -72,7 +72,7 @@ fn run_from(
     resume: bool,
     max: Option<usize>,
     init: Option<&Path>,
-) -> anyhow::Result<RunState> {
+) -> odisp_net::error::Result<RunState> {
     train(
         &TrainRun {
             data_dir: data.to_path_buf(),

@@ -84,12 +84,6 @@ pub struct Args {
     pub engine: crate::models::EngineArgs,
 }
 
-pub fn is_image(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| ["png", "jpg", "jpeg", "bmp"].contains(&e.to_ascii_lowercase().as_str()))
-}
-
 /// Files of the inputs: folders expand to their images, sorted.
 pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
@@ -98,7 +92,7 @@ pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
             let mut v: Vec<PathBuf> = std::fs::read_dir(p)
                 .with_context(|| p.display().to_string())?
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.is_file() && is_image(f))
+                .filter(|f| f.is_file() && odisp_core::stereo::is_image_file(f))
                 .collect();
             if v.is_empty() {
                 bail!("{}: folder has no images (png, jpg, bmp)", p.display());
