@@ -250,13 +250,82 @@ pub fn describe_char(c: char) -> String {
     }
 }
 
-/// Parse annotation text; `path` only names the source in messages.
+/// Parse annotation text; `path` only names the source in messages. The steps: the XML's
+/// structure, the `<size>`, the `<filename>`, each object ([`read_object`]), and repeated
+/// objects read once.
 pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
     let mut warnings = Vec::new();
     check_structure(text, path, &mut warnings)?;
     let raw: RawAnnotation = quick_xml::de::from_str(text)
         .map_err(|e| invalid(path, format!("not a valid Pascal VOC XML file: {e}")))?;
-    let size = raw.size.ok_or_else(|| {
+    let (width, height, depth) = read_size(raw.size.as_ref(), path)?;
+    let frame = Frame {
+        path,
+        width,
+        height,
+        eye_h: height / 2,
+    };
+    let filename = read_filename(raw.filename, path, &mut warnings);
+    let mut objects = Vec::with_capacity(raw.objects.len());
+    let mut mono = 0usize;
+    for (index, o) in raw.objects.into_iter().enumerate() {
+        let (object, plain) = read_object(o, index, &frame, &mut warnings)?;
+        mono += plain as usize;
+        objects.push(object);
+    }
+    drop_repeats(&mut objects, path, &mut warnings);
+    if mono > 0 {
+        warnings.push(format!(
+            "{}: {mono} of {} objects have no <bndbox2> (plain VOC): they have no disparity",
+            path.display(),
+            objects.len()
+        ));
+    }
+    Ok(Loaded {
+        annotation: Annotation {
+            folder: raw.folder.unwrap_or_default().trim().to_string(),
+            filename,
+            path: raw
+                .path
+                .map(|p| p.trim().to_string())
+                .filter(|p| !p.is_empty()),
+            database: raw
+                .source
+                .and_then(|s| s.database)
+                .map(|s| s.trim().to_string())
+                .unwrap_or_else(|| "Unknown".into()),
+            width,
+            height,
+            depth,
+            segmented: flag(&raw.segmented),
+            verified: matches!(
+                raw.verified.as_deref().map(str::trim),
+                Some("yes" | "true" | "1")
+            ),
+            objects,
+        },
+        warnings,
+    })
+}
+
+/// The stacked image an annotation describes, for checking its objects' boxes.
+struct Frame<'a> {
+    path: &'a Path,
+    width: u32,
+    height: u32,
+    eye_h: u32,
+}
+
+impl Frame<'_> {
+    /// The eye's width and height.
+    fn eye(&self) -> (f32, f32) {
+        (self.width as f32, self.eye_h as f32)
+    }
+}
+
+/// `<size>`: width and (even) height of the stacked image, and its depth (3 when absent).
+fn read_size(size: Option<&RawSize>, path: &Path) -> Result<(u32, u32, u32)> {
+    let size = size.ok_or_else(|| {
         invalid(
             path,
             "missing <size> (expected width, height, depth of the stacked image)",
@@ -292,9 +361,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
             format!("<size><height> is {height}, which is odd; a stacked stereo image (left on top, right below) has an even height"),
         ));
     }
-    let eye_h = height / 2;
-    let (wf, hf) = (width as f32, eye_h as f32);
-    let filename = match raw.filename.map(|s| s.trim().to_string()) {
+    Ok((width, height, depth))
+}
+
+/// `<filename>`, or the annotation file's own name (with a warning) when it has none.
+fn read_filename(filename: Option<String>, path: &Path, warnings: &mut Vec<String>) -> String {
+    match filename.map(|s| s.trim().to_string()) {
         Some(f) if !f.is_empty() => f,
         _ => {
             warnings.push(format!(
@@ -305,175 +377,219 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_default()
         }
-    };
+    }
+}
 
-    let mut objects = Vec::with_capacity(raw.objects.len());
-    let mut mono = 0usize;
-    for (index, o) in raw.objects.into_iter().enumerate() {
-        let name = o.name.as_deref().map(str::trim).unwrap_or("").to_string();
-        let err = |message: String| DataError::Object {
-            path: path.to_path_buf(),
-            index,
-            name: if name.is_empty() {
-                String::new()
-            } else {
-                format!(" ({name})")
-            },
-            message,
+/// One `<object>`: its class, left box, right box and delta, checked against the frame and
+/// reconciled ([`reconcile`]). Also says whether it is a plain VOC object (no right box, no
+/// delta).
+fn read_object(
+    o: RawObject,
+    index: usize,
+    frame: &Frame,
+    warnings: &mut Vec<String>,
+) -> Result<(ObjectPair, bool)> {
+    let path = frame.path;
+    let name = o.name.as_deref().map(str::trim).unwrap_or("").to_string();
+    let err = |message: String| DataError::Object {
+        path: path.to_path_buf(),
+        index,
+        name: if name.is_empty() {
+            String::new()
+        } else {
+            format!(" ({name})")
+        },
+        message,
+    };
+    if name.is_empty() {
+        return Err(err("missing <name> (the class)".into()));
+    }
+    if let Some(c) = unwritable_char(&name) {
+        return Err(err(format!(
+            "<name> holds {}; a class name is printable text",
+            describe_char(c)
+        )));
+    }
+    let left = read_left(&o, frame, &err)?;
+    let right = o
+        .bndbox2
+        .as_ref()
+        .map(|b2| read_right(b2, frame, &err))
+        .transpose()?;
+    let delta = o.delta.as_ref().map(|d| read_delta(d, &err)).transpose()?;
+    let plain = right.is_none() && delta.is_none();
+    let tag = format!("{}: object {index} ({name})", path.display());
+    let (right, delta) = reconcile(&left, right, delta, frame, &tag, warnings);
+    let object = ObjectPair {
+        name,
+        pose: o
+            .pose
+            .map(|s| s.trim().to_string())
+            .filter(|s| !s.is_empty())
+            .unwrap_or_else(|| "Unspecified".into()),
+        truncated: flag(&o.truncated),
+        difficult: flag(&o.difficult),
+        left,
+        right,
+        delta,
+    };
+    Ok((object, plain))
+}
+
+/// A box's four corners, 1-based inclusive in the file, as 0-based continuous coordinates.
+fn read_box(b: &RawBox, tag: &str, err: &dyn Fn(String) -> DataError) -> Result<[f32; 4]> {
+    let mut v = [0f32; 4];
+    for (i, (field, val)) in [
+        ("xmin", &b.xmin),
+        ("ymin", &b.ymin),
+        ("xmax", &b.xmax),
+        ("ymax", &b.ymax),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let s = val
+            .as_deref()
+            .map(str::trim)
+            .ok_or_else(|| err(format!("<{tag}> has no <{field}>")))?;
+        v[i] = s
+            .parse::<f32>()
+            .ok()
+            .filter(|f| f.is_finite())
+            .ok_or_else(|| err(format!("<{tag}><{field}> is `{s}`, expected a number")))?;
+    }
+    Ok([v[0] - 1.0, v[1] - 1.0, v[2], v[3]])
+}
+
+/// `<bndbox>`: the left box, inside the top half.
+fn read_left(o: &RawObject, frame: &Frame, err: &dyn Fn(String) -> DataError) -> Result<BBox> {
+    let (wf, hf) = frame.eye();
+    let (width, eye_h) = (frame.width, frame.eye_h);
+    let bnd = o
+        .bndbox
+        .as_ref()
+        .ok_or_else(|| err("missing <bndbox> (the left box)".into()))?;
+    let l = read_box(bnd, "bndbox", err)?;
+    let left = BBox::from(l);
+    if !left.is_valid() {
+        return Err(err(format!(
+            "<bndbox> is degenerate (xmin {} xmax {}, ymin {} ymax {}): expected xmin <= xmax and ymin <= ymax with a positive area",
+            l[0] + 1.0, l[2], l[1] + 1.0, l[3]
+        )));
+    }
+    if !left.is_inside(wf, hf, INSIDE_TOL) {
+        let msg = if left.y1 > hf + INSIDE_TOL && left.y0 < hf {
+            format!(
+                "<bndbox> reaches row {} but the left eye is the top half (rows 1..={eye_h})",
+                left.y1
+            )
+        } else if left.y0 >= hf {
+            format!("<bndbox> lies in the bottom half (ymin {}); the left box must be in the top half (rows 1..={eye_h})", left.y0 + 1.0)
+        } else {
+            format!(
+                "<bndbox> {} is outside the {width}x{eye_h} left eye",
+                fmt_box(&l)
+            )
         };
-        if name.is_empty() {
-            return Err(err("missing <name> (the class)".into()));
-        }
-        if let Some(c) = unwritable_char(&name) {
-            return Err(err(format!(
-                "<name> holds {}; a class name is printable text",
-                describe_char(c)
-            )));
-        }
-        let read_box = |b: &RawBox, tag: &str| -> Result<[f32; 4]> {
-            let mut v = [0f32; 4];
-            for (i, (field, val)) in [
-                ("xmin", &b.xmin),
-                ("ymin", &b.ymin),
-                ("xmax", &b.xmax),
-                ("ymax", &b.ymax),
-            ]
-            .into_iter()
-            .enumerate()
-            {
-                let s = val
-                    .as_deref()
-                    .map(str::trim)
-                    .ok_or_else(|| err(format!("<{tag}> has no <{field}>")))?;
-                v[i] = s
-                    .parse::<f32>()
-                    .ok()
-                    .filter(|f| f.is_finite())
-                    .ok_or_else(|| err(format!("<{tag}><{field}> is `{s}`, expected a number")))?;
-            }
-            // 1-based inclusive -> 0-based continuous
-            Ok([v[0] - 1.0, v[1] - 1.0, v[2], v[3]])
-        };
-        let bnd = o
-            .bndbox
-            .as_ref()
-            .ok_or_else(|| err("missing <bndbox> (the left box)".into()))?;
-        let l = read_box(bnd, "bndbox")?;
-        let left = BBox::from(l);
-        if !left.is_valid() {
-            return Err(err(format!(
-                "<bndbox> is degenerate (xmin {} xmax {}, ymin {} ymax {}): expected xmin <= xmax and ymin <= ymax with a positive area",
-                l[0] + 1.0, l[2], l[1] + 1.0, l[3]
-            )));
-        }
-        if !left.is_inside(wf, hf, INSIDE_TOL) {
-            let msg = if left.y1 > hf + INSIDE_TOL && left.y0 < hf {
-                format!(
-                    "<bndbox> reaches row {} but the left eye is the top half (rows 1..={eye_h})",
-                    left.y1
-                )
-            } else if left.y0 >= hf {
-                format!("<bndbox> lies in the bottom half (ymin {}); the left box must be in the top half (rows 1..={eye_h})", left.y0 + 1.0)
-            } else {
-                format!(
-                    "<bndbox> {} is outside the {width}x{eye_h} left eye",
-                    fmt_box(&l)
-                )
-            };
-            return Err(err(msg));
-        }
-        let right = match &o.bndbox2 {
-            None => None,
-            Some(b2) => {
-                let r = read_box(b2, "bndbox2")?;
-                let rs = BBox::from(r);
-                if !rs.is_valid() {
-                    return Err(err(format!(
-                        "<bndbox2> is degenerate (xmin {} xmax {}, ymin {} ymax {}): expected a positive area",
-                        r[0] + 1.0, r[2], r[1] + 1.0, r[3]
-                    )));
-                }
-                if rs.y0 < hf - INSIDE_TOL {
-                    return Err(err(format!(
-                        "<bndbox2> starts at row {} in the top half; the right box is given in stacked coordinates and must lie in the bottom half (rows {}..={height})",
-                        rs.y0 + 1.0, eye_h + 1
-                    )));
-                }
-                let per_eye = rs.translate(0.0, -hf);
-                if !per_eye.is_inside(wf, hf, INSIDE_TOL) {
-                    return Err(err(format!(
-                        "<bndbox2> {} is outside the stacked image's bottom half ({width}x{height})",
-                        fmt_box(&r)
-                    )));
-                }
-                Some(per_eye)
-            }
-        };
-        let delta = match &o.delta {
-            None => None,
-            Some(d) => {
-                let num = |v: &Option<String>, f: &str| -> Result<f32> {
-                    let s = v
-                        .as_deref()
-                        .map(str::trim)
-                        .ok_or_else(|| err(format!("<delta> has no <{f}>")))?;
-                    s.parse::<f32>()
-                        .ok()
-                        .filter(|x| x.is_finite())
-                        .ok_or_else(|| err(format!("<delta><{f}> is `{s}`, expected a number")))
-                };
-                Some((num(&d.dx, "dx")?, num(&d.dy, "dy")?))
-            }
-        };
-        let tag = format!("{}: object {index} ({name})", path.display());
-        let (right, delta) = match (right, delta) {
-            (Some(r), written) => {
-                let od = object_disparity(&left, &r, wf, hf, EdgeTolerance::default());
-                if let Some((dx, dy)) = written {
-                    if (dx - od.dx).abs() > DELTA_TOL || (dy - od.dy).abs() > DELTA_TOL {
-                        warnings.push(format!(
-                            "{tag}: <delta> says dx {dx}, dy {dy} but the boxes give dx {}, dy {}; trusting the boxes (the delta is derived from them)",
-                            od.dx, od.dy
-                        ));
-                    }
-                } else {
+        return Err(err(msg));
+    }
+    Ok(left)
+}
+
+/// `<bndbox2>`: the right box in stacked coordinates, inside the bottom half; returned in the
+/// right eye's own coordinates.
+fn read_right(b2: &RawBox, frame: &Frame, err: &dyn Fn(String) -> DataError) -> Result<BBox> {
+    let (wf, hf) = frame.eye();
+    let (width, height, eye_h) = (frame.width, frame.height, frame.eye_h);
+    let r = read_box(b2, "bndbox2", err)?;
+    let rs = BBox::from(r);
+    if !rs.is_valid() {
+        return Err(err(format!(
+            "<bndbox2> is degenerate (xmin {} xmax {}, ymin {} ymax {}): expected a positive area",
+            r[0] + 1.0,
+            r[2],
+            r[1] + 1.0,
+            r[3]
+        )));
+    }
+    if rs.y0 < hf - INSIDE_TOL {
+        return Err(err(format!(
+            "<bndbox2> starts at row {} in the top half; the right box is given in stacked coordinates and must lie in the bottom half (rows {}..={height})",
+            rs.y0 + 1.0, eye_h + 1
+        )));
+    }
+    let per_eye = rs.translate(0.0, -hf);
+    if !per_eye.is_inside(wf, hf, INSIDE_TOL) {
+        return Err(err(format!(
+            "<bndbox2> {} is outside the stacked image's bottom half ({width}x{height})",
+            fmt_box(&r)
+        )));
+    }
+    Ok(per_eye)
+}
+
+/// `<delta>`: the written (dx, dy).
+fn read_delta(d: &RawDelta, err: &dyn Fn(String) -> DataError) -> Result<(f32, f32)> {
+    let num = |v: &Option<String>, f: &str| -> Result<f32> {
+        let s = v
+            .as_deref()
+            .map(str::trim)
+            .ok_or_else(|| err(format!("<delta> has no <{f}>")))?;
+        s.parse::<f32>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| err(format!("<delta><{f}> is `{s}`, expected a number")))
+    };
+    Ok((num(&d.dx, "dx")?, num(&d.dy, "dy")?))
+}
+
+/// The right box and delta an object keeps: with a right box, the delta the paper's definition
+/// gives for the two boxes (a written one that disagrees is warned about); with a delta only, the
+/// right box it implies where that stays inside the eye.
+fn reconcile(
+    left: &BBox,
+    right: Option<BBox>,
+    delta: Option<(f32, f32)>,
+    frame: &Frame,
+    tag: &str,
+    warnings: &mut Vec<String>,
+) -> (Option<BBox>, Option<(f32, f32)>) {
+    let (wf, hf) = frame.eye();
+    match (right, delta) {
+        (Some(r), written) => {
+            let od = object_disparity(left, &r, wf, hf, EdgeTolerance::default());
+            if let Some((dx, dy)) = written {
+                if (dx - od.dx).abs() > DELTA_TOL || (dy - od.dy).abs() > DELTA_TOL {
                     warnings.push(format!(
-                        "{tag}: has <bndbox2> but no <delta>; computed it from the boxes"
+                        "{tag}: <delta> says dx {dx}, dy {dy} but the boxes give dx {}, dy {}; trusting the boxes (the delta is derived from them)",
+                        od.dx, od.dy
                     ));
                 }
-                (Some(r), Some((od.dx, od.dy)))
+            } else {
+                warnings.push(format!(
+                    "{tag}: has <bndbox2> but no <delta>; computed it from the boxes"
+                ));
             }
-            (None, Some((dx, dy))) => {
-                let r = left.translate(-dx, -dy);
-                if r.is_valid() && r.is_inside(wf, hf, INSIDE_TOL) {
-                    warnings.push(format!(
-                        "{tag}: has <delta> but no <bndbox2>; derived the right box from the delta"
-                    ));
-                    (Some(r), Some((dx, dy)))
-                } else {
-                    warnings.push(format!("{tag}: has <delta> but no <bndbox2>, and the shifted left box leaves the image; object kept without disparity"));
-                    (None, None)
-                }
-            }
-            (None, None) => {
-                mono += 1;
+            (Some(r), Some((od.dx, od.dy)))
+        }
+        (None, Some((dx, dy))) => {
+            let r = left.translate(-dx, -dy);
+            if r.is_valid() && r.is_inside(wf, hf, INSIDE_TOL) {
+                warnings.push(format!(
+                    "{tag}: has <delta> but no <bndbox2>; derived the right box from the delta"
+                ));
+                (Some(r), Some((dx, dy)))
+            } else {
+                warnings.push(format!("{tag}: has <delta> but no <bndbox2>, and the shifted left box leaves the image; object kept without disparity"));
                 (None, None)
             }
-        };
-        objects.push(ObjectPair {
-            name,
-            pose: o
-                .pose
-                .map(|s| s.trim().to_string())
-                .filter(|s| !s.is_empty())
-                .unwrap_or_else(|| "Unspecified".into()),
-            truncated: flag(&o.truncated),
-            difficult: flag(&o.difficult),
-            left,
-            right,
-            delta,
-        });
+        }
+        (None, None) => (None, None),
     }
+}
+
+/// Objects that repeat an earlier one (same class and boxes) are read once, with a warning.
+fn drop_repeats(objects: &mut Vec<ObjectPair>, path: &Path, warnings: &mut Vec<String>) {
     let before = objects.len();
     let mut seen = std::collections::HashSet::new();
     objects.retain(|o| {
@@ -487,38 +603,6 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
             before - objects.len()
         ));
     }
-    if mono > 0 {
-        warnings.push(format!(
-            "{}: {mono} of {} objects have no <bndbox2> (plain VOC): they have no disparity",
-            path.display(),
-            objects.len()
-        ));
-    }
-    Ok(Loaded {
-        annotation: Annotation {
-            folder: raw.folder.unwrap_or_default().trim().to_string(),
-            filename,
-            path: raw
-                .path
-                .map(|p| p.trim().to_string())
-                .filter(|p| !p.is_empty()),
-            database: raw
-                .source
-                .and_then(|s| s.database)
-                .map(|s| s.trim().to_string())
-                .unwrap_or_else(|| "Unknown".into()),
-            width,
-            height,
-            depth,
-            segmented: flag(&raw.segmented),
-            verified: matches!(
-                raw.verified.as_deref().map(str::trim),
-                Some("yes" | "true" | "1")
-            ),
-            objects,
-        },
-        warnings,
-    })
 }
 
 fn fmt_box(v: &[f32; 4]) -> String {
