@@ -1,15 +1,11 @@
-//! The training-curve picture of a run folder: training loss per step (top panel, log scale) and
-//! the validation figures per epoch (bottom panel: precision green, recall blue, mean |dx error|
-//! red on a 0..4 px scale; a run that has not validated yet says so). Light grey lines mark
-//! decades of the loss and quarters of the bottom scale.
+//! The training-curve picture of a run folder (`curve.png`): its `steps.jsonl` and `log.jsonl`
+//! drawn by [`odisp_plot::training_curve`].
 
 use std::path::Path;
 
 use crate::error::{Context, Result};
-use image::{Rgb, RgbImage};
-use odisp_core::draw::label;
-
 use crate::train::EpochLog;
+use odisp_plot::training_curve::{TrainingCurve, ValidationPoint};
 
 fn read_lines(path: &Path) -> Result<Vec<serde_json::Value>> {
     if !path.exists() {
@@ -25,174 +21,70 @@ fn read_lines(path: &Path) -> Result<Vec<serde_json::Value>> {
         .collect()
 }
 
-fn line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), c: Rgb<u8>) {
-    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
-    for k in 0..=n {
-        let t = k as f32 / n as f32;
-        let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
-        for (dx, dy) in [(0, 0), (1, 0), (0, 1)] {
-            let (px, py) = (x.round() as i64 + dx, y.round() as i64 + dy);
-            if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {
-                img.put_pixel(px as u32, py as u32, c);
-            }
-        }
-    }
-}
-
-fn polyline(img: &mut RgbImage, pts: &[(f32, f32)], c: Rgb<u8>) {
-    for w in pts.windows(2) {
-        line(img, w[0], w[1], c);
-    }
-    if pts.len() == 1 {
-        line(img, pts[0], pts[0], c);
-    }
-}
-
-/// Draw `curve.png` for the run in `dir`.
-pub fn draw(dir: &Path, out: &Path) -> Result<()> {
-    let steps = read_lines(&dir.join("steps.jsonl"))?;
-    let epochs: Vec<EpochLog> = read_lines(&dir.join("log.jsonl"))?
-        .into_iter()
-        .map(serde_json::from_value)
-        .collect::<std::result::Result<_, _>>()?;
-    let (w, h) = (800u32, 620u32);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-    let (l, r) = (40.0f32, w as f32 - 20.0);
-    let top = (24.0f32, 280.0f32);
-    let bot = (330.0f32, 590.0f32);
-    let grey = Rgb([220, 220, 220]);
-    let pts: Vec<(f64, f64)> = steps
+/// The run in `dir` as a curve: the smoothed loss of `steps.jsonl` and the validations of
+/// `log.jsonl`.
+pub fn read(dir: &Path) -> Result<TrainingCurve> {
+    let loss = read_lines(&dir.join("steps.jsonl"))?
         .iter()
         .filter_map(|v| Some((v["step"].as_f64()?, v["loss"].as_f64()?)))
-        .filter(|p| p.1 > 0.0)
         .collect();
-    let max_step = pts
-        .iter()
-        .map(|p| p.0)
-        .chain(epochs.iter().map(|e| e.step as f64))
-        .fold(1.0, f64::max);
-    let xs = |s: f64| l + (r - l) * (s / max_step) as f32;
-    if !pts.is_empty() {
-        let lo = pts
-            .iter()
-            .map(|p| p.1)
-            .fold(f64::INFINITY, f64::min)
-            .log10()
-            .floor();
-        let hi = pts
-            .iter()
-            .map(|p| p.1)
-            .fold(0.0, f64::max)
-            .log10()
-            .ceil()
-            .max(lo + 1.0);
-        let ys = |v: f64| top.1 - (top.1 - top.0) * ((v.log10() - lo) / (hi - lo)) as f32;
-        let mut d = lo;
-        while d <= hi {
-            let y = ys(10f64.powf(d));
-            line(&mut img, (l, y), (r, y), grey);
-            d += 1.0;
-        }
-        let p: Vec<(f32, f32)> = pts.iter().map(|&(s, v)| (xs(s), ys(v))).collect();
-        polyline(&mut img, &p, Rgb([40, 40, 40]));
-        let mut d = lo;
-        while d <= hi {
-            label(
-                &mut img,
-                2.0,
-                ys(10f64.powf(d)) - 6.0,
-                11.0,
-                &format!("1e{d}"),
-                [90, 90, 90],
-            );
-            d += 1.0;
-        }
-    }
-    for q in 0..=4 {
-        let y = bot.1 - (bot.1 - bot.0) * q as f32 / 4.0;
-        line(&mut img, (l, y), (r, y), grey);
-    }
-    let yb = |v: f64, full: f64| bot.1 - (bot.1 - bot.0) * (v / full).clamp(0.0, 1.0) as f32;
-    let series: [(Box<dyn Fn(&EpochLog) -> Option<f64>>, f64, Rgb<u8>); 3] = [
-        (Box::new(|e| Some(e.val_precision)), 1.0, Rgb([0, 150, 0])),
-        (Box::new(|e| Some(e.val_recall)), 1.0, Rgb([0, 60, 220])),
-        (Box::new(|e| e.val_mean_abs_dx), 4.0, Rgb([220, 0, 0])),
-    ];
-    for (f, full, c) in &series {
-        let p: Vec<(f32, f32)> = epochs
-            .iter()
-            .filter_map(|e| Some((xs(e.step as f64), yb(f(e)?, *full))))
-            .collect();
-        polyline(&mut img, &p, *c);
-    }
-    for (a, b) in [
-        ((l, top.0), (l, top.1)),
-        ((l, bot.0), (l, bot.1)),
-        ((l, top.1), (r, top.1)),
-        ((l, bot.1), (r, bot.1)),
-    ] {
-        line(&mut img, a, b, Rgb([0, 0, 0]));
-    }
-    let ink = [0, 0, 0];
-    label(
-        &mut img,
-        l + 8.0,
-        top.0 - 16.0,
-        13.0,
-        "training loss (log scale) over steps",
-        ink,
-    );
-    label(
-        &mut img,
-        l + 8.0,
-        bot.0 - 18.0,
-        13.0,
-        "validation per epoch:",
-        ink,
-    );
-    label(
-        &mut img,
-        l + 190.0,
-        bot.0 - 18.0,
-        13.0,
-        "precision",
-        [0, 150, 0],
-    );
-    label(
-        &mut img,
-        l + 280.0,
-        bot.0 - 18.0,
-        13.0,
-        "recall",
-        [0, 60, 220],
-    );
-    label(
-        &mut img,
-        l + 345.0,
-        bot.0 - 18.0,
-        13.0,
-        "mean |dx err| (top = 4 px)",
-        [220, 0, 0],
-    );
-    if epochs.is_empty() {
-        label(
-            &mut img,
-            l + 40.0,
-            (bot.0 + bot.1) / 2.0 - 8.0,
-            14.0,
-            "no validation yet (it runs at the end of each epoch)",
-            [90, 90, 90],
+    let log = dir.join("log.jsonl");
+    let validations = read_lines(&log)?
+        .into_iter()
+        .map(|v| serde_json::from_value::<EpochLog>(v).with_context(|| log.display().to_string()))
+        .map(|e| {
+            e.map(|e| ValidationPoint {
+                step: e.step as f64,
+                precision: e.val_precision,
+                recall: e.val_recall,
+                mean_abs_dx: e.val_mean_abs_dx,
+            })
+        })
+        .collect::<Result<_>>()?;
+    Ok(TrainingCurve { loss, validations })
+}
+
+/// Draw `curve.png` (at `out`) for the run in `dir`.
+pub fn draw(dir: &Path, out: &Path) -> Result<()> {
+    odisp_plot::training_curve::draw(out, &read(dir)?)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_folder_is_read_as_its_losses_and_validations() {
+        let tmp = tempfile::tempdir().unwrap();
+        std::fs::write(
+            tmp.path().join("steps.jsonl"),
+            "{\"step\":10,\"loss\":5.0,\"lr\":0.001}\n{\"step\":20,\"loss\":4.0,\"lr\":0.001}\n",
+        )
+        .unwrap();
+        let c = read(tmp.path()).unwrap();
+        assert_eq!(c.loss, [(10.0, 5.0), (20.0, 4.0)]);
+        assert!(c.validations.is_empty(), "no log.jsonl yet");
+        std::fs::write(
+            tmp.path().join("log.jsonl"),
+            "{\"epoch\":1,\"step\":20,\"samples\":320,\"train_loss\":4.5,\"lr\":0.001,\"val_precision\":0.5,\"val_recall\":0.25,\"val_mean_abs_dx\":3.0,\"val_within_3px\":0.5,\"seconds\":12.0}\n",
+        )
+        .unwrap();
+        let c = read(tmp.path()).unwrap();
+        assert_eq!(
+            c.validations,
+            [ValidationPoint {
+                step: 20.0,
+                precision: 0.5,
+                recall: 0.25,
+                mean_abs_dx: Some(3.0)
+            }]
         );
+        let out = tmp.path().join("curve.png");
+        draw(tmp.path(), &out).unwrap();
+        assert!(out.exists());
+        std::fs::write(tmp.path().join("log.jsonl"), "{\"epoch\": \"x\"}\n").unwrap();
+        let e = read(tmp.path()).unwrap_err().to_string();
+        assert!(e.contains("log.jsonl"), "{e}");
     }
-    label(&mut img, 2.0, bot.0 - 6.0, 11.0, "1.0", [90, 90, 90]);
-    label(&mut img, 2.0, bot.1 - 6.0, 11.0, "0", [90, 90, 90]);
-    label(
-        &mut img,
-        r - 120.0,
-        bot.1 + 4.0,
-        11.0,
-        &format!("step {max_step:.0}"),
-        [90, 90, 90],
-    );
-    img.save(out).with_context(|| out.display().to_string())
 }

@@ -18,6 +18,8 @@ pub enum NetError {
     #[error(transparent)]
     Core(#[from] odisp_core::CoreError),
     #[error(transparent)]
+    Plot(#[from] odisp_plot::PlotError),
+    #[error(transparent)]
     Json(#[from] serde_json::Error),
     #[error(transparent)]
     Io(#[from] std::io::Error),

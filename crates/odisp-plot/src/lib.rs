@@ -5,6 +5,7 @@
 //! * [`height_recall`]: recall by the object's height in pixels.
 //! * [`gallery`]: crops of both eyes around the worst misses and false alarms.
 //! * [`report`]: all of them for one evaluation, into one folder.
+//! * [`training_curve`]: a training run's loss and validations (`odisp train`'s curve.png).
 //!
 //! Charts are drawn with plotters into an RGB buffer and saved as PNG by the image crate; text
 //! uses odisp-core's bundled font (no system fonts needed).
@@ -15,6 +16,7 @@ pub mod gallery;
 pub mod height_recall;
 pub mod pr_curve;
 pub mod report;
+pub mod training_curve;
 
 /// Why a picture could not be made.
 #[derive(Debug, thiserror::Error)]
