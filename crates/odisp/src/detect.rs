@@ -174,6 +174,17 @@ pub fn print_table(name: &str, pair: &StereoPair, dets: &[Detection], time: Dura
     }
 }
 
+/// One pair to detect in: its name in the table, its file, how to load it, and whether it is the
+/// first of its input (the one the pair check looks at).
+struct Job {
+    name: String,
+    path: PathBuf,
+    load: Box<dyn Fn() -> Result<StereoPair>>,
+    first: bool,
+}
+
+/// The steps: the model, the pairs to run on ([`jobs`]), the outputs checked, each pair
+/// detected ([`detect_one`]) and drawn ([`draw_one`]), then the detections file and the summary.
 pub fn run(a: Args) -> Result<ExitCode> {
     crate::threads::init(a.threads)?;
     if !(0.0..=1.0).contains(&a.score_threshold) {
@@ -186,116 +197,43 @@ pub fn run(a: Args) -> Result<ExitCode> {
         println!("model {}", choice.describe(&det));
     }
     det.decode.score_threshold = a.score_threshold.max(1e-4);
-    let default_run = a.inputs.is_empty() && a.left.is_none();
     let mut draw = a.draw.clone();
     let mut force = a.force;
-    let jobs: Vec<(String, PathBuf, Box<dyn Fn() -> Result<StereoPair>>, bool)> = if let (
-        Some(l),
-        Some(r),
-    ) =
-        (&a.left, &a.right)
-    {
-        let (l2, r2) = (l.clone(), r.clone());
-        vec![(
-            l.display().to_string(),
-            l.clone(),
-            Box::new(move || Ok(StereoPair::load_pair(&l2, &r2)?)),
-            true,
-        )]
-    } else {
-        let inputs = if default_run {
-            let Some(s) = models::bundled(models::BUNDLED_SAMPLES) else {
-                bail!("no inputs given and the bundled samples/ folder was not found; run from the repository root or give images");
-            };
-            if draw.is_none() {
-                let d = PathBuf::from("odisp-detect");
-                if d.exists() && !d.join(MARKER).exists() && std::fs::read_dir(&d)?.next().is_some()
-                {
-                    bail!(
-                        "./odisp-detect exists and was not made by `odisp detect`; pass --draw DIR"
-                    );
-                }
-                std::fs::create_dir_all(&d)?;
-                std::fs::write(d.join(MARKER), "made by odisp detect\n")?;
-                draw = Some(d);
-                force = true;
-            }
-            vec![s]
-        } else {
-            a.inputs.clone()
-        };
-        let mut jobs = Vec::new();
-        for input in &inputs {
-            // the first pair of each input (a file, or a folder's first image) is checked
-            for (k, p) in expand_inputs(std::slice::from_ref(input))?
-                .into_iter()
-                .enumerate()
-            {
-                let q = p.clone();
-                let sbs = a.sbs;
-                let f: Box<dyn Fn() -> Result<StereoPair>> = Box::new(move || {
-                    Ok(if sbs {
-                        StereoPair::load_sbs(&q)?
-                    } else {
-                        StereoPair::load_stacked(&q)?
-                    })
-                });
-                jobs.push((p.display().to_string(), p, f, k == 0));
-            }
-        }
-        jobs
-    };
-    let reading = match (&a.left, a.sbs) {
-        (Some(_), _) => Reading::Eyes,
-        (None, true) => Reading::SideBySide,
-        (None, false) => Reading::Stacked,
-    };
+    let default_run = a.inputs.is_empty() && a.left.is_none();
+    let jobs = jobs(&a, default_run)?;
+    if default_run && draw.is_none() {
+        draw = Some(default_drawing_folder()?);
+        force = true;
+    }
     if let Some(d) = &draw {
         std::fs::create_dir_all(d).with_context(|| d.display().to_string())?;
     }
     // every input file, resolved once: no output (--json, a drawing) may be one of them
-    let inputs =
-        crate::outputs::Inputs::new(jobs.iter().map(|j| j.1.as_path()).chain(a.right.as_deref()));
+    let inputs = crate::outputs::Inputs::new(
+        jobs.iter()
+            .map(|j| j.path.as_path())
+            .chain(a.right.as_deref()),
+    );
     a.json.check(a.force, Some(&inputs))?;
     a.rig.check()?;
     let quiet = a.json.to_stdout();
     let mut images = Vec::new();
     let mut total = Duration::ZERO;
-    for (name, path, load, first) in &jobs {
-        let pair = load()?;
-        if *first && !a.no_pair_check {
-            crate::pair_check::check(&pair, path, reading, &a.inputs)?;
-        }
-        let calib = match a.rig.given(pair.width())? {
-            Some(c) => Some(c),
-            None => match calibration_beside(path) {
-                Some(c) => Some(Calibration::load_json(&c)?),
-                None => None,
-            },
-        };
-        let (mut dets, t) = det.detect(&pair);
-        total += t.total();
-        apply_distance(&mut dets, calib.as_ref(), pair.width());
+    for job in &jobs {
+        let (pair, dets, time) = detect_one(&det, &a, job)?;
+        total += time;
         if !quiet {
-            print_table(name, &pair, &dets, t.total());
+            print_table(&job.name, &pair, &dets, time);
         }
         if let Some(d) = &draw {
-            let gt = annotation_beside(path)
-                .and_then(|x| voc::read(&x).ok())
-                .map(|l| ground_truth(&l.annotation));
-            let img = draw_detections(&pair, &dets, gt.as_deref());
-            let stem = path
-                .file_stem()
-                .map_or("pair".into(), |s| s.to_string_lossy().into_owned());
-            let out = d.join(format!("{stem}.png"));
-            inputs.check_output(&out, force)?;
-            save_rgb(&img, &out)?;
+            draw_one(d, &job.path, &pair, &dets, &inputs, force)?;
         }
         images.push(ImageDetections {
-            id: path
+            id: job
+                .path
                 .file_stem()
                 .map_or_else(String::new, |s| s.to_string_lossy().into_owned()),
-            image: Some(path.display().to_string()),
+            image: Some(job.path.display().to_string()),
             eye_width: pair.width(),
             eye_height: pair.height(),
             detections: dets,
@@ -320,6 +258,115 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `./odisp-detect`, where a run without inputs draws the bundled samples: made (and marked) by
+/// `odisp detect`, refused when it holds something else.
+fn default_drawing_folder() -> Result<PathBuf> {
+    let d = PathBuf::from("odisp-detect");
+    if d.exists() && !d.join(MARKER).exists() && std::fs::read_dir(&d)?.next().is_some() {
+        bail!("./odisp-detect exists and was not made by `odisp detect`; pass --draw DIR");
+    }
+    std::fs::create_dir_all(&d)?;
+    std::fs::write(d.join(MARKER), "made by odisp detect\n")?;
+    Ok(d)
+}
+
+/// The pairs to detect in: `--left`/`--right`, every image of the inputs (folders sorted), or
+/// the bundled samples.
+fn jobs(a: &Args, default_run: bool) -> Result<Vec<Job>> {
+    if let (Some(l), Some(r)) = (&a.left, &a.right) {
+        let (l2, r2) = (l.clone(), r.clone());
+        return Ok(vec![Job {
+            name: l.display().to_string(),
+            path: l.clone(),
+            load: Box::new(move || Ok(StereoPair::load_pair(&l2, &r2)?)),
+            first: true,
+        }]);
+    }
+    let inputs = if default_run {
+        let Some(s) = models::bundled(models::BUNDLED_SAMPLES) else {
+            bail!("no inputs given and the bundled samples/ folder was not found; run from the repository root or give images");
+        };
+        vec![s]
+    } else {
+        a.inputs.clone()
+    };
+    let mut jobs = Vec::new();
+    for input in &inputs {
+        // the first pair of each input (a file, or a folder's first image) is checked
+        for (k, p) in expand_inputs(std::slice::from_ref(input))?
+            .into_iter()
+            .enumerate()
+        {
+            let q = p.clone();
+            let sbs = a.sbs;
+            jobs.push(Job {
+                name: p.display().to_string(),
+                path: p,
+                load: Box::new(move || {
+                    Ok(if sbs {
+                        StereoPair::load_sbs(&q)?
+                    } else {
+                        StereoPair::load_stacked(&q)?
+                    })
+                }),
+                first: k == 0,
+            });
+        }
+    }
+    Ok(jobs)
+}
+
+/// Load one pair (checking the first of each input looks like a stereo pair), detect in it, and
+/// add distances from the rig (the flags, or a calibration beside the file).
+fn detect_one(
+    det: &Detector,
+    a: &Args,
+    job: &Job,
+) -> Result<(StereoPair, Vec<Detection>, Duration)> {
+    let pair = (job.load)()?;
+    if job.first && !a.no_pair_check {
+        let reading = match (&a.left, a.sbs) {
+            (Some(_), _) => Reading::Eyes,
+            (None, true) => Reading::SideBySide,
+            (None, false) => Reading::Stacked,
+        };
+        crate::pair_check::check(&pair, &job.path, reading, &a.inputs)?;
+    }
+    let calib = match a.rig.given(pair.width())? {
+        Some(c) => Some(c),
+        None => match calibration_beside(&job.path) {
+            Some(c) => Some(Calibration::load_json(&c)?),
+            None => None,
+        },
+    };
+    let (mut dets, t) = det.detect(&pair);
+    apply_distance(&mut dets, calib.as_ref(), pair.width());
+    Ok((pair, dets, t.total()))
+}
+
+/// The pair drawn with its detections (and the annotation beside it, when there is one) into
+/// `dir` as `STEM.png`.
+fn draw_one(
+    dir: &Path,
+    path: &Path,
+    pair: &StereoPair,
+    dets: &[Detection],
+    inputs: &crate::outputs::Inputs,
+    force: bool,
+) -> Result<()> {
+    let gt = annotation_beside(path)
+        .and_then(|x| voc::read(&x).ok())
+        .map(|l| ground_truth(&l.annotation));
+    let img = draw_detections(pair, dets, gt.as_deref());
+    let stem = path
+        .file_stem()
+        .map_or("pair".into(), |s| s.to_string_lossy().into_owned());
+    let out = dir.join(format!("{stem}.png"));
+    inputs.check_output(&out, force)?;
+    save_rgb(&img, &out)?;
+    Ok(())
 }
 
 /// One line: how many detections at the threshold, per class, and in how many pairs (on pictures
