@@ -16,7 +16,7 @@
 use crate::detection::Detection;
 use crate::dispmap::DispMap;
 use crate::geometry::BBox;
-use crate::outcomes::{outcomes, DetKind};
+use crate::outcomes::{outcomes, DetKind, Outcomes};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -187,45 +187,71 @@ fn ratio(a: usize, b: usize) -> f64 {
     }
 }
 
-/// Evaluate detections against ground truth (matching: [`crate::outcomes`]).
+/// Evaluate detections against ground truth (matching: [`crate::outcomes`]): the detections at
+/// the threshold tallied ([`tally`]), the per-class figures and AP ([`class_reports`]), recall by
+/// object height ([`recall_by_height`]) and the dense comparison.
 pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
     let o = outcomes(images, cfg);
-    let band_of = |h: f32| {
-        HEIGHT_BANDS
-            .iter()
-            .position(|(_, lo, hi)| h >= *lo && h < *hi)
-            .unwrap_or(3)
-    };
-    let mut band_gt = [0usize; 4];
-    let mut band_tp = [0usize; 4];
-    for g in &o.gts {
-        let h = images[g.image].gt[g.gt].left.height();
-        band_gt[band_of(h)] += 1;
-        if g.found_by.is_some() {
-            band_tp[band_of(h)] += 1;
-        }
+    let t = tally(images, &o);
+    let per_class = class_reports(images, &o, &t.counts);
+    let (tp, fp, gt) = per_class.values().fold((0, 0, 0), |(tp, fp, gt), c| {
+        (tp + c.tp, fp + c.fp, gt + c.gt)
+    });
+    let aps: Vec<f64> = per_class.values().filter_map(|c| c.ap).collect();
+    let map = (!aps.is_empty()).then(|| aps.iter().sum::<f64>() / aps.len() as f64);
+    EvalReport {
+        images: images.len(),
+        iou_threshold: cfg.iou_threshold,
+        score_threshold: cfg.score_threshold,
+        precision: ratio(tp, tp + fp),
+        recall: ratio(tp, gt),
+        tp,
+        fp,
+        fn_: gt - tp,
+        map,
+        per_class,
+        disparity: disparity_report(&t.abs_dx, &t.abs_dy),
+        dense: dense_report(images, cfg.score_threshold),
+        recall_by_height: recall_by_height(images, &o),
+        false_positives: t.false_positives,
     }
-    let mut abs_err: Vec<f64> = Vec::new();
-    let mut abs_dy: Vec<f64> = Vec::new();
-    let mut fps = FalsePositives::default();
-    let mut counts = vec![(0usize, 0usize); o.classes.len()];
+}
+
+/// The detections at the threshold, counted: true and false positives per class, the false ones
+/// by kind, and the disparity errors of the true ones.
+struct Tally {
+    /// (true positives, false positives) per class, in the outcomes' class order.
+    counts: Vec<(usize, usize)>,
+    false_positives: FalsePositives,
+    abs_dx: Vec<f64>,
+    abs_dy: Vec<f64>,
+}
+
+fn tally(images: &[EvalImage<'_>], o: &Outcomes) -> Tally {
+    let mut t = Tally {
+        counts: vec![(0, 0); o.classes.len()],
+        false_positives: FalsePositives::default(),
+        abs_dx: Vec::new(),
+        abs_dy: Vec::new(),
+    };
     for d in o.dets.iter().filter(|d| d.at_threshold) {
         let im = &images[d.image];
         let det = &im.detections[d.det];
         match d.kind {
             DetKind::TruePositive { gt } => {
-                counts[d.class].0 += 1;
+                t.counts[d.class].0 += 1;
                 let gt = &im.gt[gt];
                 if let Some(gdx) = gt.dx {
-                    abs_err.push((det.dx as f64 - gdx as f64).abs());
+                    t.abs_dx.push((det.dx as f64 - gdx as f64).abs());
                     if let Some(gdy) = gt.dy {
-                        abs_dy.push((det.dy as f64 - gdy as f64).abs());
+                        t.abs_dy.push((det.dy as f64 - gdy as f64).abs());
                     }
                 }
             }
             DetKind::Ignored => {}
             kind => {
-                counts[d.class].1 += 1;
+                t.counts[d.class].1 += 1;
+                let fps = &mut t.false_positives;
                 match kind {
                     DetKind::Duplicate => fps.duplicate += 1,
                     DetKind::WrongClass => fps.wrong_class += 1,
@@ -235,17 +261,21 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
             }
         }
     }
-    let mut per_class = BTreeMap::new();
-    let (mut tp_all, mut fp_all, mut gt_all) = (0, 0, 0);
-    for ((class, (scored, n_pos)), (tp, fp)) in
-        o.classes.iter().zip(o.scored_by_class(images)).zip(counts)
-    {
-        tp_all += tp;
-        fp_all += fp;
-        gt_all += n_pos;
-        per_class.insert(
-            class.clone(),
-            ClassReport {
+    t
+}
+
+/// Precision, recall and AP per class from the tally's counts.
+fn class_reports(
+    images: &[EvalImage<'_>],
+    o: &Outcomes,
+    counts: &[(usize, usize)],
+) -> BTreeMap<String, ClassReport> {
+    o.classes
+        .iter()
+        .zip(o.scored_by_class(images))
+        .zip(counts)
+        .map(|((class, (scored, n_pos)), &(tp, fp))| {
+            let report = ClassReport {
                 precision: ratio(tp, tp + fp),
                 recall: ratio(tp, n_pos),
                 ap: average_precision(scored, n_pos),
@@ -253,42 +283,43 @@ pub fn evaluate(images: &[EvalImage<'_>], cfg: &EvalConfig) -> EvalReport {
                 fp,
                 fn_: n_pos - tp,
                 gt: n_pos,
-            },
-        );
-    }
+            };
+            (class.clone(), report)
+        })
+        .collect()
+}
 
-    let aps: Vec<f64> = per_class.values().filter_map(|c| c.ap).collect();
-    let map = (!aps.is_empty()).then(|| aps.iter().sum::<f64>() / aps.len() as f64);
-
-    EvalReport {
-        images: images.len(),
-        iou_threshold: cfg.iou_threshold,
-        score_threshold: cfg.score_threshold,
-        precision: ratio(tp_all, tp_all + fp_all),
-        recall: ratio(tp_all, gt_all),
-        tp: tp_all,
-        fp: fp_all,
-        fn_: gt_all - tp_all,
-        map,
-        per_class,
-        disparity: disparity_report(&abs_err, &abs_dy),
-        dense: dense_report(images, cfg.score_threshold),
-        recall_by_height: HEIGHT_BANDS
+/// Recall in the [`HEIGHT_BANDS`] of the objects' left-box heights.
+fn recall_by_height(images: &[EvalImage<'_>], o: &Outcomes) -> BTreeMap<String, BandRecall> {
+    let band_of = |h: f32| {
+        HEIGHT_BANDS
             .iter()
-            .enumerate()
-            .map(|(i, (name, _, _))| {
-                (
-                    name.to_string(),
-                    BandRecall {
-                        gt: band_gt[i],
-                        tp: band_tp[i],
-                        recall: (band_gt[i] > 0).then(|| band_tp[i] as f64 / band_gt[i] as f64),
-                    },
-                )
-            })
-            .collect(),
-        false_positives: fps,
+            .position(|(_, lo, hi)| h >= *lo && h < *hi)
+            .unwrap_or(3)
+    };
+    let mut band_gt = [0usize; 4];
+    let mut band_tp = [0usize; 4];
+    for g in &o.gts {
+        let b = band_of(images[g.image].gt[g.gt].left.height());
+        band_gt[b] += 1;
+        if g.found_by.is_some() {
+            band_tp[b] += 1;
+        }
     }
+    HEIGHT_BANDS
+        .iter()
+        .enumerate()
+        .map(|(i, (name, _, _))| {
+            (
+                name.to_string(),
+                BandRecall {
+                    gt: band_gt[i],
+                    tp: band_tp[i],
+                    recall: (band_gt[i] > 0).then(|| band_tp[i] as f64 / band_gt[i] as f64),
+                },
+            )
+        })
+        .collect()
 }
 
 fn disparity_report(abs_err: &[f64], abs_dy: &[f64]) -> DisparityReport {

@@ -312,6 +312,9 @@ pub fn export_any_size(net: &OdSsd, meta: &ModelMeta) -> Vec<u8> {
 /// The metadata entry that says an exported graph takes any input size.
 pub const ANY_SIZE_KEY: &str = "input_size";
 
+/// The steps: the network's layers ([`emit_maps`]), its heads ([`emit_heads`]), the graph
+/// message ([`graph_message`]) and the model around it with odisp's metadata
+/// ([`model_message`]).
 fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
     let p = &meta.preset;
     let mut g = Graph {
@@ -321,6 +324,14 @@ fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
         next: 0,
     };
     let s0: Shape = [3, 2 * p.eye_height as usize, p.eye_width as usize];
+    let maps = emit_maps(&mut g, net, s0);
+    let outputs = emit_heads(&mut g, net, &maps, any_size);
+    let graph = graph_message(g, &p.name, s0, maps.len(), outputs, any_size);
+    model_message(graph, meta, any_size)
+}
+
+/// The base, the fold and the extra layers: the feature maps the heads read, with their shapes.
+fn emit_maps(g: &mut Graph, net: &OdSsd, s0: Shape) -> Vec<(String, Shape)> {
     let fire = |g: &mut Graph, x: &str, s: Shape, f: &crate::model::Fire| -> (String, Shape) {
         let (sq, ss) = g.conv_bn(x, s, &f.squeeze);
         let (e1, s1) = g.conv_bn(&sq, ss, &f.expand1);
@@ -332,11 +343,11 @@ fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
     let (x, s) = g.conv_bn(INPUT, s0, &net.conv1);
     let (mut x, mut s) = g.pool(&x, s);
     for f in &net.fires_s4 {
-        (x, s) = fire(&mut g, &x, s, f);
+        (x, s) = fire(g, &x, s, f);
     }
     (x, s) = g.pool(&x, s);
     for f in &net.fires_s8 {
-        (x, s) = fire(&mut g, &x, s, f);
+        (x, s) = fire(g, &x, s, f);
     }
     if net.fold_at_8 {
         (x, s) = g.fold(&x, s);
@@ -344,7 +355,7 @@ fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
     }
     (x, s) = g.pool(&x, s);
     for f in &net.fires_s16 {
-        (x, s) = fire(&mut g, &x, s, f);
+        (x, s) = fire(g, &x, s, f);
     }
     if !net.fold_at_8 {
         (x, s) = g.fold(&x, s);
@@ -356,6 +367,12 @@ fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
         (x, s) = g.conv_bn(&x, s, &e.pointwise);
         maps.push((x.clone(), s));
     }
+    maps
+}
+
+/// Each map's class and regression heads, named `conf_K` / `loc_K`; their output descriptions
+/// (sizes free with `any_size`).
+fn emit_heads(g: &mut Graph, net: &OdSsd, maps: &[(String, Shape)], any_size: bool) -> Vec<Msg> {
     let mut outputs = Vec::new();
     for (k, ((m, ms), h)) in maps.iter().zip(&net.heads).enumerate() {
         let (c, cs) = g.conv_bn(m, *ms, &h.conf_dw);
@@ -376,15 +393,28 @@ fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
             outputs.push(value_info(&lname, &[1, lo[0], lo[1], lo[2]]));
         }
     }
+    outputs
+}
+
+/// The GraphProto: nodes, initialisers, the input and outputs, and the intermediate shapes
+/// (at the preset's size only).
+fn graph_message(
+    g: Graph,
+    preset: &str,
+    s0: Shape,
+    n_maps: usize,
+    outputs: Vec<Msg>,
+    any_size: bool,
+) -> Msg {
     // output names are also in value_info from conv(); drop those duplicates
-    let out_names: Vec<String> = (0..maps.len())
+    let out_names: Vec<String> = (0..n_maps)
         .flat_map(|k| [conf_name(k), loc_name(k)])
         .collect();
     let mut graph = Msg::default();
     for n in g.nodes {
         graph.msg(1, n);
     }
-    graph.str(2, &format!("odisp_{}", p.name));
+    graph.str(2, &format!("odisp_{preset}"));
     for t in g.inits {
         graph.msg(5, t);
     }
@@ -419,7 +449,13 @@ fn export_sized(net: &OdSsd, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
             graph.msg(13, v);
         }
     }
+    graph
+}
 
+/// The ModelProto around `graph`: IR version, producer, opset 13, and odisp's metadata (the
+/// model header, preset, classes, normalisation, input size).
+fn model_message(graph: Msg, meta: &ModelMeta, any_size: bool) -> Vec<u8> {
+    let p = &meta.preset;
     let mut model = Msg::default();
     model.int(1, 8);
     model.str(2, "odisp");
