@@ -917,7 +917,7 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
         p.preset.eye_width as usize,
     );
     let mut steps = StepLog::new(run, state.step, state.seconds);
-    let mut validation = Validation::new(run, &p.val);
+    let validation = Validation::new(run, &p.val);
     for (step, batch) in rx {
         let lr = cfg.lr_at(step, p.total_steps);
         let (next, t) = crate::train_bench::timed_step(
@@ -1271,7 +1271,7 @@ impl Validation<'_> {
 
     /// Validate the network as it stands; true when the run should stop early.
     fn after(
-        &mut self,
+        &self,
         net: &OdSsd,
         meta: &ModelMeta,
         state: &mut RunState,
