@@ -1,7 +1,11 @@
 //! Forward and backward cost of every layer kind of the od320 network at a training batch, on the
 //! autodiff CPU backend: where a training step's time goes, op by op.
 //!
-//! cargo run --release -p odisp-net --example layer_costs -- [BATCH] [REPEATS]
+//! cargo run --release -p odisp-net --example layer_costs -- [BATCH] [REPEATS] [--tensor-ops]
+//!
+//! By default BatchNorm (+ ReLU) and max-pooling run as odisp's flex kernels (`flex_batchnorm`,
+//! `flex_max_pool`), as in training; `--tensor-ops` times BatchNorm written from tensor ops,
+//! burn's ReLU and burn's `MaxPool2d` instead.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -30,7 +34,7 @@ fn timed(acc: &mut Acc, name: &str, x: Tensor<4>, f: &dyn Fn(Tensor<4>) -> Tenso
     y.detach()
 }
 
-fn convbn(acc: &mut Acc, tag: &str, m: &ConvBn, x: Tensor<4>) -> Tensor<4> {
+fn convbn(acc: &mut Acc, tag: &str, m: &ConvBn, x: Tensor<4>, tensor_ops: bool) -> Tensor<4> {
     let w = m.conv.weight.dims();
     let kind = if w[2] == 1 {
         "1x1"
@@ -46,6 +50,11 @@ fn convbn(acc: &mut Acc, tag: &str, m: &ConvBn, x: Tensor<4>) -> Tensor<4> {
         x,
         &|x| odisp_net::pointwise::forward(&m.conv, x),
     );
+    if let (Some(bn), false) = (&m.bn, tensor_ops) {
+        return timed(acc, "batchnorm + relu (all)", y, &|x| {
+            odisp_net::batchnorm::forward_relu(bn, x, m.relu)
+        });
+    }
     let y = match &m.bn {
         Some(bn) => timed(acc, "batchnorm (all)", y, &|x| {
             odisp_net::batchnorm::forward(bn, x)
@@ -66,9 +75,17 @@ fn main() {
         .collect();
     let n = args.first().copied().unwrap_or(16);
     let repeats = args.get(1).copied().unwrap_or(2);
+    let tensor_ops = std::env::args().any(|a| a == "--tensor-ops");
     let dev = Device::flex().autodiff();
     let preset = Preset::od320();
     let net = OdSsd::new(&NetConfig::new(preset.clone(), 4), &dev);
+    let pool = |x: Tensor<4>| {
+        if tensor_ops {
+            net.pool.forward(x)
+        } else {
+            odisp_net::flex_max_pool::forward(&net.pool, x)
+        }
+    };
     let input = Tensor::<4>::random(
         [
             n,
@@ -81,12 +98,12 @@ fn main() {
     );
     let mut acc = Acc::new();
     for _ in 0..repeats {
-        let mut x = convbn(&mut acc, "conv1", &net.conv1, input.clone());
-        x = timed(&mut acc, "maxpool (all)", x, &|x| net.pool.forward(x));
+        let mut x = convbn(&mut acc, "conv1", &net.conv1, input.clone(), tensor_ops);
+        x = timed(&mut acc, "maxpool (all)", x, &pool);
         let fire = |acc: &mut Acc, x: Tensor<4>, f: &odisp_net::model::Fire, tag: &str| {
-            let s = convbn(acc, tag, &f.squeeze, x);
-            let a = convbn(acc, tag, &f.expand1, s.clone());
-            let b = convbn(acc, tag, &f.expand3, s);
+            let s = convbn(acc, tag, &f.squeeze, x, tensor_ops);
+            let a = convbn(acc, tag, &f.expand1, s.clone(), tensor_ops);
+            let b = convbn(acc, tag, &f.expand3, s, tensor_ops);
             let a = a.detach().require_grad();
             let b = b.detach().require_grad();
             let t0 = Instant::now();
@@ -104,30 +121,30 @@ fn main() {
         for f in &net.fires_s4 {
             x = fire(&mut acc, x, f, "s4");
         }
-        x = timed(&mut acc, "maxpool (all)", x, &|x| net.pool.forward(x));
+        x = timed(&mut acc, "maxpool (all)", x, &pool);
         for f in &net.fires_s8 {
             x = fire(&mut acc, x, f, "s8");
         }
         x = timed(&mut acc, "fold", x, &fold);
         let mut maps = vec![x.clone()];
-        x = timed(&mut acc, "maxpool (all)", x, &|x| net.pool.forward(x));
+        x = timed(&mut acc, "maxpool (all)", x, &pool);
         for f in &net.fires_s16 {
             x = fire(&mut acc, x, f, "s16");
         }
         maps.push(x.clone());
         for e in &net.extras {
-            x = convbn(&mut acc, "extra", &e.reduce, x);
-            x = convbn(&mut acc, "extra", &e.depthwise, x);
-            x = convbn(&mut acc, "extra", &e.pointwise, x);
+            x = convbn(&mut acc, "extra", &e.reduce, x, tensor_ops);
+            x = convbn(&mut acc, "extra", &e.depthwise, x, tensor_ops);
+            x = convbn(&mut acc, "extra", &e.pointwise, x, tensor_ops);
             maps.push(x.clone());
         }
         for (k, (m, h)) in maps.into_iter().zip(&net.heads).enumerate() {
             let tag = format!("head{k}");
-            let c = convbn(&mut acc, &tag, &h.conf_dw, m.clone());
+            let c = convbn(&mut acc, &tag, &h.conf_dw, m.clone(), tensor_ops);
             timed(&mut acc, &format!("conv 1x1 {tag} conf"), c, &|x| {
                 h.conf.forward(x)
             });
-            let l = convbn(&mut acc, &tag, &h.loc_dw, m);
+            let l = convbn(&mut acc, &tag, &h.loc_dw, m, tensor_ops);
             timed(&mut acc, &format!("conv 1x1 {tag} loc"), l, &|x| {
                 h.loc.forward(x)
             });

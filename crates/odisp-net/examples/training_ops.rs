@@ -1,6 +1,8 @@
 //! burn's layers against odisp's training passes of the same maths, forward and backward at this
 //! network's shapes, and how far their outputs and gradients differ: BatchNorm
-//! (`odisp_net::batchnorm`) and 1x1 convolutions (`odisp_net::pointwise`).
+//! (`odisp_net::batchnorm`, from tensor ops), BatchNorm + ReLU from tensor ops against the fused
+//! flex kernels (`odisp_net::flex_batchnorm`), max-pooling (`odisp_net::flex_max_pool`) and 1x1
+//! convolutions (`odisp_net::pointwise`).
 //!
 //! cargo run --release -p odisp-net --example training_ops
 
@@ -21,6 +23,15 @@ fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
         .zip(b)
         .map(|(p, q)| (p - q).abs() / (1.0 + p.abs()))
         .fold(0f32, f32::max)
+}
+
+/// How many values differ by more than 1e-4 relative (with a ReLU in the layer, the few whose
+/// pre-activation rounds to the other side of zero in one of the two passes).
+fn count_over(a: &[f32], b: &[f32]) -> usize {
+    a.iter()
+        .zip(b)
+        .filter(|(p, q)| (*p - *q).abs() / (1.0 + p.abs()) > 1e-4)
+        .count()
 }
 
 /// Best of three forward and backward times of `burn_layer` and `odisp_layer` on `x0`, with the
@@ -54,13 +65,15 @@ fn compare(
         }
     }
     println!(
-        "{label:<34} burn fwd {:6.1} bwd {:6.1} ms | odisp fwd {:6.1} bwd {:6.1} ms | max rel diff out {:.1e} input grad {:.1e} param grad {:.1e}",
+        "{label:<34} burn fwd {:6.1} bwd {:6.1} ms | odisp fwd {:6.1} bwd {:6.1} ms | max rel diff out {:.1e} input grad {:.1e} ({} of {} over 1e-4) param grad {:.1e}",
         best[0],
         best[1],
         best[2],
         best[3],
         max_rel_diff(&outs[0].0, &outs[1].0),
         max_rel_diff(&outs[0].1, &outs[1].1),
+        count_over(&outs[0].1, &outs[1].1),
+        outs[0].1.len(),
         max_rel_diff(&outs[0].2, &outs[1].2)
     );
 }
@@ -85,6 +98,32 @@ fn main() {
             &|x| bn.forward(x),
             &|x| odisp_net::batchnorm::forward(&bn, x),
             &|g| values(bn.gamma.grad(g).unwrap()),
+        );
+    }
+    for (n, c, h, w) in [(16, 64, 160, 160), (16, 16, 80, 80), (16, 512, 20, 40)] {
+        let bn = BatchNormConfig::new(c).init(&dev);
+        compare(
+            &format!("bn+relu fused [{n},{c},{h},{w}]"),
+            &normal([n, c, h, w], 0.5, 2.0),
+            &normal([n, c, h, w], 0.0, 1.0),
+            &|x| burn::tensor::activation::relu(odisp_net::batchnorm::forward(&bn, x)),
+            &|x| odisp_net::batchnorm::forward_relu(&bn, x, true),
+            &|g| values(bn.gamma.grad(g).unwrap()),
+        );
+    }
+    let pool = burn::nn::pool::MaxPool2dConfig::new([3, 3])
+        .with_strides([2, 2])
+        .with_ceil_mode(true)
+        .init();
+    for (n, c, h, w) in [(16, 64, 160, 160), (16, 128, 80, 80), (16, 256, 40, 40)] {
+        let up = normal([n, c, h / 2, w / 2], 0.0, 1.0);
+        compare(
+            &format!("max pool 3/2 [{n},{c},{h},{w}]"),
+            &normal([n, c, h, w], 0.0, 1.0),
+            &up,
+            &|x| pool.forward(x),
+            &|x| odisp_net::flex_max_pool::forward(&pool, x),
+            &|_| vec![0.0],
         );
     }
     for (n, cin, cout, h, w) in [

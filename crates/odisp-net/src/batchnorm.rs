@@ -19,9 +19,35 @@ use burn::tensor::Tensor;
 /// updated) where burn's own layer would take it (an autodiff device and a layer not frozen),
 /// else burn's inference pass.
 pub fn forward(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
-    if !(x.device().is_autodiff() && bn.training.is_enabled()) {
+    if !training(bn, &x) {
         return bn.forward(x);
     }
+    composed(bn, x)
+}
+
+/// `bn` then, when `relu`, a ReLU: on an autodiff flex device the fused kernel pair of
+/// [`crate::flex_batchnorm`], elsewhere [`forward`] and burn's ReLU.
+pub fn forward_relu(bn: &BatchNorm, x: Tensor<4>, relu: bool) -> Tensor<4> {
+    if training(bn, &x) && crate::flex_batchnorm::applies(&x) {
+        let (y, mean, var) =
+            crate::flex_batchnorm::forward(x, bn.gamma.val(), bn.beta.val(), bn.epsilon, relu);
+        update_running(bn, mean, var);
+        return y;
+    }
+    let y = forward(bn, x);
+    if relu {
+        burn::tensor::activation::relu(y)
+    } else {
+        y
+    }
+}
+
+fn training(bn: &BatchNorm, x: &Tensor<4>) -> bool {
+    x.device().is_autodiff() && bn.training.is_enabled()
+}
+
+/// The training pass from tensor ops (any device).
+fn composed(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
     let [n, c, h, w] = x.dims();
     let m = (n * h * w) as f64;
     let x3 = x.reshape([n, c, h * w]);
@@ -32,21 +58,25 @@ pub fn forward(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
     let inv_std = (var.clone() + bn.epsilon).sqrt().recip();
     let scale = inv_std * bn.gamma.val().reshape([1, c, 1]);
     let y = centred * scale + bn.beta.val().reshape([1, c, 1]);
+    update_running(bn, mean.reshape([c]), var.reshape([c]));
+    y.reshape([n, c, h, w])
+}
 
-    let device = y.device();
+/// burn's running-statistics update with the batch mean and biased variance `[C]`.
+fn update_running(bn: &BatchNorm, mean: Tensor<1>, var: Tensor<1>) {
+    let device = mean.device();
     let mom = bn.momentum;
     let running_mean = bn.running_mean.value_sync().to_device(&device);
     let running_var = bn.running_var.value_sync().to_device(&device);
     bn.running_mean
-        .update((running_mean * (1.0 - mom) + mean.detach().reshape([c]) * mom).detach());
+        .update((running_mean * (1.0 - mom) + mean.detach() * mom).detach());
     bn.running_var
-        .update((running_var * (1.0 - mom) + var.detach().reshape([c]) * mom).detach());
+        .update((running_var * (1.0 - mom) + var.detach() * mom).detach());
     // burn keeps an update in a per-thread slot until the next read syncs it, and a saved record
     // takes the synced value: without this, every checkpoint's statistics would lag one step
     // behind its weights, and a resumed run would continue from statistics one update old.
     let _ = bn.running_mean.value_sync();
     let _ = bn.running_var.value_sync();
-    y.reshape([n, c, h, w])
 }
 
 #[cfg(test)]
@@ -119,6 +149,88 @@ mod tests {
         for (k, name) in names.iter().enumerate() {
             close(&results[0][k], &results[1][k], name);
         }
+    }
+
+    /// The fused flex kernel pair (BatchNorm and ReLU in one op) computes what the tensor-op
+    /// pass and burn's ReLU compute: output, every gradient and the running statistics, with
+    /// and without the ReLU, on an input where the ReLU zeroes about half the values.
+    #[test]
+    fn the_fused_flex_pass_equals_the_tensor_op_pass() {
+        let dev = Device::flex().autodiff();
+        let (n, c, h, w) = (2usize, 3usize, 7usize, 9usize);
+        let len = n * c * h * w;
+        let x: Vec<f32> = (0..len)
+            .map(|i| ((i * 7919 % 211) as f32 / 40.0) - 2.0 + (i / (h * w) % c) as f32)
+            .collect();
+        let up: Vec<f32> = (0..len)
+            .map(|i| (i * 104729 % 89) as f32 / 40.0 - 1.0)
+            .collect();
+        let up = Tensor::<4>::from_data(TensorData::new(up, [n, c, h, w]), &dev);
+        for relu in [false, true] {
+            let mut results = Vec::new();
+            for fused in [false, true] {
+                let mut bn = BatchNormConfig::new(c).init(&dev);
+                bn.gamma = burn::module::Param::from_tensor(Tensor::from_data(
+                    TensorData::new(vec![0.5f32, 1.5, -2.0], [c]),
+                    &dev,
+                ));
+                bn.beta = burn::module::Param::from_tensor(Tensor::from_data(
+                    TensorData::new(vec![0.1f32, -0.3, 0.2], [c]),
+                    &dev,
+                ));
+                let xt = Tensor::<4>::from_data(TensorData::new(x.clone(), [n, c, h, w]), &dev)
+                    .require_grad();
+                assert!(crate::flex_batchnorm::applies(&xt));
+                let y = if fused {
+                    forward_relu(&bn, xt.clone(), relu)
+                } else {
+                    let y = forward(&bn, xt.clone());
+                    if relu {
+                        burn::tensor::activation::relu(y)
+                    } else {
+                        y
+                    }
+                };
+                let g = (y.clone() * up.clone()).sum().backward();
+                let flat = |t: Tensor<4>| values(t.reshape([len]));
+                results.push([
+                    flat(y.detach()),
+                    flat(xt.grad(&g).unwrap()),
+                    values(bn.gamma.grad(&g).unwrap()),
+                    values(bn.beta.grad(&g).unwrap()),
+                    values(bn.running_mean.value()),
+                    values(bn.running_var.value()),
+                ]);
+            }
+            let zeros = results[1][0].iter().filter(|v| **v == 0.0).count();
+            assert_eq!(zeros > len / 4, relu, "{zeros} of {len} outputs are 0");
+            for (k, name) in [
+                "output",
+                "input grad",
+                "gamma grad",
+                "beta grad",
+                "mean",
+                "var",
+            ]
+            .iter()
+            .enumerate()
+            {
+                close(
+                    &results[0][k],
+                    &results[1][k],
+                    &format!("{name} (relu {relu})"),
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_pass_is_for_autodiff_flex_only() {
+        let x = |dev: &Device| Tensor::<4>::zeros([1, 1, 2, 2], dev);
+        assert!(crate::flex_batchnorm::applies(&x(
+            &Device::flex().autodiff()
+        )));
+        assert!(!crate::flex_batchnorm::applies(&x(&Device::flex())));
     }
 
     /// The statistics are current right after the pass, as a saved record reads them (`value`,

@@ -20,6 +20,8 @@ pub mod curve;
 pub mod detector;
 pub mod device;
 pub mod error;
+pub mod flex_batchnorm;
+pub mod flex_max_pool;
 pub mod fold;
 pub mod loss;
 pub mod model;

@@ -78,14 +78,11 @@ impl ConvBn {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let mut y = crate::pointwise::forward(&self.conv, x);
-        if let Some(bn) = &self.bn {
-            y = crate::batchnorm::forward(bn, y);
-        }
-        if self.relu {
-            relu(y)
-        } else {
-            y
+        let y = crate::pointwise::forward(&self.conv, x);
+        match &self.bn {
+            Some(bn) => crate::batchnorm::forward_relu(bn, y, self.relu),
+            None if self.relu => relu(y),
+            None => y,
         }
     }
 
@@ -306,11 +303,11 @@ impl OdSsd {
     /// The folded feature maps that feed the heads.
     pub fn feature_maps(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let mut maps = Vec::with_capacity(self.heads.len());
-        let mut x = self.pool.forward(self.conv1.forward(x));
+        let mut x = crate::flex_max_pool::forward(&self.pool, self.conv1.forward(x));
         for f in &self.fires_s4 {
             x = f.forward(x);
         }
-        x = self.pool.forward(x);
+        x = crate::flex_max_pool::forward(&self.pool, x);
         for f in &self.fires_s8 {
             x = f.forward(x);
         }
@@ -318,7 +315,7 @@ impl OdSsd {
             x = fold(x);
             maps.push(x.clone());
         }
-        x = self.pool.forward(x);
+        x = crate::flex_max_pool::forward(&self.pool, x);
         for f in &self.fires_s16 {
             x = f.forward(x);
         }

@@ -1,0 +1,405 @@
+//! BatchNorm's training pass, with the ReLU that follows it, as one kernel pair on burn's CPU
+//! backend (flex).
+//!
+//! Written from tensor ops (`batchnorm.rs`), the training pass is about a dozen full passes over
+//! the activation forward and backward (subtract, square, scale, shift, ReLU, and their
+//! gradients), each into a freshly allocated buffer; it was the largest single cost of a training
+//! step (`cargo run --release -p odisp-net --example layer_costs`). Here it is three passes
+//! forward (mean, variance, the normalised and rectified output) and two backward (the two
+//! per-channel gradient sums, then the input gradient), over `[N, C, H*W]` in place, in parallel
+//! over channels. The maths is the same function: batch mean and biased variance per channel,
+//! `y = max(0, gamma * (x - mean) / sqrt(var + epsilon) + beta)`, and its exact gradient with
+//! respect to `x`, `gamma` and `beta` (the unit tests compare both with the tensor-op version).
+//!
+//! It is a burn backend extension: [`BatchNormReluOps`] is implemented for `Flex` (the forward)
+//! and for `Autodiff<Flex>` (the forward, and a backward step registered with burn's autodiff
+//! graph). [`forward`] uses it only for `f32` tensors on an autodiff flex device; every other
+//! device keeps the tensor-op version.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{
+    backend_extension, Autodiff, AutodiffBackend, Backend, DType, DispatchTensorKind, Flex,
+    TensorMetadata,
+};
+use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
+
+/// The fused training pass as a backend operation.
+#[backend_extension(Flex, Autodiff)]
+pub trait BatchNormReluOps: Backend {
+    /// BatchNorm with batch statistics over `x` `[N, C, H, W]`, then ReLU when `relu`: returns
+    /// the output and the batch mean and biased variance `[C]` (for the running statistics).
+    fn batch_norm_relu_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+        relu: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+}
+
+/// Whether `x` lives on an autodiff flex device with `f32` values, where the fused pass runs.
+pub fn applies(x: &Tensor<4>) -> bool {
+    let dispatch = x.clone().into_dispatch();
+    let flex_inside = match &dispatch.kind {
+        DispatchTensorKind::Autodiff(inner) => matches!(**inner, DispatchTensorKind::Flex(_)),
+        _ => false,
+    };
+    flex_inside && dispatch.kind.dtype() == DType::F32
+}
+
+/// The fused training pass on `x` (see [`applies`]): output, batch mean `[C]` and biased
+/// batch variance `[C]` (the latter two detached).
+pub fn forward(
+    x: Tensor<4>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    epsilon: f64,
+    relu: bool,
+) -> (Tensor<4>, Tensor<1>, Tensor<1>) {
+    let (y, mean, var) = burn::backend::Dispatch::batch_norm_relu_train(
+        x.into_dispatch(),
+        gamma.into_dispatch(),
+        beta.into_dispatch(),
+        epsilon,
+        relu,
+    );
+    (
+        Tensor::from_dispatch(y),
+        Tensor::from_dispatch(mean),
+        Tensor::from_dispatch(var),
+    )
+}
+
+/// `[N, C, H*W]` of a 4-D shape.
+fn ncs(shape: &[usize]) -> (usize, usize, usize) {
+    assert_eq!(shape.len(), 4, "BatchNorm input must be [N, C, H, W]");
+    (shape[0], shape[1], shape[2] * shape[3])
+}
+
+/// The values of a flex `f32` tensor in row-major order (a copy only if it is a strided view).
+fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(
+            t.to_contiguous()
+                .as_slice::<f32>()
+                .expect("a contiguous f32 tensor")
+                .to_vec(),
+        ),
+    }
+}
+
+fn flex(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
+}
+
+/// Sum of `f(i)` over `0..len`, accumulated in 16 `f32` lanes per block of 1,024 values and in
+/// `f64` across blocks, so that it vectorises and stays accurate over hundreds of thousands of
+/// terms.
+#[inline(always)]
+fn lane_sum(len: usize, f: impl Fn(usize) -> f32) -> f64 {
+    const LANES: usize = 16;
+    const BLOCK: usize = 1024;
+    let mut total = 0.0f64;
+    let mut start = 0;
+    while start < len {
+        let end = (start + BLOCK).min(len);
+        let mut acc = [0.0f32; LANES];
+        let mut i = start;
+        while i + LANES <= end {
+            for (l, a) in acc.iter_mut().enumerate() {
+                *a += f(i + l);
+            }
+            i += LANES;
+        }
+        let mut block: f32 = acc.iter().sum();
+        while i < end {
+            block += f(i);
+            i += 1;
+        }
+        total += block as f64;
+        start = end;
+    }
+    total
+}
+
+/// Per-channel `sum over (n, s) of f(row, s)`, where `row` is image n's plane of channel c.
+fn channel_sums(
+    x: &[f32],
+    (n, c, s): (usize, usize, usize),
+    f: impl Fn(usize, &[f32], usize) -> f32 + Sync,
+) -> Vec<f64> {
+    (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            (0..n)
+                .map(|img| {
+                    let start = (img * c + ch) * s;
+                    let row = &x[start..start + s];
+                    lane_sum(s, |i| f(ch, row, i))
+                })
+                .sum()
+        })
+        .collect()
+}
+
+/// The forward kernel: `(y, mean, biased variance)`.
+pub fn forward_values(
+    x: &[f32],
+    dims: (usize, usize, usize),
+    gamma: &[f32],
+    beta: &[f32],
+    epsilon: f64,
+    relu: bool,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (_, c, s) = dims;
+    let m = (x.len() / c) as f64;
+    let mean: Vec<f32> = channel_sums(x, dims, |_, row, i| row[i])
+        .into_iter()
+        .map(|t| (t / m) as f32)
+        .collect();
+    let var: Vec<f32> = channel_sums(x, dims, |ch, row, i| {
+        let d = row[i] - mean[ch];
+        d * d
+    })
+    .into_iter()
+    .map(|t| (t / m) as f32)
+    .collect();
+    let scale: Vec<f32> = (0..c)
+        .map(|ch| gamma[ch] / (var[ch] as f64 + epsilon).sqrt() as f32)
+        .collect();
+    let mut y = vec![0.0f32; x.len()];
+    y.par_chunks_mut(s)
+        .zip(x.par_chunks(s))
+        .enumerate()
+        .for_each(|(plane, (out, inp))| {
+            let ch = plane % c;
+            let (k, mu, b) = (scale[ch], mean[ch], beta[ch]);
+            if relu {
+                for (o, &v) in out.iter_mut().zip(inp) {
+                    *o = ((v - mu) * k + b).max(0.0);
+                }
+            } else {
+                for (o, &v) in out.iter_mut().zip(inp) {
+                    *o = (v - mu) * k + b;
+                }
+            }
+        });
+    (y, mean, var)
+}
+
+/// What the backward kernel needs from the forward pass.
+#[derive(Clone, Debug)]
+pub struct Saved {
+    x: FlexTensor,
+    /// The output, whose sign is the ReLU's mask (only read when `relu`).
+    y: FlexTensor,
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    gamma: Vec<f32>,
+    epsilon: f64,
+    relu: bool,
+}
+
+/// The backward kernel: gradients with respect to `x`, `gamma` and `beta`, from the output's
+/// gradient `dy`; `want_dx` false skips the input gradient (an input that needs none).
+pub fn backward_values(
+    dy: &[f32],
+    x: &[f32],
+    y: &[f32],
+    dims: (usize, usize, usize),
+    saved: (&[f32], &[f32], &[f32], f64, bool),
+    want_dx: bool,
+) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+    let (mean, var, gamma, epsilon, relu) = saved;
+    let (n, c, s) = dims;
+    let m = (x.len() / c) as f64;
+    let inv_std: Vec<f32> = var
+        .iter()
+        .map(|&v| (1.0 / (v as f64 + epsilon).sqrt()) as f32)
+        .collect();
+    // Per channel: the sums of the gradient reaching BatchNorm's output (through the ReLU's mask
+    // where there is one), and of that gradient times the normalised input, in one pass.
+    let sums: Vec<(f64, f64)> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let (mu, is) = (mean[ch], inv_std[ch]);
+            let mut total = (0.0f64, 0.0f64);
+            for img in 0..n {
+                let at = (img * c + ch) * s;
+                let rows = (&dy[at..at + s], &x[at..at + s], &y[at..at + s]);
+                let (g, gx) = masked_sums(rows, mu, is, relu);
+                total.0 += g;
+                total.1 += gx;
+            }
+            total
+        })
+        .collect();
+    let dx = want_dx.then(|| {
+        let mut dx = vec![0.0f32; x.len()];
+        dx.par_chunks_mut(s).enumerate().for_each(|(plane, out)| {
+            let ch = plane % c;
+            let at = plane * s;
+            let (mu, is) = (mean[ch], inv_std[ch]);
+            let k = gamma[ch] * is;
+            let mean_g = (sums[ch].0 / m) as f32;
+            let mean_gx = (sums[ch].1 / m) as f32;
+            let rows = dy[at..at + s]
+                .iter()
+                .zip(&x[at..at + s])
+                .zip(&y[at..at + s]);
+            for (o, ((&d, &v), &z)) in out.iter_mut().zip(rows) {
+                let g = if relu && z <= 0.0 { 0.0 } else { d };
+                *o = k * (g - mean_g - (v - mu) * is * mean_gx);
+            }
+        });
+        dx
+    });
+    (
+        dx,
+        sums.iter().map(|t| t.1 as f32).collect(),
+        sums.iter().map(|t| t.0 as f32).collect(),
+    )
+}
+
+/// Over one row: `(sum of g, sum of g * (x - mu) * is)` with `g` the output gradient masked by
+/// the ReLU, in 16 `f32` lanes per block of 1,024 values and `f64` across blocks.
+fn masked_sums((dy, x, y): (&[f32], &[f32], &[f32]), mu: f32, is: f32, relu: bool) -> (f64, f64) {
+    const LANES: usize = 16;
+    let mut total = (0.0f64, 0.0f64);
+    for ((d, v), z) in dy.chunks(1024).zip(x.chunks(1024)).zip(y.chunks(1024)) {
+        let mut acc_g = [0.0f32; LANES];
+        let mut acc_gx = [0.0f32; LANES];
+        let lanes = d
+            .chunks_exact(LANES)
+            .zip(v.chunks_exact(LANES))
+            .zip(z.chunks_exact(LANES));
+        for ((d, v), z) in lanes {
+            for l in 0..LANES {
+                let g = if relu && z[l] <= 0.0 { 0.0 } else { d[l] };
+                acc_g[l] += g;
+                acc_gx[l] += g * ((v[l] - mu) * is);
+            }
+        }
+        let tail = d.len() / LANES * LANES;
+        let (mut bg, mut bgx): (f32, f32) = (acc_g.iter().sum(), acc_gx.iter().sum());
+        for i in tail..d.len() {
+            let g = if relu && z[i] <= 0.0 { 0.0 } else { d[i] };
+            bg += g;
+            bgx += g * ((v[i] - mu) * is);
+        }
+        total.0 += bg as f64;
+        total.1 += bgx as f64;
+    }
+    total
+}
+
+fn flex_forward(
+    x: &FlexTensor,
+    gamma: &FlexTensor,
+    beta: &FlexTensor,
+    epsilon: f64,
+    relu: bool,
+) -> (FlexTensor, FlexTensor, FlexTensor) {
+    let shape = x.shape();
+    let dims = ncs(&shape);
+    let (y, mean, var) = forward_values(
+        &values(x),
+        dims,
+        &values(gamma),
+        &values(beta),
+        epsilon,
+        relu,
+    );
+    (flex(y, &shape), flex(mean, &[dims.1]), flex(var, &[dims.1]))
+}
+
+impl BatchNormReluOps for Flex {
+    fn batch_norm_relu_train(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        epsilon: f64,
+        relu: bool,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        flex_forward(&x, &gamma, &beta, epsilon, relu)
+    }
+}
+
+/// The backward step registered with burn's autodiff graph.
+#[derive(Debug)]
+struct BatchNormReluBackward;
+
+impl Backward<Flex, 3> for BatchNormReluBackward {
+    type State = Saved;
+
+    fn backward(self, ops: Ops<Saved, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let st = ops.state;
+        let shape = st.x.shape();
+        let c = shape[1];
+        let (dx, dgamma, dbeta) = backward_values(
+            &values(&dy),
+            &values(&st.x),
+            &values(&st.y),
+            ncs(&shape),
+            (&st.mean, &st.var, &st.gamma, st.epsilon, st.relu),
+            node_x.is_some(),
+        );
+        if let (Some(node), Some(dx)) = (node_x, dx) {
+            grads.register::<Flex>(node.id, flex(dx, &shape));
+        }
+        if let Some(node) = node_gamma {
+            grads.register::<Flex>(node.id, flex(dgamma, &[c]));
+        }
+        if let Some(node) = node_beta {
+            grads.register::<Flex>(node.id, flex(dbeta, &[c]));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> BatchNormReluOps for Autodiff<Flex, C> {
+    fn batch_norm_relu_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+        relu: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let nodes = [x.node(), gamma.node(), beta.node()];
+        let (y, mean, var) = flex_forward(
+            x.primitive(),
+            gamma.primitive(),
+            beta.primitive(),
+            epsilon,
+            relu,
+        );
+        let y = match BatchNormReluBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let saved = Saved {
+                    x: x.into_primitive(),
+                    y: y.clone(),
+                    mean: values(&mean).into_owned(),
+                    var: values(&var).into_owned(),
+                    gamma: values(gamma.primitive()).into_owned(),
+                    epsilon,
+                    relu,
+                };
+                prep.finish(saved, y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        };
+        (y, Self::from_inner(mean), Self::from_inner(var))
+    }
+}
