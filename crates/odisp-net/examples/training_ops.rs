@@ -2,7 +2,7 @@
 //! network's shapes, and how far their outputs and gradients differ: BatchNorm
 //! (`odisp_net::batchnorm`, from tensor ops), BatchNorm + ReLU from tensor ops against the fused
 //! flex kernels (`odisp_net::flex_batchnorm`), max-pooling (`odisp_net::flex_max_pool`) and 1x1
-//! convolutions (`odisp_net::pointwise`).
+//! convolutions (`odisp_net::pointwise`) and depthwise 3x3 convolutions (`odisp_net::flex_depthwise`).
 //!
 //! cargo run --release -p odisp-net --example training_ops
 
@@ -124,6 +124,27 @@ fn main() {
             &|x| pool.forward(x),
             &|x| odisp_net::flex_max_pool::forward(&pool, x),
             &|_| vec![0.0],
+        );
+    }
+    for (n, c, h, w, stride) in [
+        (16, 512, 20, 40, 1),
+        (16, 256, 10, 20, 1),
+        (16, 128, 10, 20, 2),
+    ] {
+        let conv = Conv2dConfig::new([c, c], [3, 3])
+            .with_groups(c)
+            .with_stride([stride, stride])
+            .with_padding(burn::nn::PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(false)
+            .init(&dev);
+        let probe = conv.forward(normal([n, c, h, w], 0.0, 1.0));
+        compare(
+            &format!("depthwise 3x3/{stride} [{n},{c},{h},{w}]"),
+            &normal([n, c, h, w], 0.0, 1.0),
+            &normal(probe.dims(), 0.0, 1.0),
+            &|x| conv.forward(x),
+            &|x| odisp_net::flex_depthwise::forward(&conv, x),
+            &|g| values(conv.weight.grad(g).unwrap()),
         );
     }
     for (n, cin, cout, h, w) in [

@@ -21,6 +21,7 @@ pub mod detector;
 pub mod device;
 pub mod error;
 pub mod flex_batchnorm;
+pub mod flex_depthwise;
 pub mod flex_max_pool;
 pub mod fold;
 pub mod loss;

@@ -78,7 +78,11 @@ impl ConvBn {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = crate::pointwise::forward(&self.conv, x);
+        let y = if crate::flex_depthwise::applies(&self.conv, &x) {
+            crate::flex_depthwise::forward(&self.conv, x)
+        } else {
+            crate::pointwise::forward(&self.conv, x)
+        };
         match &self.bn {
             Some(bn) => crate::batchnorm::forward_relu(bn, y, self.relu),
             None if self.relu => relu(y),

@@ -1,0 +1,488 @@
+//! Depthwise convolutions (one filter per channel, zero padding, any stride) as a kernel pair on
+//! burn's CPU backend (flex), for training.
+//!
+//! burn flex runs a depthwise `Conv2d`'s forward through a fast path but its backward through
+//! the generic transposed and grouped convolution code, which computes index bounds with float
+//! `floor` per element: the heads' depthwise 3x3 convolutions cost ten times their forward in
+//! backward (`cargo run --release -p odisp-net --example layer_costs`). Here each image's channel
+//! plane is convolved on its own, in parallel over planes (over channels for the weight
+//! gradient), one filter tap at a time along contiguous rows. The maths is `Conv2d`'s with
+//! `groups = channels` (the unit tests compare output, input and weight gradients).
+//!
+//! [`DepthwiseOps`] is implemented for `Flex` and `Autodiff<Flex>`; [`forward`] uses it only on
+//! autodiff flex devices (inference keeps burn's forward, so detection results are unchanged).
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{
+    backend_extension, Autodiff, Backend, DType, DispatchTensorKind, Flex, TensorMetadata,
+};
+use burn::nn::conv::Conv2d;
+use burn::nn::PaddingConfig2d;
+use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
+
+/// A depthwise convolution without bias as a backend operation.
+#[backend_extension(Flex, Autodiff)]
+pub trait DepthwiseOps: Backend {
+    /// `x` `[N, C, H, W]` convolved per channel with `weight` `[C, 1, kh, kw]`, zero `padding`
+    /// `[ph, pw]` on both sides, moved by `stride`.
+    fn depthwise_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: [usize; 2],
+        padding: [usize; 2],
+    ) -> FloatTensor<Self>;
+}
+
+/// Whether `conv` applied to `x` takes this module's path: a depthwise layer (one input channel
+/// per group, as many outputs as inputs) with symmetric explicit padding and no dilation, on an
+/// autodiff flex device with `f32` values.
+pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> bool {
+    let [cout, per_group, _, _] = conv.weight.dims();
+    let symmetric =
+        matches!(conv.padding, PaddingConfig2d::Explicit(t, l, b, r) if t == b && l == r);
+    let depthwise = per_group == 1 && conv.groups == cout && x.dims()[1] == cout;
+    if !(depthwise && symmetric && conv.dilation == [1, 1]) {
+        return false;
+    }
+    let dispatch = x.clone().into_dispatch();
+    let on_flex = match &dispatch.kind {
+        DispatchTensorKind::Autodiff(inner) => matches!(**inner, DispatchTensorKind::Flex(_)),
+        _ => false,
+    };
+    on_flex && dispatch.kind.dtype() == DType::F32
+}
+
+/// `conv` applied to `x` with this module's kernels (check [`applies`] first).
+pub fn forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let PaddingConfig2d::Explicit(top, left, _, _) = conv.padding else {
+        unreachable!("applies() checked the padding")
+    };
+    let y = Tensor::from_dispatch(burn::backend::Dispatch::depthwise_conv2d(
+        x.into_dispatch(),
+        conv.weight.val().into_dispatch(),
+        conv.stride,
+        [top, left],
+    ));
+    match &conv.bias {
+        Some(b) => {
+            let c = b.dims()[0];
+            y + b.val().reshape([1, c, 1, 1])
+        }
+        None => y,
+    }
+}
+
+/// A depthwise convolution's geometry.
+#[derive(Clone, Copy, Debug)]
+pub struct Geometry {
+    pub input: [usize; 2],
+    pub output: [usize; 2],
+    pub kernel: [usize; 2],
+    pub stride: [usize; 2],
+    pub padding: [usize; 2],
+}
+
+impl Geometry {
+    pub fn new(
+        input: [usize; 2],
+        kernel: [usize; 2],
+        stride: [usize; 2],
+        padding: [usize; 2],
+    ) -> Self {
+        let out = |i: usize| (input[i] + 2 * padding[i] - kernel[i]) / stride[i] + 1;
+        Geometry {
+            input,
+            output: [out(0), out(1)],
+            kernel,
+            stride,
+            padding,
+        }
+    }
+
+    /// Outputs `o` along axis `axis` whose tap `t` falls inside the input: `o * s + t - p` in
+    /// `0..input`.
+    fn valid(&self, axis: usize, t: usize) -> std::ops::Range<usize> {
+        let (s, p, n) = (self.stride[axis], self.padding[axis], self.input[axis]);
+        let first = p.saturating_sub(t).div_ceil(s);
+        let last = if n + p > t {
+            (n + p - t - 1) / s + 1
+        } else {
+            0
+        };
+        first..last.min(self.output[axis]).max(first)
+    }
+
+    fn input_len(&self) -> usize {
+        self.input[0] * self.input[1]
+    }
+
+    fn output_len(&self) -> usize {
+        self.output[0] * self.output[1]
+    }
+}
+
+/// For every tap `(ty, tx)` and every output `(oy, ox)` it reaches inside the input, call
+/// `f(tap, output index, input index)` along contiguous output rows.
+#[inline(always)]
+fn for_each_tap(g: &Geometry, mut f: impl FnMut(usize, std::ops::Range<usize>, usize, usize)) {
+    let [kh, kw] = g.kernel;
+    let [sh, sw] = g.stride;
+    let [ph, pw] = g.padding;
+    for ty in 0..kh {
+        for tx in 0..kw {
+            let cols = g.valid(1, tx);
+            if cols.is_empty() {
+                continue;
+            }
+            for oy in g.valid(0, ty) {
+                let iy = oy * sh + ty - ph;
+                let first_input = iy * g.input[1] + cols.start * sw + tx - pw;
+                f(ty * kw + tx, cols.clone(), oy * g.output[1], first_input);
+            }
+        }
+    }
+}
+
+/// One plane convolved with its filter `w` (`kh * kw` taps), added into `out`.
+fn plane_forward(x: &[f32], w: &[f32], g: &Geometry, out: &mut [f32]) {
+    let sw = g.stride[1];
+    for_each_tap(g, |tap, cols, row, first| {
+        let k = w[tap];
+        let o = &mut out[row + cols.start..row + cols.end];
+        if sw == 1 {
+            let len = o.len();
+            for (o, &v) in o.iter_mut().zip(&x[first..first + len]) {
+                *o += k * v;
+            }
+        } else {
+            for (i, o) in o.iter_mut().enumerate() {
+                *o += k * x[first + i * sw];
+            }
+        }
+    });
+}
+
+/// One plane's input gradient from its output gradient `dy`, added into `dx`.
+fn plane_input_grad(dy: &[f32], w: &[f32], g: &Geometry, dx: &mut [f32]) {
+    let sw = g.stride[1];
+    for_each_tap(g, |tap, cols, row, first| {
+        let k = w[tap];
+        let d = &dy[row + cols.start..row + cols.end];
+        if sw == 1 {
+            for (x, &v) in dx[first..first + d.len()].iter_mut().zip(d) {
+                *x += k * v;
+            }
+        } else {
+            for (i, &v) in d.iter().enumerate() {
+                dx[first + i * sw] += k * v;
+            }
+        }
+    });
+}
+
+/// One plane's contribution to its filter's gradient, added into `dw` (`f64` per tap).
+fn plane_weight_grad(dy: &[f32], x: &[f32], g: &Geometry, dw: &mut [f64]) {
+    let sw = g.stride[1];
+    for_each_tap(g, |tap, cols, row, first| {
+        let d = &dy[row + cols.start..row + cols.end];
+        let sum: f32 = if sw == 1 {
+            d.iter()
+                .zip(&x[first..first + d.len()])
+                .map(|(a, b)| a * b)
+                .sum()
+        } else {
+            d.iter()
+                .enumerate()
+                .map(|(i, a)| a * x[first + i * sw])
+                .sum()
+        };
+        dw[tap] += sum as f64;
+    });
+}
+
+/// The forward kernel: `x` `[N, C, H, W]` flattened, `w` `[C, kh*kw]`.
+pub fn forward_values(x: &[f32], w: &[f32], channels: usize, g: &Geometry) -> Vec<f32> {
+    let taps = g.kernel[0] * g.kernel[1];
+    let mut y = vec![0.0f32; x.len() / g.input_len() * g.output_len()];
+    y.par_chunks_mut(g.output_len())
+        .zip(x.par_chunks(g.input_len()))
+        .enumerate()
+        .for_each(|(plane, (out, inp))| {
+            let c = plane % channels;
+            plane_forward(inp, &w[c * taps..(c + 1) * taps], g, out);
+        });
+    y
+}
+
+/// The backward kernels: input gradient (when `want_dx`) and weight gradient `[C, kh*kw]`.
+pub fn backward_values(
+    dy: &[f32],
+    x: &[f32],
+    w: &[f32],
+    channels: usize,
+    g: &Geometry,
+    want_dx: bool,
+) -> (Option<Vec<f32>>, Vec<f32>) {
+    let taps = g.kernel[0] * g.kernel[1];
+    let planes = x.len() / g.input_len();
+    let dx = want_dx.then(|| {
+        let mut dx = vec![0.0f32; x.len()];
+        dx.par_chunks_mut(g.input_len())
+            .zip(dy.par_chunks(g.output_len()))
+            .enumerate()
+            .for_each(|(plane, (dx, dy))| {
+                let c = plane % channels;
+                plane_input_grad(dy, &w[c * taps..(c + 1) * taps], g, dx);
+            });
+        dx
+    });
+    let dw: Vec<f32> = (0..channels)
+        .into_par_iter()
+        .flat_map_iter(|c| {
+            let mut acc = vec![0.0f64; taps];
+            for plane in (c..planes).step_by(channels) {
+                let dy = &dy[plane * g.output_len()..(plane + 1) * g.output_len()];
+                let x = &x[plane * g.input_len()..(plane + 1) * g.input_len()];
+                plane_weight_grad(dy, x, g, &mut acc);
+            }
+            acc.into_iter().map(|v| v as f32)
+        })
+        .collect();
+    (dx, dw)
+}
+
+fn contiguous(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(
+            t.to_contiguous()
+                .as_slice::<f32>()
+                .expect("a contiguous f32 tensor")
+                .to_vec(),
+        ),
+    }
+}
+
+/// `x`'s geometry, its channel count and the output shape.
+fn geometry(
+    x: &FlexTensor,
+    w: &FlexTensor,
+    stride: [usize; 2],
+    padding: [usize; 2],
+) -> (Geometry, usize, Vec<usize>) {
+    let (xs, ws) = (x.shape(), w.shape());
+    assert_eq!(xs.len(), 4, "depthwise input must be [N, C, H, W]");
+    assert_eq!(ws[0], xs[1], "one filter per channel");
+    let g = Geometry::new([xs[2], xs[3]], [ws[2], ws[3]], stride, padding);
+    (g, xs[1], vec![xs[0], xs[1], g.output[0], g.output[1]])
+}
+
+fn flex_forward(
+    x: &FlexTensor,
+    w: &FlexTensor,
+    stride: [usize; 2],
+    padding: [usize; 2],
+) -> FlexTensor {
+    let (g, c, shape) = geometry(x, w, stride, padding);
+    let y = forward_values(&contiguous(x), &contiguous(w), c, &g);
+    FlexTensor::from_data(TensorData::new(y, shape))
+}
+
+impl DepthwiseOps for Flex {
+    fn depthwise_conv2d(
+        x: FlexTensor,
+        weight: FlexTensor,
+        stride: [usize; 2],
+        padding: [usize; 2],
+    ) -> FlexTensor {
+        flex_forward(&x, &weight, stride, padding)
+    }
+}
+
+/// The backward step registered with burn's autodiff graph.
+#[derive(Debug)]
+struct DepthwiseBackward;
+
+impl Backward<Flex, 2> for DepthwiseBackward {
+    /// Input, weight, stride, padding.
+    type State = (FlexTensor, FlexTensor, [usize; 2], [usize; 2]);
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let (x, w, stride, padding) = ops.state;
+        let (g, c, _) = geometry(&x, &w, stride, padding);
+        let (dx, dw) = backward_values(
+            &contiguous(&dy),
+            &contiguous(&x),
+            &contiguous(&w),
+            c,
+            &g,
+            node_x.is_some(),
+        );
+        if let (Some(node), Some(dx)) = (node_x, dx) {
+            grads.register::<Flex>(
+                node.id,
+                FlexTensor::from_data(TensorData::new(dx, x.shape().to_vec())),
+            );
+        }
+        if let Some(node) = node_w {
+            grads.register::<Flex>(
+                node.id,
+                FlexTensor::from_data(TensorData::new(dw, w.shape().to_vec())),
+            );
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> DepthwiseOps for Autodiff<Flex, C> {
+    fn depthwise_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: [usize; 2],
+        padding: [usize; 2],
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), weight.node()];
+        let y = flex_forward(x.primitive(), weight.primitive(), stride, padding);
+        match DepthwiseBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let state = (x.into_primitive(), weight.into_primitive(), stride, padding);
+                prep.finish(state, y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::tensor::{Device, Distribution};
+
+    fn flat(t: Tensor<4>) -> Vec<f32> {
+        let n = t.dims().iter().product::<usize>();
+        t.reshape([n]).into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    fn close(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}: length");
+        for (i, (p, q)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (p - q).abs() <= 1e-5 * (1.0 + p.abs()),
+                "{what}[{i}]: {p} vs {q}"
+            );
+        }
+    }
+
+    /// Output, input gradient, weight and bias gradients equal burn's grouped `Conv2d` for 3x3
+    /// filters at stride 1 and 2 (the heads and the extras), a 5x3 filter with padding 2x1 and an
+    /// unpadded one, on planes smaller than the filter's reach too.
+    #[test]
+    fn equals_burns_grouped_conv2d() {
+        let dev = Device::flex().autodiff();
+        dev.seed(3);
+        let cases = [
+            (
+                [3usize, 3usize],
+                [1usize, 1usize],
+                (1usize, 1usize),
+                true,
+                [7usize, 9usize],
+            ),
+            ([3, 3], [2, 2], (1, 1), false, [7, 10]),
+            ([5, 3], [1, 2], (2, 1), false, [6, 5]),
+            ([3, 3], [1, 1], (0, 0), false, [5, 6]),
+            ([3, 3], [2, 2], (1, 1), false, [1, 2]),
+        ];
+        for (kernel, stride, (ph, pw), bias, [h, w]) in cases {
+            let c = 4;
+            let conv = Conv2dConfig::new([c, c], kernel)
+                .with_stride(stride)
+                .with_groups(c)
+                .with_padding(PaddingConfig2d::Explicit(ph, pw, ph, pw))
+                .with_bias(bias)
+                .init(&dev);
+            let x0 = Tensor::<4>::random([2, c, h, w], Distribution::Normal(0.0, 1.0), &dev);
+            let dims = conv.forward(x0.clone()).dims();
+            let up = Tensor::<4>::random(dims, Distribution::Normal(0.0, 1.0), &dev);
+            let mut results = Vec::new();
+            for ours in [false, true] {
+                let x = x0.clone().detach().require_grad();
+                assert!(applies(&conv, &x));
+                let y = if ours {
+                    forward(&conv, x.clone())
+                } else {
+                    conv.forward(x.clone())
+                };
+                let grads = (y.clone() * up.clone()).sum().backward();
+                let bias_grad = conv.bias.as_ref().map(|b| {
+                    b.grad(&grads)
+                        .unwrap()
+                        .into_data()
+                        .try_to_vec::<f32>()
+                        .unwrap()
+                });
+                results.push((
+                    y.dims(),
+                    flat(y.detach()),
+                    flat(x.grad(&grads).unwrap()),
+                    flat(conv.weight.grad(&grads).unwrap()),
+                    bias_grad,
+                ));
+            }
+            let what = format!("kernel {kernel:?} stride {stride:?} pad {ph}x{pw} on {h}x{w}");
+            assert_eq!(results[0].0, results[1].0, "{what}: shape");
+            close(&results[0].1, &results[1].1, &format!("{what}: output"));
+            close(&results[0].2, &results[1].2, &format!("{what}: input grad"));
+            close(
+                &results[0].3,
+                &results[1].3,
+                &format!("{what}: weight grad"),
+            );
+            if let (Some(a), Some(b)) = (&results[0].4, &results[1].4) {
+                close(a, b, &format!("{what}: bias grad"));
+            }
+        }
+    }
+
+    #[test]
+    fn other_layers_and_inference_keep_burns_path() {
+        let dev = Device::flex().autodiff();
+        let dw = Conv2dConfig::new([4, 4], [3, 3])
+            .with_groups(4)
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&dev);
+        let full = Conv2dConfig::new([4, 4], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&dev);
+        let x = |d: &Device| Tensor::<4>::zeros([1, 4, 5, 5], d);
+        assert!(applies(&dw, &x(&dev)));
+        assert!(!applies(&full, &x(&dev)));
+        assert!(!applies(&dw, &x(&Device::flex())));
+    }
+
+    #[test]
+    fn valid_ranges_keep_taps_inside_the_input() {
+        let g = Geometry::new([5, 5], [3, 3], [2, 2], [1, 1]);
+        assert_eq!(g.output, [3, 3]);
+        // tap 0 reaches input -1 from output 0: outputs 1..3 only
+        assert_eq!(g.valid(0, 0), 1..3);
+        assert_eq!(g.valid(0, 1), 0..3);
+        assert_eq!(g.valid(0, 2), 0..2);
+        let tiny = Geometry::new([1, 2], [3, 3], [2, 2], [1, 1]);
+        assert_eq!(tiny.output, [1, 1]);
+        assert_eq!(tiny.valid(0, 0), 1..1);
+        assert_eq!(tiny.valid(0, 1), 0..1);
+    }
+}
