@@ -22,12 +22,11 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{
-    backend_extension, Autodiff, AutodiffBackend, Backend, DType, DispatchTensorKind, Flex,
-    TensorMetadata,
-};
-use burn::tensor::{Tensor, TensorData};
+use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Flex, TensorMetadata};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
+
+use crate::flex_tensor::{f32_values, from_values, on_flex_f32};
 
 /// The fused training pass as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -45,12 +44,7 @@ pub trait BatchNormReluOps: Backend {
 
 /// Whether `x` lives on an autodiff flex device with `f32` values, where the fused pass runs.
 pub fn applies(x: &Tensor<4>) -> bool {
-    let dispatch = x.clone().into_dispatch();
-    let flex_inside = match &dispatch.kind {
-        DispatchTensorKind::Autodiff(inner) => matches!(**inner, DispatchTensorKind::Flex(_)),
-        _ => false,
-    };
-    flex_inside && dispatch.kind.dtype() == DType::F32
+    on_flex_f32(x, true)
 }
 
 /// The fused training pass on `x` (see [`applies`]): output, batch mean `[C]` and biased
@@ -80,23 +74,6 @@ pub fn forward(
 fn ncs(shape: &[usize]) -> (usize, usize, usize) {
     assert_eq!(shape.len(), 4, "BatchNorm input must be [N, C, H, W]");
     (shape[0], shape[1], shape[2] * shape[3])
-}
-
-/// The values of a flex `f32` tensor in row-major order (a copy only if it is a strided view).
-fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match t.as_slice::<f32>() {
-        Some(s) => std::borrow::Cow::Borrowed(s),
-        None => std::borrow::Cow::Owned(
-            t.to_contiguous()
-                .as_slice::<f32>()
-                .expect("a contiguous f32 tensor")
-                .to_vec(),
-        ),
-    }
-}
-
-fn flex(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
 }
 
 /// Sum of `f(i)` over `0..len`, accumulated in 16 `f32` lanes per block of 1,024 values and in
@@ -310,14 +287,18 @@ fn flex_forward(
     let shape = x.shape();
     let dims = ncs(&shape);
     let (y, mean, var) = forward_values(
-        &values(x),
+        &f32_values(x),
         dims,
-        &values(gamma),
-        &values(beta),
+        &f32_values(gamma),
+        &f32_values(beta),
         epsilon,
         relu,
     );
-    (flex(y, &shape), flex(mean, &[dims.1]), flex(var, &[dims.1]))
+    (
+        from_values(y, &shape),
+        from_values(mean, &[dims.1]),
+        from_values(var, &[dims.1]),
+    )
 }
 
 impl BatchNormReluOps for Flex {
@@ -346,21 +327,21 @@ impl Backward<Flex, 3> for BatchNormReluBackward {
         let shape = st.x.shape();
         let c = shape[1];
         let (dx, dgamma, dbeta) = backward_values(
-            &values(&dy),
-            &values(&st.x),
-            &values(&st.y),
+            &f32_values(&dy),
+            &f32_values(&st.x),
+            &f32_values(&st.y),
             ncs(&shape),
             (&st.mean, &st.var, &st.gamma, st.epsilon, st.relu),
             node_x.is_some(),
         );
         if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(node.id, flex(dx, &shape));
+            grads.register::<Flex>(node.id, from_values(dx, &shape));
         }
         if let Some(node) = node_gamma {
-            grads.register::<Flex>(node.id, flex(dgamma, &[c]));
+            grads.register::<Flex>(node.id, from_values(dgamma, &[c]));
         }
         if let Some(node) = node_beta {
-            grads.register::<Flex>(node.id, flex(dbeta, &[c]));
+            grads.register::<Flex>(node.id, from_values(dbeta, &[c]));
         }
     }
 }
@@ -390,9 +371,9 @@ impl<C: CheckpointStrategy> BatchNormReluOps for Autodiff<Flex, C> {
                 let saved = Saved {
                     x: x.into_primitive(),
                     y: y.clone(),
-                    mean: values(&mean).into_owned(),
-                    var: values(&var).into_owned(),
-                    gamma: values(gamma.primitive()).into_owned(),
+                    mean: f32_values(&mean).into_owned(),
+                    var: f32_values(&var).into_owned(),
+                    gamma: f32_values(gamma.primitive()).into_owned(),
                     epsilon,
                     relu,
                 };

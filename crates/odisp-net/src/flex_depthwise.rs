@@ -18,13 +18,13 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{
-    backend_extension, Autodiff, Backend, DType, DispatchTensorKind, Flex, TensorMetadata,
-};
+use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
+
+use crate::flex_tensor::{f32_values, from_values, on_flex_f32};
 
 /// A depthwise convolution without bias as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -50,12 +50,7 @@ pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> bool {
     if !(depthwise && symmetric && conv.dilation == [1, 1]) {
         return false;
     }
-    let dispatch = x.clone().into_dispatch();
-    let on_flex = match &dispatch.kind {
-        DispatchTensorKind::Autodiff(inner) => matches!(**inner, DispatchTensorKind::Flex(_)),
-        _ => false,
-    };
-    on_flex && dispatch.kind.dtype() == DType::F32
+    on_flex_f32(x, true)
 }
 
 /// `conv` applied to `x` with this module's kernels (check [`applies`] first).
@@ -257,18 +252,6 @@ pub fn backward_values(
     (dx, dw)
 }
 
-fn contiguous(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match t.as_slice::<f32>() {
-        Some(s) => std::borrow::Cow::Borrowed(s),
-        None => std::borrow::Cow::Owned(
-            t.to_contiguous()
-                .as_slice::<f32>()
-                .expect("a contiguous f32 tensor")
-                .to_vec(),
-        ),
-    }
-}
-
 /// `x`'s geometry, its channel count and the output shape.
 fn geometry(
     x: &FlexTensor,
@@ -290,8 +273,8 @@ fn flex_forward(
     padding: [usize; 2],
 ) -> FlexTensor {
     let (g, c, shape) = geometry(x, w, stride, padding);
-    let y = forward_values(&contiguous(x), &contiguous(w), c, &g);
-    FlexTensor::from_data(TensorData::new(y, shape))
+    let y = forward_values(&f32_values(x), &f32_values(w), c, &g);
+    from_values(y, &shape)
 }
 
 impl DepthwiseOps for Flex {
@@ -319,24 +302,18 @@ impl Backward<Flex, 2> for DepthwiseBackward {
         let (x, w, stride, padding) = ops.state;
         let (g, c, _) = geometry(&x, &w, stride, padding);
         let (dx, dw) = backward_values(
-            &contiguous(&dy),
-            &contiguous(&x),
-            &contiguous(&w),
+            &f32_values(&dy),
+            &f32_values(&x),
+            &f32_values(&w),
             c,
             &g,
             node_x.is_some(),
         );
         if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(
-                node.id,
-                FlexTensor::from_data(TensorData::new(dx, x.shape().to_vec())),
-            );
+            grads.register::<Flex>(node.id, from_values(dx, &x.shape()));
         }
         if let Some(node) = node_w {
-            grads.register::<Flex>(
-                node.id,
-                FlexTensor::from_data(TensorData::new(dw, w.shape().to_vec())),
-            );
+            grads.register::<Flex>(node.id, from_values(dw, &w.shape()));
         }
     }
 }

@@ -22,13 +22,13 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{
-    backend_extension, Autodiff, Backend, DType, DispatchTensorKind, Flex, TensorMetadata,
-};
+use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::nn::pool::MaxPool2d;
 use burn::nn::PaddingConfig2d;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
+
+use crate::flex_tensor::{f32_values, from_values, on_flex_f32};
 
 /// Max-pooling without padding or dilation as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -46,7 +46,7 @@ pub trait MaxPoolOps: Backend {
 /// padding and no dilation, else burn's layer.
 pub fn forward(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
     let plain = matches!(pool.padding, PaddingConfig2d::Valid) && pool.dilation == [1, 1];
-    if !(plain && on_flex_f32(&x)) {
+    if !(plain && on_flex_f32(&x, false)) {
         return pool.forward(x);
     }
     Tensor::from_dispatch(burn::backend::Dispatch::max_pool2d_unpadded(
@@ -55,18 +55,6 @@ pub fn forward(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
         pool.stride,
         pool.ceil_mode,
     ))
-}
-
-fn on_flex_f32(x: &Tensor<4>) -> bool {
-    let dispatch = x.clone().into_dispatch();
-    let flex = match &dispatch.kind {
-        DispatchTensorKind::Flex(_) => true,
-        DispatchTensorKind::Autodiff(inner) => matches!(**inner, DispatchTensorKind::Flex(_)),
-        // other backends exist in builds with their features
-        #[allow(unreachable_patterns)]
-        _ => false,
-    };
-    flex && dispatch.kind.dtype() == DType::F32
 }
 
 /// Output length along one axis, as burn (and PyTorch) count it without padding.
@@ -230,18 +218,6 @@ pub fn backward_values(dy: &[f32], positions: &[u32], g: &Geometry) -> Vec<f32> 
     dx
 }
 
-fn contiguous(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match t.as_slice::<f32>() {
-        Some(s) => std::borrow::Cow::Borrowed(s),
-        None => std::borrow::Cow::Owned(
-            t.to_contiguous()
-                .as_slice::<f32>()
-                .expect("a contiguous f32 tensor")
-                .to_vec(),
-        ),
-    }
-}
-
 /// `x`'s geometry and the shape of the pooled tensor.
 fn geometry(
     x: &FlexTensor,
@@ -263,8 +239,8 @@ impl MaxPoolOps for Flex {
         ceil_mode: bool,
     ) -> FlexTensor {
         let (g, shape) = geometry(&x, kernel, stride, ceil_mode);
-        let (out, _) = forward_values(&contiguous(&x), &g, false);
-        FlexTensor::from_data(TensorData::new(out, shape))
+        let (out, _) = forward_values(&f32_values(&x), &g, false);
+        from_values(out, &shape)
     }
 }
 
@@ -281,11 +257,8 @@ impl Backward<Flex, 1> for MaxPoolBackward {
         let dy = grads.consume::<Flex>(&ops.node);
         let (g, in_shape, positions) = ops.state;
         if let Some(node) = node_x {
-            let dx = backward_values(&contiguous(&dy), &positions, &g);
-            grads.register::<Flex>(
-                node.id,
-                FlexTensor::from_data(TensorData::new(dx, in_shape)),
-            );
+            let dx = backward_values(&f32_values(&dy), &positions, &g);
+            grads.register::<Flex>(node.id, from_values(dx, &in_shape));
         }
     }
 }
@@ -305,14 +278,14 @@ impl<C: CheckpointStrategy> MaxPoolOps for Autodiff<Flex, C> {
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                let (out, positions) = forward_values(&contiguous(x.primitive()), &g, true);
+                let (out, positions) = forward_values(&f32_values(x.primitive()), &g, true);
                 let in_shape = x.primitive().shape().to_vec();
-                let y = FlexTensor::from_data(TensorData::new(out, shape));
+                let y = from_values(out, &shape);
                 prep.finish((g, in_shape, Arc::new(positions)), y)
             }
             OpsKind::UnTracked(prep) => {
-                let (out, _) = forward_values(&contiguous(x.primitive()), &g, false);
-                prep.finish(FlexTensor::from_data(TensorData::new(out, shape)))
+                let (out, _) = forward_values(&f32_values(x.primitive()), &g, false);
+                prep.finish(from_values(out, &shape))
             }
         }
     }
@@ -323,6 +296,7 @@ mod tests {
     use super::*;
     use burn::nn::pool::MaxPool2dConfig;
     use burn::tensor::Device;
+    use burn::tensor::TensorData;
 
     fn flat(t: Tensor<4>) -> Vec<f32> {
         let n = t.dims().iter().product::<usize>();

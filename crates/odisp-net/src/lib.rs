@@ -23,6 +23,7 @@ pub mod error;
 pub mod flex_batchnorm;
 pub mod flex_depthwise;
 pub mod flex_max_pool;
+mod flex_tensor;
 pub mod fold;
 pub mod loss;
 pub mod model;
