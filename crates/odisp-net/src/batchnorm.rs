@@ -153,7 +153,7 @@ mod tests {
 
     /// The fused flex kernel pair (BatchNorm and ReLU in one op) computes what the tensor-op
     /// pass and burn's ReLU compute: output, every gradient and the running statistics, with
-    /// and without the ReLU, on an input where the ReLU zeroes about half the values.
+    /// and without the ReLU, on an input where the ReLU zeroes more than a quarter of the values.
     #[test]
     fn the_fused_flex_pass_equals_the_tensor_op_pass() {
         let dev = Device::flex().autodiff();
