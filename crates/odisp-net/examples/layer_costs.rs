@@ -3,9 +3,11 @@
 //!
 //! cargo run --release -p odisp-net --example layer_costs -- [BATCH] [REPEATS] [--tensor-ops]
 //!
-//! By default BatchNorm (+ ReLU) and max-pooling run as odisp's flex kernels (`flex_batchnorm`,
-//! `flex_max_pool`), as in training; `--tensor-ops` times BatchNorm written from tensor ops,
-//! burn's ReLU and burn's `MaxPool2d` instead.
+//! Every layer runs as in training: convolutions through `ConvBn::conv_forward` (odisp's flex
+//! kernels or matrix products), BatchNorm (+ ReLU) and max-pooling as odisp's flex kernels
+//! (`flex_batchnorm`, `flex_max_pool`); `--tensor-ops` times BatchNorm written from tensor ops,
+//! burn's ReLU and burn's `MaxPool2d` instead. Each layer's input takes a gradient, conv1's too
+//! (training computes none for the image).
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -48,7 +50,7 @@ fn convbn(acc: &mut Acc, tag: &str, m: &ConvBn, x: Tensor<4>, tensor_ops: bool) 
         acc,
         &format!("conv {kind} {tag} [{}x{}x{}]->{}", d[1], d[2], d[3], w[0]),
         x,
-        &|x| odisp_net::pointwise::forward(&m.conv, x),
+        &|x| m.conv_forward(x),
     );
     if let (Some(bn), false) = (&m.bn, tensor_ops) {
         return timed(acc, "batchnorm + relu (all)", y, &|x| {

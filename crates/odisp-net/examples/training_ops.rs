@@ -2,7 +2,8 @@
 //! network's shapes, and how far their outputs and gradients differ: BatchNorm
 //! (`odisp_net::batchnorm`, from tensor ops), BatchNorm + ReLU from tensor ops against the fused
 //! flex kernels (`odisp_net::flex_batchnorm`), max-pooling (`odisp_net::flex_max_pool`) and 1x1
-//! convolutions (`odisp_net::pointwise`) and depthwise 3x3 convolutions (`odisp_net::flex_depthwise`).
+//! convolutions (`odisp_net::pointwise`), depthwise 3x3 convolutions (`odisp_net::flex_depthwise`)
+//! and dense 3x3 convolutions (`odisp_net::flex_conv`).
 //!
 //! cargo run --release -p odisp-net --example training_ops
 
@@ -144,6 +145,28 @@ fn main() {
             &normal(probe.dims(), 0.0, 1.0),
             &|x| conv.forward(x),
             &|x| odisp_net::flex_depthwise::forward(&conv, x),
+            &|g| values(conv.weight.grad(g).unwrap()),
+        );
+    }
+    for (n, cin, cout, h, w, stride) in [
+        (16, 3, 64, 320, 320, 2),
+        (16, 16, 64, 80, 80, 1),
+        (16, 32, 128, 40, 40, 1),
+        (16, 48, 192, 10, 20, 1),
+    ] {
+        let conv = Conv2dConfig::new([cin, cout], [3, 3])
+            .with_stride([stride, stride])
+            .with_padding(burn::nn::PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(false)
+            .init(&dev);
+        let probe = conv.forward(normal([1, cin, h, w], 0.0, 1.0));
+        let [_, _, ho, wo] = probe.dims();
+        compare(
+            &format!("3x3/{stride} conv [{n},{cin},{h},{w}]->{cout}"),
+            &normal([n, cin, h, w], 0.0, 1.0),
+            &normal([n, cout, ho, wo], 0.0, 1.0),
+            &|x| conv.forward(x),
+            &|x| odisp_net::flex_conv::forward(&conv, x),
             &|g| values(conv.weight.grad(g).unwrap()),
         );
     }

@@ -16,11 +16,13 @@
 pub mod batchnorm;
 pub mod class_map;
 pub mod config;
+pub mod conv_geometry;
 pub mod curve;
 pub mod detector;
 pub mod device;
 pub mod error;
 pub mod flex_batchnorm;
+pub mod flex_conv;
 pub mod flex_depthwise;
 pub mod flex_max_pool;
 mod flex_tensor;

@@ -78,15 +78,24 @@ impl ConvBn {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = if crate::flex_depthwise::applies(&self.conv, &x) {
-            crate::flex_depthwise::forward(&self.conv, x)
-        } else {
-            crate::pointwise::forward(&self.conv, x)
-        };
+        let y = self.conv_forward(x);
         match &self.bn {
             Some(bn) => crate::batchnorm::forward_relu(bn, y, self.relu),
             None if self.relu => relu(y),
             None => y,
+        }
+    }
+
+    /// The convolution alone, on the fastest path for the device: in training on flex, odisp's
+    /// depthwise and dense kernels (`flex_depthwise`, `flex_conv`) or a matrix product for 1x1
+    /// layers (`pointwise`); burn's `Conv2d` otherwise.
+    pub fn conv_forward(&self, x: Tensor<4>) -> Tensor<4> {
+        if crate::flex_depthwise::applies(&self.conv, &x) {
+            crate::flex_depthwise::forward(&self.conv, x)
+        } else if crate::flex_conv::applies(&self.conv, &x) {
+            crate::flex_conv::forward(&self.conv, x)
+        } else {
+            crate::pointwise::forward(&self.conv, x)
         }
     }
 
