@@ -274,23 +274,9 @@ impl<C: CheckpointStrategy> DepthwiseOps for Autodiff<Flex, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::conv_test_support::assert_matches_burn;
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Device, Distribution};
-
-    fn flat(t: Tensor<4>) -> Vec<f32> {
-        let n = t.dims().iter().product::<usize>();
-        t.reshape([n]).into_data().try_to_vec::<f32>().unwrap()
-    }
-
-    fn close(a: &[f32], b: &[f32], what: &str) {
-        assert_eq!(a.len(), b.len(), "{what}: length");
-        for (i, (p, q)) in a.iter().zip(b).enumerate() {
-            assert!(
-                (p - q).abs() <= 1e-5 * (1.0 + p.abs()),
-                "{what}[{i}]: {p} vs {q}"
-            );
-        }
-    }
 
     /// Output, input gradient, weight and bias gradients equal burn's grouped `Conv2d` for 3x3
     /// filters at stride 1 and 2 (the heads and the extras), a 5x3 filter with padding 2x1 and an
@@ -321,45 +307,9 @@ mod tests {
                 .with_bias(bias)
                 .init(&dev);
             let x0 = Tensor::<4>::random([2, c, h, w], Distribution::Normal(0.0, 1.0), &dev);
-            let dims = conv.forward(x0.clone()).dims();
-            let up = Tensor::<4>::random(dims, Distribution::Normal(0.0, 1.0), &dev);
-            let mut results = Vec::new();
-            for ours in [false, true] {
-                let x = x0.clone().detach().require_grad();
-                assert!(applies(&conv, &x));
-                let y = if ours {
-                    forward(&conv, x.clone())
-                } else {
-                    conv.forward(x.clone())
-                };
-                let grads = (y.clone() * up.clone()).sum().backward();
-                let bias_grad = conv.bias.as_ref().map(|b| {
-                    b.grad(&grads)
-                        .unwrap()
-                        .into_data()
-                        .try_to_vec::<f32>()
-                        .unwrap()
-                });
-                results.push((
-                    y.dims(),
-                    flat(y.detach()),
-                    flat(x.grad(&grads).unwrap()),
-                    flat(conv.weight.grad(&grads).unwrap()),
-                    bias_grad,
-                ));
-            }
+            assert!(applies(&conv, &x0.clone().require_grad()));
             let what = format!("kernel {kernel:?} stride {stride:?} pad {ph}x{pw} on {h}x{w}");
-            assert_eq!(results[0].0, results[1].0, "{what}: shape");
-            close(&results[0].1, &results[1].1, &format!("{what}: output"));
-            close(&results[0].2, &results[1].2, &format!("{what}: input grad"));
-            close(
-                &results[0].3,
-                &results[1].3,
-                &format!("{what}: weight grad"),
-            );
-            if let (Some(a), Some(b)) = (&results[0].4, &results[1].4) {
-                close(a, b, &format!("{what}: bias grad"));
-            }
+            assert_matches_burn(&conv, &x0, &|conv, x| forward(conv, x), &what);
         }
     }
 

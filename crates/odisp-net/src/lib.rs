@@ -17,6 +17,8 @@ pub mod batchnorm;
 pub mod class_map;
 pub mod config;
 pub mod conv_geometry;
+#[cfg(test)]
+mod conv_test_support;
 pub mod curve;
 pub mod detector;
 pub mod device;
