@@ -3,6 +3,30 @@
 //! share: for each tap, the output rows and the contiguous run of output columns whose input
 //! sample lies inside the input (the padding is never read).
 
+use burn::nn::conv::Conv2d;
+use burn::nn::PaddingConfig2d;
+use burn::tensor::Tensor;
+
+/// `conv`'s padding `[top, left]` when it is explicit and the same on both sides of each axis,
+/// the only padding the kernels take.
+pub(crate) fn symmetric_padding(conv: &Conv2d) -> Option<[usize; 2]> {
+    match conv.padding {
+        PaddingConfig2d::Explicit(t, l, b, r) if t == b && l == r => Some([t, l]),
+        _ => None,
+    }
+}
+
+/// `y` plus `conv`'s bias, if it has one (the kernels convolve without it).
+pub(crate) fn add_bias(conv: &Conv2d, y: Tensor<4>) -> Tensor<4> {
+    match &conv.bias {
+        Some(b) => {
+            let c = b.dims()[0];
+            y + b.val().reshape([1, c, 1, 1])
+        }
+        None => y,
+    }
+}
+
 /// A convolution's geometry along the two spatial axes.
 #[derive(Clone, Copy, Debug)]
 pub struct Geometry {

@@ -28,11 +28,10 @@ use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex, Shape, TensorMetadata};
 use burn::nn::conv::Conv2d;
-use burn::nn::PaddingConfig2d;
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
-use crate::conv_geometry::{for_each_tap, Geometry};
+use crate::conv_geometry::{add_bias, for_each_tap, symmetric_padding, Geometry};
 use crate::flex_tensor::{f32_values, from_values, on_flex_f32};
 
 /// A dense convolution without bias as a backend operation.
@@ -53,8 +52,7 @@ pub trait DenseConvOps: Backend {
 /// dilation, on an autodiff flex device with `f32` values.
 pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> bool {
     let [_, _, kh, kw] = conv.weight.dims();
-    let symmetric =
-        matches!(conv.padding, PaddingConfig2d::Explicit(t, l, b, r) if t == b && l == r);
+    let symmetric = symmetric_padding(conv).is_some();
     if !(conv.groups == 1 && kh * kw > 1 && symmetric && conv.dilation == [1, 1]) {
         return false;
     }
@@ -63,22 +61,14 @@ pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> bool {
 
 /// `conv` applied to `x` with this module's backward step (check [`applies`] first).
 pub fn forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    let PaddingConfig2d::Explicit(top, left, _, _) = conv.padding else {
-        unreachable!("applies() checked the padding")
-    };
+    let [top, left] = symmetric_padding(conv).expect("applies() checked the padding");
     let y = Tensor::from_dispatch(burn::backend::Dispatch::dense_conv2d(
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
         conv.stride,
         [top, left],
     ));
-    match &conv.bias {
-        Some(b) => {
-            let c = b.dims()[0];
-            y + b.val().reshape([1, c, 1, 1])
-        }
-        None => y,
-    }
+    add_bias(conv, y)
 }
 
 /// The forward as one matrix product per image: `Y_n = W cols_n` (`[C_out, K] x [K, P]`).
@@ -260,6 +250,7 @@ mod tests {
     use super::*;
     use crate::conv_test_support::{assert_matches_burn, close, flat};
     use burn::nn::conv::Conv2dConfig;
+    use burn::nn::PaddingConfig2d;
     use burn::tensor::{Device, Distribution};
 
     /// Output, input, weight and bias gradients equal burn's `Conv2d` for conv1's 3x3 stride 2,

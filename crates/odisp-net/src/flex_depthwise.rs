@@ -20,11 +20,10 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::nn::conv::Conv2d;
-use burn::nn::PaddingConfig2d;
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
-use crate::conv_geometry::{for_each_tap, Geometry};
+use crate::conv_geometry::{add_bias, for_each_tap, symmetric_padding, Geometry};
 use crate::flex_tensor::{f32_values, from_values, on_flex_f32};
 
 /// A depthwise convolution without bias as a backend operation.
@@ -45,8 +44,7 @@ pub trait DepthwiseOps: Backend {
 /// autodiff flex device with `f32` values.
 pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> bool {
     let [cout, per_group, _, _] = conv.weight.dims();
-    let symmetric =
-        matches!(conv.padding, PaddingConfig2d::Explicit(t, l, b, r) if t == b && l == r);
+    let symmetric = symmetric_padding(conv).is_some();
     let depthwise = per_group == 1 && conv.groups == cout && x.dims()[1] == cout;
     if !(depthwise && symmetric && conv.dilation == [1, 1]) {
         return false;
@@ -56,22 +54,14 @@ pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> bool {
 
 /// `conv` applied to `x` with this module's kernels (check [`applies`] first).
 pub fn forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    let PaddingConfig2d::Explicit(top, left, _, _) = conv.padding else {
-        unreachable!("applies() checked the padding")
-    };
+    let [top, left] = symmetric_padding(conv).expect("applies() checked the padding");
     let y = Tensor::from_dispatch(burn::backend::Dispatch::depthwise_conv2d(
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
         conv.stride,
         [top, left],
     ));
-    match &conv.bias {
-        Some(b) => {
-            let c = b.dims()[0];
-            y + b.val().reshape([1, c, 1, 1])
-        }
-        None => y,
-    }
+    add_bias(conv, y)
 }
 
 /// One plane convolved with its filter `w` (`kh * kw` taps), added into `out`.
@@ -276,6 +266,7 @@ mod tests {
     use super::*;
     use crate::conv_test_support::assert_matches_burn;
     use burn::nn::conv::Conv2dConfig;
+    use burn::nn::PaddingConfig2d;
     use burn::tensor::{Device, Distribution};
 
     /// Output, input gradient, weight and bias gradients equal burn's grouped `Conv2d` for 3x3
