@@ -1,9 +1,9 @@
 //! burn's layers against odisp's training passes of the same maths, forward and backward at this
 //! network's shapes, and how far their outputs and gradients differ: BatchNorm
 //! (`odisp_net::batchnorm`, from tensor ops), BatchNorm + ReLU from tensor ops against the fused
-//! flex kernels (`odisp_net::flex_batchnorm`), max-pooling (`odisp_net::flex_max_pool`) and 1x1
-//! convolutions (`odisp_net::pointwise`), depthwise 3x3 convolutions (`odisp_net::flex_depthwise`)
-//! and dense 3x3 convolutions (`odisp_net::flex_conv`).
+//! flex kernels (`odisp_net::flex_batchnorm`), max-pooling (`odisp_net::flex_max_pool`), depthwise
+//! 3x3 convolutions (`odisp_net::flex_depthwise`) and dense 3x3 and 1x1 convolutions
+//! (`odisp_net::flex_conv`).
 //!
 //! cargo run --release -p odisp-net --example training_ops
 
@@ -182,7 +182,7 @@ fn main() {
             &normal([n, cin, h, w], 0.0, 1.0),
             &normal([n, cout, h, w], 0.0, 1.0),
             &|x| conv.forward(x),
-            &|x| odisp_net::pointwise::forward(&conv, x),
+            &|x| odisp_net::flex_conv::forward(&conv, x),
             &|g| values(conv.weight.grad(g).unwrap()),
         );
     }

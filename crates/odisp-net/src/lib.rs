@@ -26,6 +26,7 @@ pub mod error;
 pub mod flex_batchnorm;
 pub mod flex_conv;
 pub mod flex_depthwise;
+pub mod flex_gemm;
 pub mod flex_max_pool;
 mod flex_tensor;
 pub mod fold;

@@ -86,17 +86,9 @@ impl ConvBn {
         }
     }
 
-    /// The convolution alone, on the fastest path for the device: in training on flex, odisp's
-    /// depthwise and dense kernels (`flex_depthwise`, `flex_conv`) or a matrix product for 1x1
-    /// layers (`pointwise`); burn's `Conv2d` otherwise.
+    /// The convolution alone, on the fastest path for the device ([`convolve`]).
     pub fn conv_forward(&self, x: Tensor<4>) -> Tensor<4> {
-        if crate::flex_depthwise::applies(&self.conv, &x) {
-            crate::flex_depthwise::forward(&self.conv, x)
-        } else if crate::flex_conv::applies(&self.conv, &x) {
-            crate::flex_conv::forward(&self.conv, x)
-        } else {
-            crate::pointwise::forward(&self.conv, x)
-        }
+        convolve(&self.conv, x)
     }
 
     /// Fold the BatchNorm's running statistics and affine parameters into the convolution:
@@ -121,6 +113,19 @@ impl ConvBn {
             bn: None,
             relu: self.relu,
         }
+    }
+}
+
+/// `conv` applied to `x` on the fastest path for the device: in training on flex, odisp's
+/// depthwise and dense kernels (`flex_depthwise`, `flex_conv`, the 1x1 layers included); on other
+/// autodiff backends a matrix product for 1x1 layers (`pointwise`); burn's `Conv2d` otherwise.
+pub fn convolve(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    if crate::flex_depthwise::applies(conv, &x) {
+        crate::flex_depthwise::forward(conv, x)
+    } else if crate::flex_conv::applies(conv, &x) {
+        crate::flex_conv::forward(conv, x)
+    } else {
+        crate::pointwise::forward(conv, x)
     }
 }
 
@@ -210,8 +215,8 @@ impl Head {
         }
     }
     pub fn forward(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
-        let c = crate::pointwise::forward(&self.conf, self.conf_dw.forward(x.clone()));
-        let l = crate::pointwise::forward(&self.loc, self.loc_dw.forward(x));
+        let c = convolve(&self.conf, self.conf_dw.forward(x.clone()));
+        let l = convolve(&self.loc, self.loc_dw.forward(x));
         (c, l)
     }
     fn fuse_batchnorm(self) -> Self {

@@ -5,8 +5,9 @@
 //! files, BatchNorm folding and the ONNX export are unchanged). On burn's CPU backend a 1x1
 //! `Conv2d`'s backward runs through the generic transposed-convolution path at about ten times its
 //! forward cost; a matrix product's backward is two more matrix products, 3-5x faster at this
-//! network's shapes
-//! (`cargo run --release -p odisp-net --example training_ops`).
+//! network's shapes. On flex the 1x1 layers take odisp's dense convolution kernels instead
+//! (`flex_conv`, one product per image straight into the result); this path serves the other
+//! autodiff backends (libtorch, CUDA, wgpu).
 
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
