@@ -22,6 +22,7 @@ mod conv_test_support;
 pub mod curve;
 pub mod detector;
 pub mod device;
+pub mod dx_unit;
 pub mod error;
 pub mod flex_batchnorm;
 pub mod flex_conv;

@@ -762,7 +762,8 @@ fn initial_net(
     let Some(init) = &run.init else {
         return Ok((fresh, None));
     };
-    let m = modelfile::load(init, device).with_context(|| format!("--init {}", init.display()))?;
+    let mut m =
+        modelfile::load(init, device).with_context(|| format!("--init {}", init.display()))?;
     if !m.meta.batchnorm {
         bail!(
             "--init {}: its BatchNorm layers are folded (an exported or inference model); use a training checkpoint or last.odisp/best.odisp of a run",
@@ -778,15 +779,15 @@ fn initial_net(
             m.meta.preset.name
         );
     }
-    if m.meta.variances != meta.variances {
-        bail!(
-            "--init {}: its regression targets are encoded with dx_unit = {}, the config asks for dx_unit = {} (set dx_unit to the model's)",
-            init.display(),
-            m.meta.variances.dx_unit,
-            meta.variances.dx_unit
-        );
-    }
     progress.println(format!("starting from the weights of {}", init.display()));
+    if m.meta.variances != meta.variances {
+        m.net = crate::dx_unit::convert(m.net, &m.meta.priors, &m.meta.variances, &meta.variances)
+            .map_err(|e| invalid!("--init {}: {e}", init.display()))?;
+        progress.println(format!(
+            "note: that model encodes dx with dx_unit = {}, this run with dx_unit = {}; its dx outputs were rescaled to the run's encoding (the same disparities)",
+            m.meta.variances.dx_unit, meta.variances.dx_unit
+        ));
+    }
     if m.meta.priors != meta.priors {
         progress.println(
             "note: that model was trained with another prior layout; this run uses the current one (the heads relearn it)"

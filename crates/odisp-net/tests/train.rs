@@ -146,20 +146,13 @@ fn a_new_run_can_start_from_a_models_weights() {
     let header = modelfile::read_meta(&mapped.join("last.odisp")).unwrap().0;
     assert_eq!(header.classes, vec!["car", "bus"]);
     assert_eq!(header.training["class_map"]["new"][0], "bus");
-    // another dx encoding cannot start from these weights
+    // another dx encoding starts from these weights with the dx outputs rescaled to it
     let mut recoded = cfg.clone();
     recoded.dx_unit = 1.0;
-    let e = run_from(
-        &data,
-        &tmp.path().join("x"),
-        &recoded,
-        false,
-        Some(1),
-        Some(&start),
-    )
-    .unwrap_err()
-    .to_string();
-    assert!(e.contains("--init") && e.contains("dx_unit"), "{e}");
+    let pixels = tmp.path().join("pixels");
+    run_from(&data, &pixels, &recoded, false, Some(1), Some(&start)).unwrap();
+    let header = modelfile::read_meta(&pixels.join("last.odisp")).unwrap().0;
+    assert_eq!(header.variances.dx_unit, 1.0);
 }
 
 /// Bad data is refused in one line before anything is written: no annotated objects, an empty

@@ -58,7 +58,7 @@ pub fn encode(p: &Prior, b: &BBox, dx: f32, dy: f32, v: &Variances) -> [f32; 6] 
 }
 
 /// Pixels of dx per unit of `t_dx` for prior `p`.
-fn dx_scale(p: &Prior, v: &Variances) -> f32 {
+pub fn dx_scale(p: &Prior, v: &Variances) -> f32 {
     if v.dx_unit > 0.0 {
         v.dx_unit
     } else {
