@@ -167,11 +167,13 @@ impl ClassMap {
     }
 }
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+/// A weight tensor's values (model weights are `f32`).
+pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().expect("f32 weights")
 }
 
-fn tensor<const D: usize>(v: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+/// A tensor of `shape` holding `v` on `device`.
+pub(crate) fn tensor<const D: usize>(v: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
     Tensor::from_data(TensorData::new(v, shape), device)
 }
 

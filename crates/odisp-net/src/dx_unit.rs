@@ -9,11 +9,11 @@
 //! same disparity in the new encoding: nothing else changes.
 
 use burn::module::Param;
-use burn::tensor::{Tensor, TensorData};
 use odisp_ssd::encode::dx_scale;
 use odisp_ssd::priors::PriorConfig;
 use odisp_ssd::Variances;
 
+use crate::class_map::{tensor, values};
 use crate::model::OdSsd;
 
 /// Position of dx among the six regression outputs of a prior (`cx, cy, w, h, dx, dy`).
@@ -75,32 +75,21 @@ pub fn convert(
         let device = w.device();
         let dims = w.dims();
         let row = dims[1] * dims[2] * dims[3];
-        let mut values = w
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| format!("{e:?}"))?;
+        let mut weights = values(w);
         for (a, f) in factor.iter().enumerate() {
             let r = a * 6 + DX;
-            values[r * row..(r + 1) * row]
+            weights[r * row..(r + 1) * row]
                 .iter_mut()
                 .for_each(|v| *v *= f);
         }
-        head.loc.weight =
-            Param::from_tensor(Tensor::from_data(TensorData::new(values, dims), &device));
+        head.loc.weight = Param::from_tensor(tensor(weights, dims, &device));
         if let Some(b) = &head.loc.bias {
-            let mut bias = b
-                .val()
-                .into_data()
-                .try_to_vec::<f32>()
-                .map_err(|e| format!("{e:?}"))?;
+            let mut bias = values(b.val());
             for (a, f) in factor.iter().enumerate() {
                 bias[a * 6 + DX] *= f;
             }
             let n = bias.len();
-            head.loc.bias = Some(Param::from_tensor(Tensor::from_data(
-                TensorData::new(bias, [n]),
-                &device,
-            )));
+            head.loc.bias = Some(Param::from_tensor(tensor(bias, [n], &device)));
         }
     }
     Ok(net)
@@ -111,7 +100,7 @@ mod tests {
     use super::*;
     use crate::loss::flatten_heads;
     use crate::model::NetConfig;
-    use burn::tensor::{Device, Distribution};
+    use burn::tensor::{Device, Distribution, Tensor};
     use odisp_ssd::encode::decode;
     use odisp_ssd::preset::Preset;
 
