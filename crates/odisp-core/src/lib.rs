@@ -26,6 +26,7 @@ pub mod flip;
 pub mod geometry;
 pub mod metrics;
 pub mod nms;
+pub mod operating_point;
 pub mod outcomes;
 pub mod pair_check;
 pub mod plural;

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
+use odisp_core::operating_point::{OperatingPoint, DEFAULT_SCORE_THRESHOLD};
 use odisp_ssd::{Preset, PriorConfig, Variances};
 use serde::{Deserialize, Serialize};
 
@@ -70,6 +71,10 @@ pub struct ModelMeta {
     /// What produced these weights (command, epochs, samples seen, hardware, ...); free form.
     #[serde(default)]
     pub training: serde_json::Value,
+    /// The score threshold chosen on validation images ([`odisp_core::operating_point`]); a
+    /// model without one runs at [`DEFAULT_SCORE_THRESHOLD`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub operating_point: Option<OperatingPoint>,
 }
 
 impl ModelMeta {
@@ -85,7 +90,16 @@ impl ModelMeta {
             variances: Variances::default(),
             normalisation: Normalisation::default(),
             training: serde_json::Value::Null,
+            operating_point: None,
         }
+    }
+
+    /// The score threshold detections are reported at unless the user names one: the model's
+    /// operating point, or [`DEFAULT_SCORE_THRESHOLD`].
+    pub fn score_threshold(&self) -> f32 {
+        self.operating_point
+            .as_ref()
+            .map_or(DEFAULT_SCORE_THRESHOLD, |o| o.score_threshold)
     }
 
     pub fn net_config(&self) -> NetConfig {

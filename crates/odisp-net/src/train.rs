@@ -17,6 +17,7 @@ use crate::error::{bail, invalid, Context, Result};
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use odisp_core::metrics::{evaluate, EvalConfig, EvalImage, GtObject};
+use odisp_core::operating_point::{self, OperatingPoint};
 use odisp_core::stereo::StereoPair;
 use odisp_data::dataset::{ground_truth, Dataset, Item as DatasetItem};
 use odisp_data::voc::ObjectPair;
@@ -345,6 +346,9 @@ pub struct ValResult {
     pub recall: f64,
     pub mean_abs_dx: Option<f64>,
     pub within_3px: Option<f64>,
+    /// The threshold with the best F1 on these images ([`odisp_core::operating_point`]), when
+    /// the detector reported down to the sweep's lowest threshold and found something.
+    pub operating_point: Option<OperatingPoint>,
 }
 
 impl ValResult {
@@ -359,6 +363,9 @@ impl ValResult {
     }
 }
 
+/// Precision, recall and dx error at `score_threshold` on the validation images, and the
+/// operating point (the detector's own threshold must be at most the sweep's lowest, 0.1, for
+/// it to be chosen; see [`validation_detector`]).
 pub fn validate(det: &Detector, val: &[ValSample], score_threshold: f32) -> ValResult {
     let dets: Vec<_> = val.iter().map(|v| det.detect(&v.pair).0).collect();
     let images: Vec<EvalImage> = val
@@ -378,12 +385,35 @@ pub fn validate(det: &Detector, val: &[ValSample], score_threshold: f32) -> ValR
             score_threshold,
         },
     );
+    let sweepable = det.decode.score_threshold <= operating_point::GRID[0];
     ValResult {
         precision: r.precision,
         recall: r.recall,
         mean_abs_dx: r.disparity.mean_abs_error,
         within_3px: r.disparity.within_3px,
+        operating_point: sweepable
+            .then(|| {
+                operating_point::choose(
+                    &images,
+                    &format!("{} validation images of the training run", val.len()),
+                )
+            })
+            .flatten(),
     }
+}
+
+/// The detector validation runs: the training network, reporting down to the operating-point
+/// sweep's lowest threshold (what is above `score_threshold` is unchanged by that: decoding and
+/// box voting do not depend on the threshold).
+pub fn validation_detector(
+    meta: &ModelMeta,
+    net: &OdSsd,
+    device: Device,
+    score_threshold: f32,
+) -> Detector {
+    let mut det = Detector::from_training(meta, net, device);
+    det.decode.score_threshold = score_threshold.min(operating_point::GRID[0]);
+    det
 }
 
 /// A prepared batch: the network input and the matched targets.
@@ -1284,8 +1314,7 @@ impl Validation<'_> {
         let out = &self.run.out;
         let epoch = state.step / state.steps_per_epoch;
         let epoch_done = state.step % state.steps_per_epoch == 0;
-        let mut det = Detector::from_training(meta, net, self.run.device.clone());
-        det.decode.score_threshold = cfg.val_score_threshold;
+        let det = validation_detector(meta, net, self.run.device.clone(), cfg.val_score_threshold);
         let v = validate(&det, self.val, cfg.val_score_threshold);
         let log = EpochLog {
             epoch,
@@ -1300,14 +1329,21 @@ impl Validation<'_> {
             seconds: state.seconds,
         };
         write_json_line(&out.join("log.jsonl"), &log)?;
-        progress.println(format!(
+        progress.println(
+            format!(
             "epoch {epoch} step {}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}",
             state.step,
             log.train_loss,
             v.precision,
             v.recall,
             v.mean_abs_dx.map_or("-".into(), |x| format!("{x:.2} px"))
-        ));
+        ) + &v.operating_point.as_ref().map_or(String::new(), |o| {
+                format!(
+                    "; best F1 at score {:.2} (precision {:.3} recall {:.3})",
+                    o.score_threshold, o.precision, o.recall
+                )
+            }),
+        );
         if epoch_done && cfg.checkpoint_every > 0 && epoch % cfg.checkpoint_every == 0 {
             modelfile::save(
                 &out.join(format!("epoch-{epoch:03}.odisp")),
@@ -1319,7 +1355,11 @@ impl Validation<'_> {
         if state.best_score.map_or(true, |b| score > b) {
             state.best_score = Some(score);
             state.best_epoch = Some(epoch);
-            modelfile::save(&out.join("best.odisp"), meta, net.clone())?;
+            let best = ModelMeta {
+                operating_point: v.operating_point.clone(),
+                ..meta.clone()
+            };
+            modelfile::save(&out.join("best.odisp"), &best, net.clone())?;
             state.stale = 0;
         } else {
             state.stale += 1;

@@ -100,4 +100,16 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
     );
     let dx = r.mean_abs_dx.unwrap();
     assert!(dx < 0.5, "mean |dx err| {dx} px");
+
+    // best.odisp carries the operating point its validation chose (here the training images)
+    let (meta, _) = modelfile::read_meta(&out.join("best.odisp")).unwrap();
+    let op = meta
+        .operating_point
+        .expect("best.odisp has an operating point");
+    assert!(
+        odisp_core::operating_point::GRID.contains(&op.score_threshold),
+        "{op:?}"
+    );
+    assert!(op.recall >= 0.75 && op.images == 2, "{op:?}");
+    assert_eq!(meta.score_threshold(), op.score_threshold);
 }

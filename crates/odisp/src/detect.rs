@@ -60,9 +60,10 @@ pub struct Args {
     /// Refuse a model of another preset (od320, od640)
     #[arg(long)]
     pub preset: Option<String>,
-    /// Smallest class score to report
-    #[arg(long, default_value_t = 0.5)]
-    pub score_threshold: f32,
+    /// Smallest class score to report (default: the model's operating point, chosen on its
+    /// validation images by `odisp train` or `odisp calibrate`; 0.5 for a model without one)
+    #[arg(long)]
+    pub score_threshold: Option<f32>,
     /// The detections as JSON (docs/FORMAT.md, "Detections file")
     #[command(flatten)]
     pub json: crate::json_report::JsonArg,
@@ -187,16 +188,21 @@ struct Job {
 /// detected ([`detect_one`]) and drawn ([`draw_one`]), then the detections file and the summary.
 pub fn run(a: Args) -> Result<ExitCode> {
     crate::threads::init(a.threads)?;
-    if !(0.0..=1.0).contains(&a.score_threshold) {
-        bail!("--score-threshold must lie in [0, 1]");
-    }
+    models::check_score_threshold(a.score_threshold)?;
     let (mut det, choice): (Detector, _) =
         models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
+    let score_threshold = a
+        .score_threshold
+        .unwrap_or_else(|| det.meta.score_threshold());
     // the header: which file runs on which engine, and why (not with --json -: stdout is JSON)
     if !a.json.to_stdout() {
         println!("model {}", choice.describe(&det));
+        println!(
+            "score threshold {}",
+            models::describe_score_threshold(a.score_threshold, &det.meta)
+        );
     }
-    det.decode.score_threshold = a.score_threshold.max(1e-4);
+    det.decode.score_threshold = score_threshold.max(1e-4);
     let mut draw = a.draw.clone();
     let mut force = a.force;
     let default_run = a.inputs.is_empty() && a.left.is_none();
@@ -239,7 +245,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             detections: dets,
         });
     }
-    let summary = detection_summary(&images, a.score_threshold);
+    let summary = detection_summary(&images, score_threshold);
     if a.json.json.is_some() {
         a.json.write(&DetectionsFile::new(images))?;
     }

@@ -52,9 +52,10 @@ pub struct Args {
     /// Split to evaluate: train, val, test or all
     #[arg(long, default_value = "test")]
     pub split: String,
-    /// Score threshold for precision, recall and disparity statistics (AP uses every detection)
-    #[arg(long, default_value_t = 0.5)]
-    pub score_threshold: f32,
+    /// Score threshold for precision, recall and disparity statistics (AP uses every detection;
+    /// default: the model's operating point, or 0.5 for a model without one and for --detections)
+    #[arg(long)]
+    pub score_threshold: Option<f32>,
     /// IoU threshold for a match
     #[arg(long, default_value_t = 0.5)]
     pub iou: f32,
@@ -201,7 +202,7 @@ fn load_detections(path: &std::path::Path) -> Result<DetsById> {
 }
 
 /// Run the detector over the split.
-fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) -> Result<DetsById> {
+pub(crate) fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) -> Result<DetsById> {
     let pb = bar(items.len() as u64, "detect");
     let mut out = DetsById::new();
     for it in items {
@@ -244,7 +245,9 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Re
     let mut notes = split.notes.clone();
     let cfg = EvalConfig {
         iou_threshold: a.iou,
-        score_threshold: a.score_threshold,
+        score_threshold: a
+            .score_threshold
+            .unwrap_or(odisp_core::operating_point::DEFAULT_SCORE_THRESHOLD),
     };
     let report = split.report(&cfg);
     if let Some(dir) = &a.plots {
@@ -267,10 +270,11 @@ pub fn eval_dets(a: &Args, by_id: &DetsById, source: &str, measured: bool) -> Re
     })
 }
 
-pub fn run(a: Args) -> Result<ExitCode> {
-    if !(0.0..=1.0).contains(&a.iou) || !(0.0..=1.0).contains(&a.score_threshold) {
-        bail!("--iou and --score-threshold must lie in [0, 1]");
+pub fn run(mut a: Args) -> Result<ExitCode> {
+    if !(0.0..=1.0).contains(&a.iou) {
+        bail!("--iou must lie in [0, 1]");
     }
+    crate::models::check_score_threshold(a.score_threshold)?;
     crate::threads::init(a.threads)?;
     if let Some(dir) = &a.plots {
         odisp_plot::report::check_free(dir)?;
@@ -282,11 +286,21 @@ pub fn run(a: Args) -> Result<ExitCode> {
         None => {
             let (mut det, choice) =
                 crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
-            // AP needs the low-scoring detections too; the operating point applies --score-threshold.
-            det.decode.score_threshold = 0.01f32.min(a.score_threshold);
+            if !a.json.to_stdout() {
+                println!(
+                    "score threshold {}",
+                    crate::models::describe_score_threshold(a.score_threshold, &det.meta)
+                );
+            }
+            let threshold = a
+                .score_threshold
+                .unwrap_or_else(|| det.meta.score_threshold());
+            a.score_threshold = Some(threshold);
+            // AP needs the low-scoring detections too; the operating point applies the threshold.
+            det.decode.score_threshold = 0.01f32.min(threshold);
             // Disparities are scored at the operating point only: refine just those detections.
             if let Some(r) = &mut det.refine {
-                r.min_score = a.score_threshold;
+                r.min_score = threshold;
             }
             let ds = Dataset::open(&a.data)?;
             let items = ds.split(&a.split)?;
@@ -320,7 +334,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let probe = match (&a.shift_probe, det) {
         (Some(ks), Some(mut det)) => {
-            det.decode.score_threshold = a.score_threshold;
+            det.decode.score_threshold = r.score_threshold;
             Some(shift_probe(&det, &a, ks)?)
         }
         _ => None,

@@ -54,6 +54,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
         p.fold_stride
     );
     println!("classes      {}", m.meta.classes.join(", "));
+    println!(
+        "threshold    {}",
+        crate::models::describe_score_threshold(None, &m.meta)
+    );
     println!("parameters   {params} ({:.2} M)", params as f64 / 1e6);
     println!(
         "FP32 size    {:.2} MB ({bytes} bytes; file {file} bytes, BatchNorm {})",

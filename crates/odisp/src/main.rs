@@ -4,6 +4,7 @@
 mod bench;
 mod bench_track;
 mod bench_train;
+mod calibrate;
 mod dataset;
 mod demo;
 mod detect;
@@ -73,6 +74,8 @@ enum Command {
     Kitti(kitti::Command),
     /// Score detections against a dataset: precision, recall, AP, disparity error, dense comparison
     Eval(eval::Args),
+    /// Choose a model's score threshold (its operating point) on a labelled validation split
+    Calibrate(calibrate::Args),
     /// Train an OD-SSD detector on a dataset (CPU, resumable)
     Train(train::Args),
     /// Detect objects and measure their disparity and distance in stereo pairs
@@ -103,6 +106,7 @@ fn main() -> ExitCode {
         Command::Dataset(c) => dataset::run(c),
         Command::Kitti(c) => kitti::run(c),
         Command::Eval(a) => eval::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Train(a) => {
             heap::keep_freed_memory();
             train::run(a)

@@ -348,3 +348,32 @@ pub fn detector(model: Option<&Path>, preset: Option<&str>, device: Device) -> R
     check_preset(&path, &m.meta, preset)?;
     Ok(Detector::new(m, device))
 }
+
+/// `--score-threshold`, when given, must lie in [0, 1].
+pub fn check_score_threshold(t: Option<f32>) -> Result<()> {
+    match t {
+        Some(t) if !(0.0..=1.0).contains(&t) => {
+            bail!("--score-threshold {t}: must lie in [0, 1]")
+        }
+        _ => Ok(()),
+    }
+}
+
+/// Which score threshold applies and where it comes from: `--score-threshold`, the model's
+/// operating point, or the default for a model without one.
+pub fn describe_score_threshold(given: Option<f32>, meta: &odisp_net::ModelMeta) -> String {
+    match (given, &meta.operating_point) {
+        (Some(t), _) => format!("{t} (--score-threshold)"),
+        (None, Some(o)) => format!(
+            "{} (the model's operating point: best F1 on {}, precision {:.1} % recall {:.1} % there)",
+            o.score_threshold,
+            o.chosen_on,
+            100.0 * o.precision,
+            100.0 * o.recall
+        ),
+        (None, None) => format!(
+            "{} (the model records no operating point; `odisp calibrate` chooses one)",
+            odisp_core::operating_point::DEFAULT_SCORE_THRESHOLD
+        ),
+    }
+}

@@ -435,8 +435,18 @@ fn synth_styles_are_recorded_and_replayable() {
 fn help_teaches() {
     let (out, _) = text(&odisp(&["--help"]));
     for c in [
-        "demo", "stack", "unstack", "synth", "dataset", "kitti", "eval", "train", "detect", "info",
+        "demo",
+        "stack",
+        "unstack",
+        "synth",
+        "dataset",
+        "kitti",
+        "eval",
+        "train",
+        "detect",
+        "info",
         "bench",
+        "calibrate",
     ] {
         assert!(out.contains(c), "{c} missing from --help");
     }
@@ -534,4 +544,113 @@ fn eval_refuses_a_wrong_size_and_an_empty_split() {
     std::fs::write(&xml, t.replace("<width>640</width>", "<width>700</width>")).unwrap();
     let o = odisp(&["eval", "--data", d, "--split", "test"]);
     assert_one_line_error(&o, "000001.xml", "<size> says 700x640");
+}
+
+/// `odisp calibrate` chooses a threshold on one split and writes a copy of the model that carries
+/// it; `info` shows it and `eval` applies it unless --score-threshold is given. Its output follows
+/// the usual rules: no overwrite without --force, never onto its input.
+#[test]
+fn calibrate_writes_an_operating_point_that_eval_applies() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("d");
+    let d = data.to_str().unwrap();
+    let o = odisp(&[
+        "synth",
+        "--out",
+        d,
+        "--count",
+        "6",
+        "--seed",
+        "5",
+        "--val-fraction",
+        "0.5",
+        "--test-fraction",
+        "0.5",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let bundled = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/od320.odisp");
+    let bundled = bundled.to_str().unwrap();
+    let cal = tmp.path().join("cal.odisp");
+    let c = cal.to_str().unwrap();
+    let args = [
+        "calibrate",
+        "--model",
+        bundled,
+        "--data",
+        d,
+        "--split",
+        "val",
+        "--out",
+        c,
+    ];
+    let o = odisp(&args);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    // the sweep's 17 rows and the choice
+    assert_eq!(
+        out.lines().filter(|l| l.starts_with("0.")).count(),
+        17,
+        "{out}"
+    );
+    let chosen: f32 = out
+        .lines()
+        .find_map(|l| l.strip_prefix("operating point: score "))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no operating point in {out}"));
+    assert!((0.1..=0.9).contains(&chosen), "{chosen}");
+
+    let (info, _) = text(&odisp(&["info", "--model", c]));
+    assert!(info.contains("the model's operating point"), "{info}");
+    let (info, _) = text(&odisp(&["info", "--model", bundled]));
+    assert!(info.contains("records no operating point"), "{info}");
+
+    let o = odisp(&["eval", "--data", d, "--split", "test", "--model", c]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        out.contains(&format!("Score threshold / IoU               {chosen} /")),
+        "{out}"
+    );
+    let o = odisp(&[
+        "eval",
+        "--data",
+        d,
+        "--split",
+        "test",
+        "--model",
+        c,
+        "--score-threshold",
+        "0.7",
+    ]);
+    let (out, _) = text(&o);
+    assert!(out.contains("0.7 (--score-threshold)"), "{out}");
+    assert!(
+        out.contains("Score threshold / IoU               0.7 /"),
+        "{out}"
+    );
+
+    // the output exists now; and it may not be the input, even with --force
+    assert_one_line_error(&odisp(&args), c, "already exists");
+    let o = odisp(&[
+        "calibrate",
+        "--model",
+        c,
+        "--data",
+        d,
+        "--out",
+        c,
+        "--force",
+    ]);
+    assert_one_line_error(&o, c, "is also an input");
+    let o = odisp(&[
+        "calibrate",
+        "--model",
+        bundled,
+        "--data",
+        d,
+        "--split",
+        "train",
+    ]);
+    assert_one_line_error(&o, d, "split `train` has no images");
 }
