@@ -4,8 +4,9 @@
 #   scripts/transfer_check.sh MODEL OUT_DIR
 #
 # 1. Real OAK-D pairs (indoor; no real car, truck or cyclist: `cycles` shows a toy ride-on car and a
-#    kids' bike, `selfie` and `pov_hands` a person): every detection at score >= 0.5 is counted and
-#    drawn (OUT_DIR/oakd-drawn/).
+#    kids' bike, `selfie` and `pov_hands` a person): every detection at score >= 0.5 is counted, and
+#    again at the model's own threshold (its operating point), which are drawn (OUT_DIR/oakd-drawn/).
+#    Steps 2-4 score at the model's own threshold (`odisp eval`'s default).
 # 2. The held-out synthetic style (`odisp synth --style heldout`, a world no training style draws
 #    from): 120 pairs, seed 9101, scored by `odisp eval`.
 # 3. The in-world test split (`street` style, seed 9001, 200 pairs), scored with the shift probe.
@@ -16,7 +17,7 @@
 # binary. Each step writes its JSON report into OUT_DIR.
 set -euo pipefail
 if [ $# -ne 2 ]; then
-    sed -n 2,16p "$0" | sed 's/^# \{0,1\}//'
+    sed -n 2,17p "$0" | sed 's/^# \{0,1\}//'
     exit 2
 fi
 model=$1
@@ -36,7 +37,12 @@ for left in "$oakd"/*_left.png; do
     [ -f "$stacked" ] || "$odisp" stack "$left" "$oakd/${name}_right.png" -o "$stacked" >/dev/null
 done
 "$odisp" detect "$out/oakd-stacked" --model "$model" --threads "$threads" --force \
-    --draw "$out/oakd-drawn" --json "$out/oakd-detections.json" | tee "$out/oakd.txt" | tail -2
+    --score-threshold 0.5 --json "$out/oakd-detections.json" | tee "$out/oakd.txt" | tail -2
+echo "== real OAK-D pairs at the model's own score threshold (drawn)"
+"$odisp" detect "$out/oakd-stacked" --model "$model" --threads "$threads" --force \
+    --draw "$out/oakd-drawn" --json "$out/oakd-detections-default.json" \
+    | tee "$out/oakd-default.txt" | grep '^score threshold' | cut -c1-40
+tail -2 "$out/oakd-default.txt"
 
 summary() { # one line of figures from an `odisp eval --json` report
     python3 - "$1" <<'PY'
@@ -46,7 +52,8 @@ rb = d["recall_by_height"]
 tall = [rb[k] for k in ("32-64", "64+") if k in rb]
 gt = sum(b["gt"] for b in tall)
 r32 = sum(b["tp"] for b in tall) / gt if gt else float("nan")
-line = (f"precision {100 * d['precision']:.1f} %, recall {100 * d['recall']:.1f} % "
+line = (f"score >= {d['score_threshold']:g}: "
+        f"precision {100 * d['precision']:.1f} %, recall {100 * d['recall']:.1f} % "
         f"(objects >= 32 px: {100 * r32:.1f} %), mAP {100 * d['map']:.1f} %, "
         f"mean |dx error| {d['disparity']['mean_abs_error']:.2f} px, "
         f"within 3 px {100 * d['disparity']['within_3px']:.1f} %")

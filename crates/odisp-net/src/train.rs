@@ -352,12 +352,15 @@ pub struct ValResult {
 }
 
 impl ValResult {
-    /// One number to pick the best checkpoint: F1 minus a penalty for the dx error.
+    /// One number to pick the best checkpoint: F1 minus a penalty for the dx error. The F1 is
+    /// the one at the operating point (the best of the sweep, which includes 0.5) when it was
+    /// chosen, so that a checkpoint is judged at the threshold it will be used at; else the F1
+    /// at the validation threshold.
     pub fn score(&self) -> f64 {
-        let f1 = if self.precision + self.recall > 0.0 {
-            2.0 * self.precision * self.recall / (self.precision + self.recall)
-        } else {
-            0.0
+        let f1 = |p: f64, r: f64| if p + r > 0.0 { 2.0 * p * r / (p + r) } else { 0.0 };
+        let f1 = match &self.operating_point {
+            Some(o) => f1(o.precision, o.recall),
+            None => f1(self.precision, self.recall),
         };
         f1 - 0.05 * self.mean_abs_dx.unwrap_or(10.0)
     }
@@ -1371,6 +1374,30 @@ impl Validation<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn checkpoints_are_scored_at_their_operating_point() {
+        let at_half = ValResult {
+            precision: 0.9,
+            recall: 0.5,
+            mean_abs_dx: Some(1.0),
+            within_3px: None,
+            operating_point: None,
+        };
+        // F1 at 0.5: 2 * 0.9 * 0.5 / 1.4
+        assert!((at_half.score() - (0.9 / 1.4 - 0.05)).abs() < 1e-12);
+        let with_op = ValResult {
+            operating_point: Some(OperatingPoint {
+                score_threshold: 0.3,
+                precision: 0.8,
+                recall: 0.8,
+                images: 10,
+                chosen_on: "test".into(),
+            }),
+            ..at_half
+        };
+        assert!((with_op.score() - (0.8 - 0.05)).abs() < 1e-12);
+    }
     use odisp_data::dataset::Layout;
     use std::collections::BTreeMap;
 

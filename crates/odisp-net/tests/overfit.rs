@@ -105,6 +105,7 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
     let (meta, _) = modelfile::read_meta(&out.join("best.odisp")).unwrap();
     let op = meta
         .operating_point
+        .clone()
         .expect("best.odisp has an operating point");
     assert!(
         odisp_core::operating_point::GRID.contains(&op.score_threshold),
