@@ -5,9 +5,11 @@ use crate::error::{invalid, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Training images seen in a run whose `epochs` is 0 (automatic): at od320, batch 16, 200 steps,
-/// about 17 minutes on a 2-core CPU (5 s per step).
-pub const AUTO_EPOCH_IMAGES: usize = 3200;
+/// Training images seen in a run whose `epochs` is 0 (automatic): at od320, batch 16, 400 steps,
+/// about 9 minutes on a 2-core AVX2 CPU (1.3 s per step), so that a few hundred labelled pairs
+/// fine-tune within a quarter of an hour, validation included; early stopping ends it sooner
+/// when the validation score stalls.
+pub const AUTO_EPOCH_IMAGES: usize = 6400;
 
 /// The released fine-tune recipe (`configs/finetune.toml`): what `odisp train --data DIR` runs
 /// from the bundled model when no config is given.
@@ -494,10 +496,10 @@ mod tests {
         );
         assert!(auto.validate().is_ok());
         assert!(auto.classes.is_empty(), "classes come from the data");
-        assert_eq!(auto.epochs_for(400), 8);
+        assert_eq!(auto.epochs_for(400), 16);
         assert_eq!(auto.epochs_for(4000), 3);
         assert_eq!(auto.epochs_for(50), 30);
-        assert_eq!(auto.epochs_for(130), 25);
+        assert_eq!(auto.epochs_for(250), 26);
         assert_eq!(auto.epochs_for(0), 30);
         let fixed = TrainConfig { epochs: 5, ..auto };
         assert_eq!(fixed.epochs_for(400), 5);
