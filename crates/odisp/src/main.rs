@@ -4,6 +4,7 @@
 mod bench;
 mod bench_track;
 mod bench_train;
+mod broken_pipe;
 mod calibrate;
 mod dataset;
 mod demo;
@@ -95,6 +96,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    broken_pipe::exit_quietly_on_broken_stdout();
     let cli = Cli::parse();
     odisp_core::stereo::set_max_pixels(cli.max_megapixels.saturating_mul(1_000_000));
     progress::set_quiet(cli.quiet);

@@ -307,5 +307,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
         out.display(),
         curve.display()
     );
+    let best = out.join("best.odisp");
+    if let Ok((meta, _)) = odisp_net::modelfile::read_meta(&best) {
+        println!(
+            "best.odisp reports detections at score {}",
+            crate::models::describe_score_threshold(None, &meta)
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

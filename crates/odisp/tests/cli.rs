@@ -654,3 +654,19 @@ fn calibrate_writes_an_operating_point_that_eval_applies() {
     ]);
     assert_one_line_error(&o, d, "split `train` has no images");
 }
+
+/// `odisp ... | head`: a closed stdout ends the command quietly with status 141 (as SIGPIPE
+/// would), not with a panic and its backtrace.
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader); // every write to `writer` now fails with EPIPE
+    let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .args(["synth", "--print-style", "heldout"])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(141), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
