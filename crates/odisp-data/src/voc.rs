@@ -846,7 +846,7 @@ mod tests {
         assert_eq!(o.right, None);
         assert_eq!(o.delta, None);
         assert!(!l.annotation.is_stereo());
-        assert!(l.warnings.iter().any(|w| w.contains("no disparity")));
+        assert!(l.warnings.iter().any(|w| w.contains("without a disparity")));
     }
 
     fn err_of(xml: &str) -> String {
