@@ -340,19 +340,19 @@ pub fn run(mut a: Args) -> Result<ExitCode> {
         _ => None,
     };
     if a.json.json.is_some() {
-        let mut v = serde_json::to_value(&r)?;
+        let mut v = crate::json_report::to_value(&r)?;
         v["dx_refined"] = serde_json::Value::Bool(network.is_some());
         if let Some(s) = &settings {
             v["detector"] = serde_json::Value::String(s.clone());
         }
         if let Some(n) = &network {
-            v["network_disparity"] = serde_json::to_value(n)?;
+            v["network_disparity"] = crate::json_report::to_value(n)?;
         }
         if let Some(p) = &probe {
-            v["shift_probe"] = serde_json::to_value(p)?;
+            v["shift_probe"] = crate::json_report::to_value(p)?;
         }
         if !per_rig.is_empty() {
-            v["per_rig"] = serde_json::to_value(&per_rig)?;
+            v["per_rig"] = crate::json_report::to_value(&per_rig)?;
         }
         a.json.write(&v)?;
     }

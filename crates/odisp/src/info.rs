@@ -32,7 +32,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let file = std::fs::metadata(&path)?.len();
     let priors = m.meta.priors.priors().len();
     if a.json.json.is_some() {
-        let mut v = serde_json::to_value(&m.meta)?;
+        let mut v = crate::json_report::to_value(&m.meta)?;
         v["parameters"] = params.into();
         v["fp32_bytes"] = bytes.into();
         v["file_bytes"] = file.into();

@@ -74,6 +74,21 @@ impl JsonArg {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn f32_fields_keep_their_short_decimals() {
+        #[derive(serde::Serialize)]
+        struct S {
+            t: f32,
+        }
+        let v = super::to_value(&S { t: 0.3 }).unwrap();
+        assert_eq!(v.to_string(), r#"{"t":0.3}"#);
+        // what this replaces
+        assert_ne!(
+            serde_json::to_value(S { t: 0.3 }).unwrap().to_string(),
+            v.to_string()
+        );
+    }
+
     use super::*;
     use clap::Parser;
 
@@ -126,4 +141,11 @@ mod tests {
         assert!(e.contains("--force"), "{e}");
         arg.check(true, None).unwrap();
     }
+}
+
+/// `value` as a JSON tree whose numbers read as written: an `f32` field becomes the shortest
+/// decimal of that `f32` (0.3), not of its widened `f64` (0.30000001192092896), which is what
+/// `serde_json::to_value` would store.
+pub fn to_value(value: &impl Serialize) -> Result<serde_json::Value> {
+    Ok(serde_json::from_str(&serde_json::to_string(value)?)?)
 }
