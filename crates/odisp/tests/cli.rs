@@ -55,6 +55,25 @@ fn synth(dir: &Path, count: &str) {
     assert!(o.status.success(), "{:?}", text(&o));
 }
 
+/// `count` pairs of the default size into `dir`, with the given validation and test fractions.
+fn synth_splits(dir: &str, count: u32, seed: u32, val: &str, test: &str) {
+    let (count, seed) = (count.to_string(), seed.to_string());
+    let o = odisp(&[
+        "synth",
+        "--out",
+        dir,
+        "--count",
+        &count,
+        "--seed",
+        &seed,
+        "--val-fraction",
+        val,
+        "--test-fraction",
+        test,
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+}
+
 #[test]
 fn synth_then_check_reports_no_problems() {
     let tmp = tempfile::tempdir().unwrap();
@@ -522,20 +541,7 @@ fn eval_refuses_a_wrong_size_and_an_empty_split() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("d");
     let d = data.to_str().unwrap();
-    let o = odisp(&[
-        "synth",
-        "--out",
-        d,
-        "--count",
-        "2",
-        "--seed",
-        "3",
-        "--val-fraction",
-        "0",
-        "--test-fraction",
-        "1",
-    ]);
-    assert!(o.status.success(), "{}", text(&o).1);
+    synth_splits(d, 2, 3, "0", "1");
     let o = odisp(&["eval", "--data", d, "--split", "val"]);
     assert_one_line_error(&o, d, "split `val` has no images");
     let xml = data.join("Annotations/000001.xml");
@@ -554,20 +560,7 @@ fn calibrate_writes_an_operating_point_that_eval_applies() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("d");
     let d = data.to_str().unwrap();
-    let o = odisp(&[
-        "synth",
-        "--out",
-        d,
-        "--count",
-        "6",
-        "--seed",
-        "5",
-        "--val-fraction",
-        "0.5",
-        "--test-fraction",
-        "0.5",
-    ]);
-    assert!(o.status.success(), "{}", text(&o).1);
+    synth_splits(d, 6, 5, "0.5", "0.5");
     let bundled = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/od320.odisp");
     let bundled = bundled.to_str().unwrap();
     let cal = tmp.path().join("cal.odisp");
