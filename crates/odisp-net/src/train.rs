@@ -1338,21 +1338,20 @@ impl Validation<'_> {
             seconds: state.seconds,
         };
         write_json_line(&out.join("log.jsonl"), &log)?;
-        progress.println(
+        let op = v.operating_point.as_ref().map_or(String::new(), |o| {
             format!(
-            "epoch {epoch} step {}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}",
+                "; best F1 at score {:.2} (precision {:.3} recall {:.3})",
+                o.score_threshold, o.precision, o.recall
+            )
+        });
+        progress.println(format!(
+            "epoch {epoch} step {}: loss {:.3}, val precision {:.3} recall {:.3} mean |dx err| {}{op}",
             state.step,
             log.train_loss,
             v.precision,
             v.recall,
             v.mean_abs_dx.map_or("-".into(), |x| format!("{x:.2} px"))
-        ) + &v.operating_point.as_ref().map_or(String::new(), |o| {
-                format!(
-                    "; best F1 at score {:.2} (precision {:.3} recall {:.3})",
-                    o.score_threshold, o.precision, o.recall
-                )
-            }),
-        );
+        ));
         if epoch_done && cfg.checkpoint_every > 0 && epoch % cfg.checkpoint_every == 0 {
             modelfile::save(
                 &out.join(format!("epoch-{epoch:03}.odisp")),
