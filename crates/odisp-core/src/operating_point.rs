@@ -42,6 +42,15 @@ pub struct SweepRow {
     pub f1: f64,
 }
 
+/// The harmonic mean of precision and recall (0 when both are 0).
+pub fn f1(precision: f64, recall: f64) -> f64 {
+    if precision + recall > 0.0 {
+        2.0 * precision * recall / (precision + recall)
+    } else {
+        0.0
+    }
+}
+
 /// Score every threshold of [`GRID`] (the detections must reach down to its lowest value).
 pub fn sweep(images: &[EvalImage<'_>]) -> Vec<SweepRow> {
     GRID.iter()
@@ -53,16 +62,11 @@ pub fn sweep(images: &[EvalImage<'_>]) -> Vec<SweepRow> {
                     score_threshold: t,
                 },
             );
-            let f1 = if r.precision + r.recall > 0.0 {
-                2.0 * r.precision * r.recall / (r.precision + r.recall)
-            } else {
-                0.0
-            };
             SweepRow {
                 score_threshold: t,
                 precision: r.precision,
                 recall: r.recall,
-                f1,
+                f1: f1(r.precision, r.recall),
             }
         })
         .collect()
@@ -81,11 +85,16 @@ pub fn best(rows: &[SweepRow]) -> Option<SweepRow> {
 
 /// Choose the operating point on `images`, described by `chosen_on`.
 pub fn choose(images: &[EvalImage<'_>], chosen_on: &str) -> Option<OperatingPoint> {
-    best(&sweep(images)).map(|r| OperatingPoint {
+    choose_from(&sweep(images), images.len(), chosen_on)
+}
+
+/// The operating point of an already computed sweep over `images` images.
+pub fn choose_from(rows: &[SweepRow], images: usize, chosen_on: &str) -> Option<OperatingPoint> {
+    best(rows).map(|r| OperatingPoint {
         score_threshold: r.score_threshold,
         precision: r.precision,
         recall: r.recall,
-        images: images.len(),
+        images,
         chosen_on: chosen_on.to_string(),
     })
 }

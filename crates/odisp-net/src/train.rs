@@ -357,16 +357,9 @@ impl ValResult {
     /// chosen, so that a checkpoint is judged at the threshold it will be used at; else the F1
     /// at the validation threshold.
     pub fn score(&self) -> f64 {
-        let f1 = |p: f64, r: f64| {
-            if p + r > 0.0 {
-                2.0 * p * r / (p + r)
-            } else {
-                0.0
-            }
-        };
         let f1 = match &self.operating_point {
-            Some(o) => f1(o.precision, o.recall),
-            None => f1(self.precision, self.recall),
+            Some(o) => operating_point::f1(o.precision, o.recall),
+            None => operating_point::f1(self.precision, self.recall),
         };
         f1 - 0.05 * self.mean_abs_dx.unwrap_or(10.0)
     }

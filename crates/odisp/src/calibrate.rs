@@ -84,9 +84,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let rows = operating_point::sweep(&images);
     print_sweep(&rows);
-    let Some(op) =
-        operating_point::choose(&images, &format!("{} images of {source}", images.len()))
-    else {
+    let chosen_on = format!("{} images of {source}", images.len());
+    let Some(op) = operating_point::choose_from(&rows, images.len(), &chosen_on) else {
         bail!("{source}: the model finds no object at any threshold from 0.10 to 0.90; nothing to choose");
     };
     println!(
