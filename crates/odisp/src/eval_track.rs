@@ -109,14 +109,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         pairs.push((tracks::load(&seqs[0].join(TRUTH_FILE))?, tracks::load(t)?));
     } else {
+        let params = a.rules.params()?;
         let (mut det, choice) =
             crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
-        let rules = a.rules.rules(crate::track::model_threshold(&det))?;
-        det.decode.score_threshold = rules.keep_score.max(1e-4);
-        let params = rules.params.clone();
+        det.decode.score_threshold = a.rules.keep_score.max(1e-4);
         if !quiet {
             println!("model {}", choice.describe(&det));
-            println!("{}", rules.describe());
         }
         let total: usize = seqs.len();
         for (i, s) in seqs.iter().enumerate() {

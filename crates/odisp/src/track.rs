@@ -92,58 +92,31 @@ pub struct Args {
 /// The tracker flags `track` and `eval-track` share.
 #[derive(clap::Args)]
 pub struct TrackerArgs {
-    /// Smallest score of a detection that starts a track [default: the --tracker file's
-    /// birth_score, else the model's operating point (`odisp info`), else 0.5]
+    /// Smallest score of a detection that starts a track [default: 0.5, or the --tracker file's
+    /// birth_score]
     #[arg(long)]
     pub score_threshold: Option<f32>,
-    /// Smallest score of a detection that continues a confirmed track [default: 0.3, or the score
-    /// that starts a track where that is lower]
-    #[arg(long)]
-    pub keep_score: Option<f32>,
+    /// Smallest score of a detection that continues a confirmed track
+    #[arg(long, default_value_t = 0.3)]
+    pub keep_score: f32,
     /// Tracker rules from a TOML file (any field of `odisp track --print-tracker`; the rest keep
     /// their defaults)
     #[arg(long, value_name = "FILE")]
     pub tracker: Option<PathBuf>,
 }
 
-/// The default of `--keep-score`.
-const DEFAULT_KEEP_SCORE: f32 = 0.3;
-
-/// The tracker's rules for one model, and where its two score thresholds came from.
-#[derive(Debug, Clone)]
-pub struct Rules {
-    pub params: TrackerParams,
-    /// The detector's score threshold: weaker detections never reach the tracker.
-    pub keep_score: f32,
-    /// Where `params.birth_score` came from, for the header line.
-    pub birth_from: String,
-}
-
-impl Rules {
-    /// The header line: which scores start and continue a track, and why.
-    pub fn describe(&self) -> String {
-        format!(
-            "tracks start at score >= {} ({}) and continue down to {}",
-            self.params.birth_score, self.birth_from, self.keep_score
-        )
-    }
-}
-
 impl TrackerArgs {
-    /// The rules for a model whose operating point (its best-F1 score threshold) is
-    /// `model_threshold`.
-    pub fn rules(&self, model_threshold: Option<f32>) -> Result<Rules> {
-        rules(
+    pub fn params(&self) -> Result<TrackerParams> {
+        params(
             self.tracker.as_deref(),
             self.score_threshold,
             self.keep_score,
-            model_threshold,
         )
     }
 
-    /// Whether any flag was given.
+    /// Whether any flag differs from its default.
     pub fn given(&self) -> bool {
-        self.score_threshold.is_some() || self.tracker.is_some() || self.keep_score.is_some()
+        self.score_threshold.is_some() || self.tracker.is_some() || self.keep_score != 0.3
     }
 }
 
@@ -225,22 +198,14 @@ fn calibration(a: &Args, src: &FrameSource, eye_width: u32) -> Result<Option<Cal
 }
 
 /// The tracker's rules: defaults, changed by a TOML file (`--tracker`), then by the score flags.
-/// The score that starts a track is, first found: `--score-threshold`, the file's `birth_score`,
-/// the model's operating point, the default 0.5.
-fn rules(
-    file: Option<&Path>,
-    birth: Option<f32>,
-    keep: Option<f32>,
-    model_threshold: Option<f32>,
-) -> Result<Rules> {
-    let in_unit = |t: Option<f32>| t.is_none_or(|t| (0.0..=1.0).contains(&t));
-    if !in_unit(birth) || !in_unit(keep) {
+fn params(file: Option<&Path>, birth: Option<f32>, keep: f32) -> Result<TrackerParams> {
+    if !birth.is_none_or(|b| (0.0..=1.0).contains(&b)) || !(0.0..=1.0).contains(&keep) {
         bail!("--score-threshold and --keep-score must lie in [0, 1]");
     }
-    let (mut p, file_birth) = match file {
+    let mut p = match file {
         Some(f) => {
             let text = std::fs::read_to_string(f).with_context(|| f.display().to_string())?;
-            let p = toml::from_str::<TrackerParams>(&text).map_err(|e| {
+            toml::from_str::<TrackerParams>(&text).map_err(|e| {
                 let line = e.span().map_or(String::new(), |s| {
                     format!(":{}", text.get(..s.start).unwrap_or(&text).matches('\n').count() + 1)
                 });
@@ -249,53 +214,26 @@ fn rules(
                     f.display(),
                     e.message().trim()
                 )
-            })?;
-            let names_birth = toml::from_str::<toml::Table>(&text)
-                .is_ok_and(|t| t.contains_key("birth_score"));
-            (p, names_birth.then(|| f.display().to_string()))
+            })?
         }
-        None => (TrackerParams::default(), None),
+        None => TrackerParams::default(),
     };
-    let birth_from = match (birth, file_birth, model_threshold) {
-        (Some(b), _, _) => {
-            p.birth_score = b as f64;
-            "--score-threshold".to_string()
-        }
-        (None, Some(f), _) => format!("birth_score of {f}"),
-        (None, None, Some(t)) => {
-            p.birth_score = t as f64;
-            "the model's operating point".to_string()
-        }
-        (None, None, None) => "the default; the model records no operating point".to_string(),
-    };
-    let keep = match keep {
-        Some(k) => {
-            if k as f64 > p.birth_score {
-                bail!(
-                    "--keep-score {k} is above the score that starts a track ({}); it must be at most that",
-                    p.birth_score
-                );
-            }
-            k
-        }
-        None => DEFAULT_KEEP_SCORE.min(p.birth_score as f32),
-    };
+    if let Some(b) = birth {
+        p.birth_score = b as f64;
+    }
+    if keep as f64 > p.birth_score {
+        bail!(
+            "--keep-score {keep} is above the score that starts a track ({}); it must be at most that",
+            p.birth_score
+        );
+    }
     p.validate().map_err(|e| {
         anyhow::anyhow!(
             "{}{e}",
             file.map_or(String::new(), |f| format!("{}: ", f.display()))
         )
     })?;
-    Ok(Rules {
-        params: p,
-        keep_score: keep,
-        birth_from,
-    })
-}
-
-/// The model's operating point, the score threshold it was calibrated at, if it records one.
-pub fn model_threshold(det: &Detector) -> Option<f32> {
-    det.meta.operating_point.as_ref().map(|o| o.score_threshold)
+    Ok(p)
 }
 
 /// The tracker's rules as TOML, every field with its default.
@@ -312,6 +250,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     crate::threads::init(a.threads)?;
+    let params = a.rules.params()?;
     a.rig.check()?;
     let src = FrameSource::open(
         a.input.as_deref(),
@@ -322,9 +261,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     )?;
     let stdout_json = a.out.as_deref() == Some(Path::new("-"));
     let (mut det, choice) = crate::models::detector_chosen(a.model.as_deref(), None, &a.engine)?;
-    let rules = a.rules.rules(model_threshold(&det))?;
-    det.decode.score_threshold = rules.keep_score.max(1e-4);
-    let params = rules.params.clone();
+    det.decode.score_threshold = a.rules.keep_score.max(1e-4);
     let say = |s: String| {
         if stdout_json {
             eprintln!("{s}")
@@ -333,7 +270,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     };
     say(format!("model {}", choice.describe(&det)));
-    say(rules.describe());
     // outputs: never an input, never replaced without --force
     let inputs = crate::outputs::Inputs::new(src.files());
     let mut writer = match &a.out {
@@ -451,48 +387,4 @@ fn frame_line(r: &FrameTracks) -> String {
             objs.join("; ")
         }
     )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn file(text: &str) -> tempfile::NamedTempFile {
-        let f = tempfile::NamedTempFile::new().unwrap();
-        std::fs::write(f.path(), text).unwrap();
-        f
-    }
-
-    #[test]
-    fn the_start_score_comes_from_the_flag_the_file_the_model_or_the_default() {
-        // the model's operating point applies only where nothing else names a score
-        let r = rules(None, None, None, Some(0.35)).unwrap();
-        assert_eq!((r.params.birth_score as f32, r.keep_score), (0.35, 0.3));
-        assert!(r.describe().contains("operating point"), "{}", r.describe());
-        // an operating point under the keep score lowers the keep score with it
-        let r = rules(None, None, None, Some(0.2)).unwrap();
-        assert_eq!((r.params.birth_score as f32, r.keep_score), (0.2, 0.2));
-        let r = rules(None, None, None, None).unwrap();
-        assert_eq!((r.params.birth_score, r.keep_score), (0.5, 0.3));
-        assert!(r.birth_from.contains("no operating point"));
-        // a file that names birth_score wins over the model; one that does not, does not
-        let named = file("birth_score = 0.6\n");
-        let r = rules(Some(named.path()), None, None, Some(0.35)).unwrap();
-        assert_eq!(r.params.birth_score as f32, 0.6);
-        assert!(r.birth_from.contains("birth_score of"));
-        let other = file("min_hits = 3\n");
-        let r = rules(Some(other.path()), None, None, Some(0.35)).unwrap();
-        assert_eq!((r.params.birth_score as f32, r.params.min_hits), (0.35, 3));
-        // the flag wins over both
-        let r = rules(Some(named.path()), Some(0.45), Some(0.25), Some(0.35)).unwrap();
-        assert_eq!((r.params.birth_score as f32, r.keep_score), (0.45, 0.25));
-        // refusals
-        let e = rules(None, None, Some(0.4), Some(0.35)).unwrap_err().to_string();
-        assert!(e.contains("--keep-score 0.4 is above"), "{e}");
-        let e = rules(None, Some(1.5), None, None).unwrap_err().to_string();
-        assert!(e.contains("[0, 1]"), "{e}");
-        let bad = file("birth_score = 0.5\nmin_hitz = 3\n");
-        let e = rules(Some(bad.path()), None, None, None).unwrap_err().to_string();
-        assert!(e.contains(":2:") && e.contains("min_hitz"), "{e}");
-    }
 }
