@@ -561,8 +561,14 @@ fn calibrate_writes_an_operating_point_that_eval_applies() {
     let data = tmp.path().join("d");
     let d = data.to_str().unwrap();
     synth_splits(d, 6, 5, "0.5", "0.5");
+    // the bundled model's weights without its operating point
     let bundled = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/od320.odisp");
-    let bundled = bundled.to_str().unwrap();
+    let m = odisp_net::modelfile::load(&bundled, &burn::tensor::Device::flex()).unwrap();
+    let mut meta = m.meta.clone();
+    meta.operating_point = None;
+    let plain = tmp.path().join("plain.odisp");
+    odisp_net::modelfile::save(&plain, &meta, m.net).unwrap();
+    let bundled = plain.to_str().unwrap();
     let cal = tmp.path().join("cal.odisp");
     let c = cal.to_str().unwrap();
     let args = [

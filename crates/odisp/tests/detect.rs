@@ -362,9 +362,18 @@ fn flip_merges_the_pair_with_its_stereo_mirror_image() {
 fn zoom_adds_small_objects_from_a_larger_pass_and_keeps_the_first_pass_large_ones() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |extra: &[&str], name: &str| detect_sample(tmp.path(), extra, name);
-    let plain = run(&[], "plain.json");
+    // At 0.5 the plain pass misses the sample's smallest car (10 px tall), which the zoomed pass
+    // finds; at the model's own threshold the plain pass already has every object.
+    let plain = run(&["--score-threshold", "0.5"], "plain.json");
     let zoom = run(
-        &["--zoom", "2", "--zoom-heights", "0,0.2,0.05"],
+        &[
+            "--score-threshold",
+            "0.5",
+            "--zoom",
+            "2",
+            "--zoom-heights",
+            "0,0.2,0.05",
+        ],
         "zoom.json",
     );
     let eye_h = plain.images[0].eye_height as f32;
