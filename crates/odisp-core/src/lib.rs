@@ -14,6 +14,7 @@
 //! * [`flip`]: test-time stereo flip, detections of a pair and of its mirror image merged.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
 //! * [`draw`]: pictures of detections (Figure 6 style) with bundled-font labels.
+//! * [`float_text`]: numbers in generated TOML that read as written (0.3, not 0.30000001192092896).
 //! * [`tracks`]: the tracks file (JSON lines, one frame per line) of `odisp track`.
 
 pub mod calib;
@@ -23,6 +24,7 @@ pub mod dispmap;
 pub mod draw;
 pub mod error;
 pub mod flip;
+pub mod float_text;
 pub mod geometry;
 pub mod metrics;
 pub mod nms;

@@ -184,7 +184,9 @@ impl TrainConfig {
     }
 
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("config serialises")
+        odisp_core::float_text::tidy_f32_literals(
+            &toml::to_string_pretty(self).expect("config serialises"),
+        )
     }
 
     pub fn validate(&self) -> Result<()> {

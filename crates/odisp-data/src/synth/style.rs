@@ -238,7 +238,9 @@ impl SynthStyle {
 
     /// The style as a complete TOML file (every knob), for `odisp synth --print-style`.
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("a style serialises")
+        odisp_core::float_text::tidy_f32_literals(
+            &toml::to_string(self).expect("a style serialises"),
+        )
     }
 
     /// Check every knob: one message naming the knob, its value and what is allowed.
