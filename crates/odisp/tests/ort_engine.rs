@@ -2,7 +2,8 @@
 //! the same detections (class, boxes, dx within 1e-3 px, scores within 1e-4), decoded by the same
 //! Rust code. Needs ONNX Runtime (`pip install onnxruntime`; `bash .ci/run` installs it); without
 //! it the test fails and says so (`ODISP_SKIP_ONNX_TEST=1` skips it explicitly). Also checks the
-//! errors: no library, an .odisp file on the ort engine, an existing output.
+//! errors: no library, an .odisp file on the ort engine, an existing output; and the INT8 export
+//! (`pip install onnx` as well).
 
 use odisp_core::detection::DetectionsFile;
 use std::path::{Path, PathBuf};
@@ -245,4 +246,81 @@ fn with_no_model_the_bundled_onnx_model_runs_on_onnx_runtime_and_the_header_says
         d.contains(".onnx: onnxruntime") && d.contains("ONNX Runtime found"),
         "{d}"
     );
+}
+
+/// `odisp export --int8` calibrates on a dataset's frames (ONNX Runtime's quantiser, which needs
+/// the `onnx` package; `bash .ci/run` installs it) and the INT8 graph finds what burn finds with
+/// confidence; an empty calibration split is refused before the quantiser runs.
+#[test]
+fn int8_export_calibrates_on_a_dataset_and_finds_what_burn_finds() {
+    if std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some() {
+        eprintln!("ODISP_SKIP_ONNX_TEST is set: skipped");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("calib");
+    let d = data.to_str().unwrap();
+    let o = odisp(&[
+        "synth",
+        "--out",
+        d,
+        "--count",
+        "4",
+        "--seed",
+        "77",
+        "--val-fraction",
+        "0",
+        "--test-fraction",
+        "0",
+        "-q",
+    ]);
+    ok(&o);
+    let int8 = tmp.path().join("int8.onnx");
+    let q = int8.to_str().unwrap();
+    let out = ok(&odisp(&[
+        "export",
+        "--model",
+        "models/od320.odisp",
+        "--out",
+        q,
+        "--int8",
+        "--calib-data",
+        d,
+        "--calib-count",
+        "4",
+    ]));
+    assert!(out.contains("INT8 QDQ"), "{out}");
+    let sample = "samples/synth-000000.png";
+    let detect = |extra: &[&str]| -> DetectionsFile {
+        let mut args = vec!["detect", sample, "--json", "-"];
+        args.extend_from_slice(extra);
+        serde_json::from_str(&ok(&odisp(&args))).unwrap()
+    };
+    let burn = detect(&["--engine", "burn"]);
+    let quant = detect(&["--model", q]);
+    let (b, i) = (&burn.images[0].detections, &quant.images[0].detections);
+    let sure: Vec<_> = b.iter().filter(|d| d.score >= 0.9).collect();
+    assert!(!sure.is_empty(), "{b:?}");
+    for d in sure {
+        assert!(
+            i.iter()
+                .any(|e| e.class == d.class && e.left.iou(&d.left) >= 0.8),
+            "INT8 lost {d:?}\n{i:?}"
+        );
+    }
+    let o = odisp(&[
+        "export",
+        "--model",
+        "models/od320.odisp",
+        "--out",
+        tmp.path().join("x.onnx").to_str().unwrap(),
+        "--int8",
+        "--calib-data",
+        d,
+        "--calib-split",
+        "test",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("split `test`"), "{err}");
 }
