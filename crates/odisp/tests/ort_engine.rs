@@ -27,10 +27,18 @@ fn ok(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// Whether `ODISP_SKIP_ONNX_TEST` asks to skip the ONNX Runtime tests (said on stderr).
+fn skipped() -> bool {
+    let skip = std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some();
+    if skip {
+        eprintln!("ODISP_SKIP_ONNX_TEST is set: skipped");
+    }
+    skip
+}
+
 #[test]
 fn ort_engine_detects_what_burn_detects() {
-    if std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some() {
-        eprintln!("ODISP_SKIP_ONNX_TEST is set: skipped");
+    if skipped() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
@@ -181,8 +189,7 @@ fn ort_engine_detects_what_burn_detects() {
 
 #[test]
 fn with_no_model_the_bundled_onnx_model_runs_on_onnx_runtime_and_the_header_says_so() {
-    if std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some() {
-        eprintln!("ODISP_SKIP_ONNX_TEST is set: skipped");
+    if skipped() {
         return;
     }
     let sample = "samples/synth-000000.png";
@@ -253,8 +260,7 @@ fn with_no_model_the_bundled_onnx_model_runs_on_onnx_runtime_and_the_header_says
 /// confidence; an empty calibration split is refused before the quantiser runs.
 #[test]
 fn int8_export_calibrates_on_a_dataset_and_finds_what_burn_finds() {
-    if std::env::var_os("ODISP_SKIP_ONNX_TEST").is_some() {
-        eprintln!("ODISP_SKIP_ONNX_TEST is set: skipped");
+    if skipped() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
