@@ -299,3 +299,29 @@ fn greyscale_frames_are_grey() {
     }
     assert!(grey > 0 && colour > 0, "grey {grey}, colour {colour}");
 }
+
+/// `empty` scenes hold no annotated object, only background and distractors; at 0.5 both kinds
+/// occur.
+#[test]
+fn empty_scenes_are_negatives_and_come_at_the_asked_rate() {
+    let mut c = cfg(16, 5);
+    c.style = SynthStyle::broad();
+    c.style.empty = 1.0;
+    for i in 0..4 {
+        let s = generate(&c, i);
+        assert!(
+            s.annotation.objects.is_empty(),
+            "image {i}: {:?}",
+            s.annotation.objects
+        );
+        assert!(s.objects.is_empty(), "image {i}");
+    }
+    c.style.empty = 0.5;
+    let empty = (0..c.count)
+        .filter(|&i| generate(&c, i).annotation.objects.is_empty())
+        .count();
+    assert!((3..=13).contains(&empty), "{empty} of 16 empty at 0.5");
+    c.style.empty = 1.5;
+    let e = c.style.validate().unwrap_err();
+    assert!(e.contains("empty"), "{e}");
+}

@@ -282,14 +282,19 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .iter()
         .map(|(k, v)| format!("{k} {v}"))
         .collect();
+    let classes = if classes.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", classes.join(", "))
+    };
     println!(
-        "wrote {} `{}` stereo pairs ({}x{} per eye) with {} objects ({}) to {} in {:.1} s ({:.1} images/s); splits train {} / val {} / test {}",
+        "wrote {} `{}` stereo pairs ({}x{} per eye) with {} objects{} to {} in {:.1} s ({:.1} images/s); splits train {} / val {} / test {}",
         s.images,
         a.style,
         cfg.eye_width,
         cfg.eye_height,
         s.objects,
-        classes.join(", "),
+        classes,
         out.display(),
         secs,
         s.images as f64 / secs,

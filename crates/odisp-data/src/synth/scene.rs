@@ -334,7 +334,11 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
         .map(|(i, _)| i)
         .collect();
     let total: f32 = allowed.iter().map(|&i| CLASS_WEIGHTS[i]).sum();
-    let n = rng.gen_range(2..=cfg.max_objects.max(2));
+    let mut n = rng.gen_range(2..=cfg.max_objects.max(2));
+    // drawn only when asked for, so that styles without empty scenes keep their images
+    if st.empty > 0.0 && rng.gen_bool(st.empty as f64) {
+        n = 0;
+    }
     let mut objects = Vec::new();
     let mut tries = 0;
     while objects.len() < n && tries < n * 10 {

@@ -57,6 +57,11 @@ pub struct SynthStyle {
     pub object_photo: f32,
     /// Unlabelled distractors per image.
     pub distractors: [u32; 2],
+    /// Chance that a scene holds no annotated object at all (background and distractors only):
+    /// negatives that teach the detector what is not an object. 0 in the built-in styles; a style
+    /// file that leaves it out gets 0.
+    #[serde(default)]
+    pub empty: f32,
     /// Embedded photographs to draw from.
     pub photos: PhotoSet,
     /// Chance that both eyes are greyscale (as OAK-D and most machine-vision stereo cameras).
@@ -98,6 +103,7 @@ impl SynthStyle {
             indoor_wall_disparity: [2.0, 10.0],
             object_photo: 0.35,
             distractors: [0, 0],
+            empty: 0.0,
             photos: PhotoSet::Train,
             greyscale: 0.0,
             jpeg: 0.0,
@@ -130,6 +136,7 @@ impl SynthStyle {
             indoor_wall_disparity: [2.0, 12.0],
             object_photo: 0.4,
             distractors: [2, 10],
+            empty: 0.0,
             photos: PhotoSet::Train,
             greyscale: 0.35,
             jpeg: 0.3,
@@ -163,6 +170,7 @@ impl SynthStyle {
             indoor_wall_disparity: [3.0, 10.0],
             object_photo: 0.3,
             distractors: [3, 8],
+            empty: 0.0,
             photos: PhotoSet::Heldout,
             greyscale: 1.0,
             jpeg: 0.0,
@@ -293,6 +301,7 @@ impl SynthStyle {
         for (n, v) in [
             ("backdrop_photo", self.backdrop_photo),
             ("object_photo", self.object_photo),
+            ("empty", self.empty),
             ("greyscale", self.greyscale),
             ("jpeg", self.jpeg),
             ("vignette", self.vignette),
