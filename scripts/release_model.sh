@@ -32,8 +32,7 @@ work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 
 echo "== copy $model -> models/od320.odisp"
-cp "$model" "$work/od320.odisp"
-mv "$work/od320.odisp" models/od320.odisp
+cp "$model" models/od320.odisp
 "$odisp" info models/od320.odisp | head -8
 
 echo "== export FP32 and INT8 (any input size)"

@@ -64,9 +64,9 @@ fn tidy_literal(token: &str) -> String {
             if t == x {
                 return token.to_string(); // no widened f32, or already as short as it gets
             }
+            // a finite f64 displays without an exponent; keep a float a float in TOML: `2.0`, not `2`
             let s = t.to_string();
-            // keep a float a float in TOML: `2.0`, not `2`
-            if s.contains(['.', 'e', 'E', 'i', 'N']) {
+            if s.contains('.') {
                 s
             } else {
                 format!("{s}.0")
