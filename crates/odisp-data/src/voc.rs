@@ -276,7 +276,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded> {
     drop_repeats(&mut objects, path, &mut warnings);
     if mono > 0 {
         warnings.push(format!(
-            "{}: {mono} of {} objects have no <bndbox2> (not in the right eye, or plain VOC): they are trained on and scored without a disparity",
+            "{}: {mono} of {} objects have no <bndbox2> (outside or hidden in the right eye, or plain VOC): they are trained on and scored without a disparity",
             path.display(),
             objects.len()
         ));

@@ -71,14 +71,16 @@ fn buses_are_drawn_on_request_only() {
 fn check_annotations_against_dense_map(c: SynthConfig) {
     let (w, h) = (c.eye_width as f32, c.eye_height as f32);
     let mut checked = 0;
-    let mut exempt = 0;
+    let (mut hidden, mut undefined) = (0, 0);
     for i in 0..c.count {
         let s = generate(&c, i);
         let ann = &s.annotation.objects;
         assert_eq!(ann.len(), s.objects.len());
         for (o, a) in s.objects.iter().zip(ann) {
-            // the dense map holds the object's disparity at every visible pixel
-            let mut n = 0;
+            // the dense map holds the object's disparity at every visible pixel; of the visible
+            // pixels whose match (x - d, y - dy) lies in the right image, count those the right
+            // eye sees there too
+            let (mut n, mut matchable, mut seen) = (0, 0, 0);
             for (p, &id) in s.left_ids.iter().enumerate() {
                 if id == o.index as i32 {
                     let (x, y) = (
@@ -91,26 +93,45 @@ fn check_annotations_against_dense_map(c: SynthConfig) {
                         "image {i}: dense map disagrees with object"
                     );
                     n += 1;
+                    let xr = (x as f32 + 0.5 - o.d).floor();
+                    let yr = (y as f32 + 0.5 - a.delta.map_or(0.0, |d| d.1)).floor();
+                    if (0.0..w).contains(&xr) && (0.0..h).contains(&yr) {
+                        matchable += 1;
+                        let q = yr as usize * c.eye_width as usize + xr as usize;
+                        seen += usize::from(s.right_ids[q] == o.index as i32);
+                    }
                 }
             }
             assert_eq!(n, o.visible_pixels);
-            let Some((dx, dy)) = a.delta else { continue };
-            // an object cut by both side edges (in either eye) cannot satisfy the definition
-            let r = a.right.unwrap();
-            let cut_both =
-                (a.left.x0 <= 0.5 || r.x0 <= 0.5) && (a.left.x1 >= w - 0.5 || r.x1 >= w - 0.5);
-            let cut_both_y =
-                (a.left.y0 <= 0.5 || r.y0 <= 0.5) && (a.left.y1 >= h - 0.5 || r.y1 >= h - 0.5);
-            if cut_both {
-                exempt += 1;
+            let Some((dx, dy)) = a.delta else {
+                // no disparity: out of the right eye, hidden there, or not expressible by the
+                // paper's definition (cut by both side edges)
+                if let Some(r) = a.right {
+                    panic!("image {i}: a right box {r:?} without a disparity");
+                }
+                if seen * 10 < matchable * 3 {
+                    hidden += 1;
+                } else if matchable > 0 {
+                    undefined += 1;
+                }
                 continue;
-            }
+            };
+            // every annotated disparity is the object's true one, edge rules included, and the
+            // right eye sees the object where the disparity puts it
             assert!(
                 (dx - o.d).abs() <= 0.5,
                 "image {i} {}: annotated dx {dx} vs dense {}",
                 a.name,
                 o.d
             );
+            assert!(
+                seen * 10 >= matchable * 3,
+                "image {i} {}: right eye sees {seen} of {matchable} pixels",
+                a.name
+            );
+            let r = a.right.unwrap();
+            let cut_both_y =
+                (a.left.y0 <= 0.5 || r.y0 <= 0.5) && (a.left.y1 >= h - 0.5 || r.y1 >= h - 0.5);
             if !cut_both_y {
                 assert!(dy.abs() <= 0.01, "image {i}: dy {dy} in a rectified set");
             }
@@ -118,7 +139,9 @@ fn check_annotations_against_dense_map(c: SynthConfig) {
         }
     }
     assert!(checked > 150, "only {checked} objects checked");
-    assert!(exempt * 20 < checked, "{exempt} objects cut on both sides");
+    // both rules for dropping a disparity occur, and neither takes many objects
+    assert!(hidden > 0, "no object hidden in the right eye");
+    assert!((hidden + undefined) * 10 < checked, "{hidden} hidden, {undefined} cut on both sides");
 }
 
 #[test]

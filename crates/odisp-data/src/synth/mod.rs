@@ -80,6 +80,8 @@ pub struct SynthSample {
     pub objects: Vec<SynthObject>,
     /// Per left pixel, the scene index of the visible object (`SynthObject::index`) or -1.
     pub left_ids: Vec<i32>,
+    /// Per right pixel: index of the visible object, or -1.
+    pub right_ids: Vec<i32>,
     /// The scene's rig: focal length (pixels at this width) and baseline, for distances.
     pub calibration: Calibration,
     /// The rig's name, when the set mixes named rigs ([`SynthConfig::rigs`]).
@@ -132,6 +134,7 @@ pub fn generate(cfg: &SynthConfig, index: usize) -> SynthSample {
         annotation,
         objects,
         left_ids: r.left_ids,
+        right_ids: r.right_ids,
         calibration: Calibration {
             focal_px: sc.focal as f64,
             baseline_m: sc.baseline as f64,

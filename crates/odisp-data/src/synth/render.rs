@@ -9,6 +9,7 @@
 use super::scene::{PhotoMap, Scene, SceneKind, SceneObject, Sensor, Shape};
 use super::texture::{fbm, grain, photo_sample, photos, value_noise};
 use image::RgbImage;
+use odisp_core::disparity::{object_disparity, EdgeTolerance};
 use odisp_core::dispmap::DispMap;
 use odisp_core::BBox;
 use rand::Rng;
@@ -447,6 +448,8 @@ pub struct Rendered {
     pub dense: DispMap,
     /// Per left pixel: index of the visible object, or -1.
     pub left_ids: Vec<i32>,
+    /// Per right pixel: index of the visible object, or -1.
+    pub right_ids: Vec<i32>,
     /// Per object: left pixels covered by its silhouette, occluded or not.
     pub amodal_pixels: Vec<usize>,
 }
@@ -510,6 +513,7 @@ pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
     let (w, h) = (sc.width as usize, sc.height as usize);
     let mut dense = DispMap::new(sc.width, sc.height);
     let mut left_ids = vec![-1i32; w * h];
+    let mut right_ids = vec![-1i32; w * h];
     let mut amodal_pixels = vec![0usize; sc.objects.len()];
     let ss = ss.max(1);
     let offs: Vec<f32> = (0..ss).map(|i| (i as f32 + 0.5) / ss as f32).collect();
@@ -534,7 +538,15 @@ pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
                 }
                 let n = (ss * ss) as f32;
                 buf[y * w + x] = acc.map(|a| a / n);
-                if !right {
+                if right {
+                    let surf = centre.map_or_else(
+                        || shade(sc, true, x as f32 + 0.5, y as f32 + 0.5).1,
+                        |c| c.0,
+                    );
+                    if let Surface::Object(i) = surf {
+                        right_ids[y * w + x] = i as i32;
+                    }
+                } else {
                     let (cx, cy) = (x as f32 + 0.5, y as f32 + 0.5);
                     let (surf, d) = centre.unwrap_or_else(|| {
                         let (_, surf, d) = shade(sc, false, cx, cy);
@@ -582,6 +594,7 @@ pub fn render(sc: &Scene, ss: u32, rng: &mut ChaCha8Rng) -> Rendered {
         right,
         dense,
         left_ids,
+        right_ids,
         amodal_pixels,
     }
 }
@@ -606,6 +619,16 @@ pub struct SynthObject {
 /// Smallest number of visible left pixels for an object to be annotated.
 pub const MIN_VISIBLE_PIXELS: usize = 12;
 
+/// Smallest share of an object's visible left pixels whose match `(x - d, y - dy)` lies in the
+/// right image that the right eye must see there too (not a nearer object) for the object to get a
+/// right box. Below it (an object hidden in the right eye behind a nearer one) the right box would
+/// frame the occluder, and the object's disparity cannot be read from the pair.
+pub const MIN_RIGHT_VISIBLE_SHARE: f32 = 0.3;
+
+/// How far (pixels) the paper's definition may give an object's disparity from its true one
+/// before the object gets no right box (see [`annotate`]).
+const DEFINITION_TOLERANCE: f32 = 0.5;
+
 /// Annotate every visible object.
 ///
 /// The left box is the visible part's extent in the left eye: where a side is the object's own
@@ -614,11 +637,17 @@ pub const MIN_VISIBLE_PIXELS: usize = 12;
 /// the left box shifted by the object's disparity, except that a side cut by an image edge in the
 /// left eye takes the object's outline as the right eye sees it (the right eye sees more of an
 /// object cut by the edge), clipped to the image. With these boxes the paper's definition gives the
-/// object's true disparity, including its edge rules, unless an object is cut by both sides.
+/// object's true disparity, including its edge rules, except for an object cut by both sides (the
+/// left eye's right edge and the right eye's left edge: the definition then compares two clipped
+/// sides). Such an object, and one that the right eye sees less than [`MIN_RIGHT_VISIBLE_SHARE`]
+/// of, gets no right box: it is annotated for detection, without a disparity.
 pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
     let (w, h) = (sc.width as usize, sc.height as usize);
     let (wf, hf) = (w as f32, h as f32);
     let n = sc.objects.len();
+    // Per object: visible left pixels whose match lies in the right image, and those of them
+    // that the right eye sees (not hidden there behind a nearer object).
+    let mut matchable = vec![(0usize, 0usize); n];
     let mut pix = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); n];
     for y in 0..h {
         for x in 0..w {
@@ -630,6 +659,16 @@ pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
                 p.2 = p.2.max(x + 1);
                 p.3 = p.3.max(y + 1);
                 p.4 += 1;
+                let o = &sc.objects[id as usize];
+                let xr = (x as f32 + 0.5 - o.d).floor();
+                let yr = (y as f32 + 0.5 - sc.dy_rig).floor();
+                if (0.0..wf).contains(&xr) && (0.0..hf).contains(&yr) {
+                    let m = &mut matchable[id as usize];
+                    m.0 += 1;
+                    if r.right_ids[yr as usize * w + xr as usize] == id {
+                        m.1 += 1;
+                    }
+                }
             }
         }
     }
@@ -662,7 +701,14 @@ pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
             right.y1 = o.amodal.y1 - sc.dy_rig;
         }
         let right = right.clip(wf, hf);
-        let right = (right.width() >= 1.0 && right.height() >= 1.0).then_some(right);
+        let seen_right = matchable[i].1 as f32 >= MIN_RIGHT_VISIBLE_SHARE * matchable[i].0 as f32;
+        let defined = || {
+            let od = object_disparity(&left, &right, wf, hf, EdgeTolerance::default());
+            (od.dx - o.d).abs() <= DEFINITION_TOLERANCE
+                && (od.dy - sc.dy_rig).abs() <= DEFINITION_TOLERANCE
+        };
+        let right = (right.width() >= 1.0 && right.height() >= 1.0 && seen_right && defined())
+            .then_some(right);
         let truncated = o.amodal.x0 < -0.5
             || o.amodal.y0 < -0.5
             || o.amodal.x1 > wf + 0.5
