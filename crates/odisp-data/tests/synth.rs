@@ -141,7 +141,10 @@ fn check_annotations_against_dense_map(c: SynthConfig) {
     assert!(checked > 150, "only {checked} objects checked");
     // both rules for dropping a disparity occur, and neither takes many objects
     assert!(hidden > 0, "no object hidden in the right eye");
-    assert!((hidden + undefined) * 10 < checked, "{hidden} hidden, {undefined} cut on both sides");
+    assert!(
+        (hidden + undefined) * 10 < checked,
+        "{hidden} hidden, {undefined} cut on both sides"
+    );
 }
 
 #[test]
