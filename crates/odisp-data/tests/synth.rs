@@ -69,6 +69,19 @@ fn buses_are_drawn_on_request_only() {
 }
 
 fn check_annotations_against_dense_map(c: SynthConfig) {
+    let (checked, hidden, undefined) = check_labels_against_dense_map(c);
+    assert!(checked > 150, "only {checked} objects checked");
+    // both rules for dropping a disparity occur, and neither takes many objects
+    assert!(hidden > 0, "no object hidden in the right eye");
+    assert!(
+        (hidden + undefined) * 10 < checked,
+        "{hidden} hidden, {undefined} cut on both sides"
+    );
+}
+
+/// Check every object of `c`'s images against the dense map and the right eye's view of it:
+/// `(objects with a disparity, objects hidden in the right eye, objects cut by both side edges)`.
+fn check_labels_against_dense_map(c: SynthConfig) -> (usize, usize, usize) {
     let (w, h) = (c.eye_width as f32, c.eye_height as f32);
     let mut checked = 0;
     let (mut hidden, mut undefined) = (0, 0);
@@ -138,13 +151,7 @@ fn check_annotations_against_dense_map(c: SynthConfig) {
             checked += 1;
         }
     }
-    assert!(checked > 150, "only {checked} objects checked");
-    // both rules for dropping a disparity occur, and neither takes many objects
-    assert!(hidden > 0, "no object hidden in the right eye");
-    assert!(
-        (hidden + undefined) * 10 < checked,
-        "{hidden} hidden, {undefined} cut on both sides"
-    );
+    (checked, hidden, undefined)
 }
 
 #[test]
@@ -350,4 +357,55 @@ fn empty_scenes_are_negatives_and_come_at_the_asked_rate() {
     c.style.empty = 1.5;
     let e = c.style.validate().unwrap_err();
     assert!(e.contains("empty"), "{e}");
+}
+
+/// Photo panels: as many as asked for, unlabelled, showing a photograph, within the object
+/// disparities and nearer than the backdrop, of the asked width; objects behind them keep labels
+/// consistent with the dense map; none are drawn unless asked for; bad knobs are refused.
+#[test]
+fn photo_panels_are_unlabelled_photographs_at_object_disparities() {
+    use odisp_data::synth::scene::Shape;
+    let mut style = SynthStyle::broad();
+    style.panels = [2, 2];
+    for s in scenes(style.clone(), 30) {
+        let panels: Vec<_> = s
+            .objects
+            .iter()
+            .filter(|o| o.shape == Shape::Panel)
+            .collect();
+        assert_eq!(panels.len(), 2);
+        for p in panels {
+            assert!(!p.labelled && p.photo.is_some());
+            let s_ = 320.0 / 640.0;
+            assert!(
+                p.d > s.d_wall && p.d <= 60.0 * s_,
+                "panel at d {} (wall {})",
+                p.d,
+                s.d_wall
+            );
+            let wf = p.amodal.width() / 320.0;
+            assert!((0.2..=1.0).contains(&wf), "panel {wf} of the width");
+        }
+        // nearest first, panels included
+        assert!(s.objects.windows(2).all(|w| w[0].d >= w[1].d));
+    }
+    let none = scenes(SynthStyle::broad(), 30);
+    assert!(none
+        .iter()
+        .all(|s| s.objects.iter().all(|o| o.shape != Shape::Panel)));
+    // objects partly behind panels keep labels consistent with the dense map; panels hide
+    // objects from the right eye more often than the scene alone does
+    let mut c = cfg(60, 21);
+    c.style = style;
+    let (checked, hidden, _) = check_labels_against_dense_map(c);
+    assert!(
+        checked > 150 && hidden > 0,
+        "{checked} checked, {hidden} hidden"
+    );
+    let mut bad = SynthStyle::broad();
+    bad.panels = [3, 1];
+    assert!(bad.validate().unwrap_err().contains("panels"));
+    bad.panels = [0, 2];
+    bad.panel_size = [0.5, 0.1];
+    assert!(bad.validate().unwrap_err().contains("panel_size"));
 }

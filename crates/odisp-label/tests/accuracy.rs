@@ -18,7 +18,7 @@ fn proposals_within_2px_on_synthetic_test_split() {
     let (mut good, mut total) = (0usize, 0usize);
     let mut errs = Vec::new();
     let mut elapsed = 0.0;
-    for i in 0..30 {
+    for i in 0..36 {
         let s = generate(&cfg, i);
         let (l, r) = (to_grey(&s.pair.left), to_grey(&s.pair.right));
         for (a, o) in s.annotation.objects.iter().zip(&s.objects) {

@@ -222,6 +222,7 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
             Part::Body
         }),
         Shape::Pole => (0.3..0.7).contains(&u).then_some(Part::Body),
+        Shape::Panel => Some(Part::Body),
         Shape::Sign => {
             if v < 0.4 {
                 // a round or square plate with a border
@@ -286,6 +287,9 @@ fn object_hit(o: &SceneObject, x: f32, y: f32) -> Option<(Part, f32, f32)> {
 }
 
 fn object_colour(o: &SceneObject, part: Part, u: f32, v: f32) -> [f32; 3] {
+    if let (Shape::Panel, Some((pi, ox, oy, scale))) = (o.shape, o.photo) {
+        return photo_sample(&photos()[pi], ox + u * scale, oy + v * scale * 0.6);
+    }
     let n = fbm(u * 9.0, v * 9.0, o.tex_seed);
     let shade = 0.8 + 0.4 * n;
     let base = match part {

@@ -41,6 +41,8 @@ pub enum Shape {
     WindowRow,
     /// A table or bench: a top slab on legs.
     Table,
+    /// A photograph on a fronto-parallel rectangle, as it is (a poster, a door, a room's wall).
+    Panel,
 }
 
 impl Shape {
@@ -201,6 +203,8 @@ fn shape_size(shape: Shape) -> (f32, f32) {
         Shape::LoneWheel => (0.65, 0.65),
         Shape::WindowRow => (0.6, 2.8),
         Shape::Table => (0.8, 1.6),
+        // sized in pixels by `add_panels`
+        Shape::Panel => (1.0, 1.0),
     }
 }
 
@@ -459,6 +463,9 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
     scene.focal = draw(rng, st.focal) * w;
     add_surfaces(&mut scene, st, rng);
     add_distractors(&mut scene, cfg, rng);
+    if st.panels[1] > 0 {
+        add_panels(&mut scene, cfg, rng);
+    }
     scene.sensor = sample_sensor(st, rng);
     scene
 }
@@ -517,6 +524,40 @@ fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
         });
         sc.objects
             .push(scene_object(rng, "", shape, d, amodal, photo));
+    }
+    if n > 0 {
+        sc.objects.sort_by(|a, b| b.d.total_cmp(&a.d));
+    }
+}
+
+/// Photo panels ([`SynthStyle::panels`]): rectangles of a photograph, anywhere in the frame, at a
+/// disparity drawn log-uniformly between the far background's and the nearest objects'.
+fn add_panels(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
+    let st = &cfg.style;
+    let [lo, hi] = st.panels;
+    let n = if lo < hi { rng.gen_range(lo..=hi) } else { lo };
+    let (w, h) = (sc.width as f32, sc.height as f32);
+    let s = w / 640.0;
+    let (d_lo, d_hi) = ((sc.d_wall + 0.2 * s).max(0.5 * s), cfg.d_max * s);
+    if d_lo >= d_hi {
+        return;
+    }
+    for _ in 0..n {
+        let pw = draw(rng, st.panel_size) * w;
+        let ph = (pw * rng.gen_range(0.5..2.0)).min(1.2 * h);
+        let (cx, cy) = (rng.gen_range(0.0..w), rng.gen_range(0.0..h));
+        let amodal = BBox::new(cx - pw / 2.0, cy - ph / 2.0, cx + pw / 2.0, cy + ph / 2.0);
+        let d = (rng.gen_range(d_lo.ln()..d_hi.ln())).exp();
+        let r = photo_range(st.photos);
+        // photo pixels across the panel: the photo at 0.5 to 1.5 times its own scale
+        let photo = Some((
+            rng.gen_range(r),
+            rng.gen_range(0.0..300.0),
+            rng.gen_range(0.0..200.0),
+            pw * rng.gen_range(0.7..2.0),
+        ));
+        sc.objects
+            .push(scene_object(rng, "", Shape::Panel, d, amodal, photo));
     }
     if n > 0 {
         sc.objects.sort_by(|a, b| b.d.total_cmp(&a.d));

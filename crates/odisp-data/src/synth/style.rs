@@ -62,6 +62,16 @@ pub struct SynthStyle {
     /// file that leaves it out gets 0.
     #[serde(default)]
     pub empty: f32,
+    /// Photo panels per image, `[low, high]`: unlabelled fronto-parallel rectangles showing an
+    /// embedded photograph as it is (a poster, a door, a wall of a room), floating anywhere in the
+    /// frame at any disparity the objects may have. `[0, 0]` in the built-in styles; a style file
+    /// that leaves it out gets none.
+    #[serde(default)]
+    pub panels: [u32; 2],
+    /// A panel's width as a share of the eye width, `[low, high]` (its height is the width times
+    /// an aspect ratio from 0.5 to 2, in the eye's pixels).
+    #[serde(default = "default_panel_size")]
+    pub panel_size: [f32; 2],
     /// Embedded photographs to draw from.
     pub photos: PhotoSet,
     /// Chance that both eyes are greyscale (as OAK-D and most machine-vision stereo cameras).
@@ -85,6 +95,10 @@ pub struct SynthStyle {
     pub white_balance_jitter: f32,
 }
 
+fn default_panel_size() -> [f32; 2] {
+    [0.2, 1.0]
+}
+
 impl SynthStyle {
     /// The road world (and the default): identical images for a seed to those before styles.
     pub fn street() -> SynthStyle {
@@ -104,6 +118,8 @@ impl SynthStyle {
             object_photo: 0.35,
             distractors: [0, 0],
             empty: 0.0,
+            panels: [0, 0],
+            panel_size: default_panel_size(),
             photos: PhotoSet::Train,
             greyscale: 0.0,
             jpeg: 0.0,
@@ -137,6 +153,8 @@ impl SynthStyle {
             object_photo: 0.4,
             distractors: [2, 10],
             empty: 0.0,
+            panels: [0, 0],
+            panel_size: default_panel_size(),
             photos: PhotoSet::Train,
             greyscale: 0.35,
             jpeg: 0.3,
@@ -171,6 +189,8 @@ impl SynthStyle {
             object_photo: 0.3,
             distractors: [3, 8],
             empty: 0.0,
+            panels: [0, 0],
+            panel_size: default_panel_size(),
             photos: PhotoSet::Heldout,
             greyscale: 1.0,
             jpeg: 0.0,
@@ -329,6 +349,13 @@ impl SynthStyle {
                 "distractors = [{d0}, {d1}]: expected low <= high, at most 100"
             ));
         }
+        let [p0, p1] = self.panels;
+        if p0 > p1 || p1 > 20 {
+            return Err(format!(
+                "panels = [{p0}, {p1}]: expected low <= high, at most 20"
+            ));
+        }
+        range("panel_size", self.panel_size, 0.02, 2.0)?;
         Ok(())
     }
 }
