@@ -34,6 +34,10 @@ pub struct ObjectPair {
     pub right: Option<BBox>,
     /// Object disparity `(dx, dy)`; present exactly when `right` is.
     pub delta: Option<(f32, f32)>,
+    /// The annotation says the pair cannot show this object's disparity (`<disparity>unknown
+    /// </disparity>`: hidden in the right eye, say): no right box on purpose, so reading it warns
+    /// of nothing. Only without `right`.
+    pub no_disparity: bool,
 }
 
 impl ObjectPair {
@@ -55,6 +59,7 @@ impl ObjectPair {
             left,
             right: Some(right),
             delta: Some((d.dx, d.dy)),
+            no_disparity: false,
         }
     }
 }
@@ -147,6 +152,7 @@ struct RawObject {
     bndbox: Option<RawBox>,
     bndbox2: Option<RawBox>,
     delta: Option<RawDelta>,
+    disparity: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -417,7 +423,22 @@ fn read_object(
         .map(|b2| read_right(b2, frame, &err))
         .transpose()?;
     let delta = o.delta.as_ref().map(|d| read_delta(d, &err)).transpose()?;
-    let plain = right.is_none() && delta.is_none();
+    let no_disparity = match o.disparity.as_deref().map(str::trim) {
+        None => false,
+        Some(v) if v.eq_ignore_ascii_case("unknown") => true,
+        Some(v) => {
+            return Err(err(format!(
+                "<disparity> holds `{v}`; the one value it takes is `unknown` (no right box on purpose)"
+            )))
+        }
+    };
+    if no_disparity && (right.is_some() || delta.is_some()) {
+        return Err(err(
+            "<disparity>unknown</disparity> beside a <bndbox2> or <delta>: give the right box or say it is unknown, not both"
+                .into(),
+        ));
+    }
+    let plain = right.is_none() && delta.is_none() && !no_disparity;
     let tag = format!("{}: object {index} ({name})", path.display());
     let (right, delta) = reconcile(&left, right, delta, frame, &tag, warnings);
     let object = ObjectPair {
@@ -432,6 +453,7 @@ fn read_object(
         left,
         right,
         delta,
+        no_disparity,
     };
     Ok((object, plain))
 }
@@ -701,6 +723,9 @@ pub fn to_xml(a: &Annotation) -> String {
                 fmt_num(dy)
             ));
         }
+        if o.no_disparity && o.right.is_none() {
+            out.push_str("\t\t<disparity>unknown</disparity>\n");
+        }
         out.push_str("\t</object>\n");
     }
     out.push_str("</annotation>\n");
@@ -762,6 +787,7 @@ mod tests {
             left: BBox::new(300.0, 10.0, 310.0, 20.0),
             right: None,
             delta: None,
+            no_disparity: false,
         });
         a
     }
@@ -847,6 +873,40 @@ mod tests {
         assert_eq!(o.delta, None);
         assert!(!l.annotation.is_stereo());
         assert!(l.warnings.iter().any(|w| w.contains("without a disparity")));
+    }
+
+    #[test]
+    fn an_object_whose_disparity_is_said_unknown_loads_without_a_warning() {
+        let mut a = Annotation::new("000002.png", 100, 40);
+        a.objects.push(ObjectPair {
+            name: "car".into(),
+            pose: "Unspecified".into(),
+            truncated: false,
+            difficult: false,
+            left: BBox::new(10.0, 4.0, 30.0, 20.0),
+            right: None,
+            delta: None,
+            no_disparity: true,
+        });
+        let xml = to_xml(&a);
+        assert!(xml.contains("<disparity>unknown</disparity>"), "{xml}");
+        let back = parse(&xml, Path::new("hidden.xml")).unwrap();
+        assert_eq!(back.annotation, a);
+        assert!(back.warnings.is_empty(), "{:?}", back.warnings);
+        // a plain object still warns
+        let plain = xml.replace("\t\t<disparity>unknown</disparity>\n", "");
+        let l = parse(&plain, Path::new("plain.xml")).unwrap();
+        assert!(!l.annotation.objects[0].no_disparity);
+        assert!(l.warnings.iter().any(|w| w.contains("no <bndbox2>")));
+        // another value, or the marker beside a right box, is refused naming the element
+        let e = err_of(&xml.replace(">unknown<", ">maybe<"));
+        assert!(e.contains("<disparity>") && e.contains("`maybe`"), "{e}");
+        let both = to_xml(&sample()).replace(
+            "</bndbox2>",
+            "</bndbox2>\n\t\t<disparity>unknown</disparity>",
+        );
+        let e = err_of(&both);
+        assert!(e.contains("not both"), "{e}");
     }
 
     fn err_of(xml: &str) -> String {

@@ -505,6 +505,7 @@ impl Store {
                     left,
                     right: None,
                     delta: None,
+                    no_disparity: false,
                 },
             };
             p.pose = o.pose.clone().unwrap_or_else(|| "Unspecified".into());

@@ -176,6 +176,7 @@ pub fn import(
                             left: left_box,
                             right: None,
                             delta: None,
+                            no_disparity: false,
                         }
                     }
                 };

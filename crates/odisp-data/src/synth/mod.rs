@@ -170,6 +170,7 @@ pub fn annotation_of(cfg: &SynthConfig, id: &str, objects: &[SynthObject]) -> An
                 left: o.left,
                 right: None,
                 delta: None,
+                no_disparity: true,
             },
         };
         p.truncated = o.truncated;
