@@ -74,6 +74,9 @@ pub struct RunState {
     /// The run ended before its schedule: `patience` validations brought no better score.
     #[serde(default)]
     pub stopped_early: bool,
+    /// The `--extra-data` folders the run trains on too (a resumed run must name the same).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_data: Vec<String>,
 }
 
 /// One line of `log.jsonl`.
@@ -561,6 +564,10 @@ fn spawn_loader(
 /// Everything `train` needs besides the data.
 pub struct TrainRun {
     pub data_dir: PathBuf,
+    /// More training images: each folder's split `train` (every image of a folder without split
+    /// files) joins `data_dir`'s; their other splits are not used, and validation comes from
+    /// `data_dir` alone.
+    pub extra_data: Vec<PathBuf>,
     pub out: PathBuf,
     pub cfg: TrainConfig,
     pub resume: bool,
@@ -675,6 +682,7 @@ fn training_record(run: &TrainRun, state: &RunState, epoch: usize) -> serde_json
     serde_json::json!({
         "command": run.command,
         "data": run.data_dir.display().to_string(),
+        "extra_data": extra_data_names(run),
         "steps": state.step,
         "epochs_completed": epoch,
         "samples_seen": state.step * run.cfg.batch,
@@ -750,9 +758,14 @@ struct RunData<'a> {
     classes: Vec<String>,
 }
 
-fn run_data<'a>(ds: &'a Dataset, run: &TrainRun, progress: &dyn Progress) -> Result<RunData<'a>> {
+fn run_data<'a>(
+    ds: &'a Dataset,
+    extras: &'a [Dataset],
+    run: &TrainRun,
+    progress: &dyn Progress,
+) -> Result<RunData<'a>> {
     let cfg = &run.cfg;
-    let (train_items, val_items, val_source) =
+    let (mut train_items, val_items, val_source) =
         train_and_val_items(ds, &cfg.train_split, &cfg.val_split)?;
     if train_items.is_empty() {
         bail!(
@@ -761,6 +774,33 @@ fn run_data<'a>(ds: &'a Dataset, run: &TrainRun, progress: &dyn Progress) -> Res
             cfg.train_split,
             ds.describe_splits()
         );
+    }
+    if !extras.is_empty() {
+        let own = train_items.len();
+        let mut parts = Vec::new();
+        for x in extras {
+            let split = if x.splits.is_empty() { "all" } else { "train" };
+            let items = x.split(split).map_err(|e| invalid!("--extra-data: {e}"))?;
+            if items.is_empty() {
+                bail!(
+                    "{} (--extra-data): the training split `{split}` has no images (splits: {})",
+                    x.root.display(),
+                    x.describe_splits()
+                );
+            }
+            parts.push(format!(
+                "{} of {} (`{split}`)",
+                items.len(),
+                x.root.display()
+            ));
+            train_items.extend(items);
+        }
+        progress.println(format!(
+            "training on {} images: {own} of {} and {}",
+            train_items.len(),
+            run.data_dir.display(),
+            parts.join(", ")
+        ));
     }
     let (counts, warnings) = class_counts_and_warnings(&train_items)?;
     if let Some(note) = odisp_data::dataset::warnings_note(&warnings, &run.data_dir) {
@@ -1015,12 +1055,17 @@ fn prepare(run: &TrainRun, progress: &dyn Progress) -> Result<Prepared> {
     cfg.validate()?;
     check_run_folder(run)?;
     let ds = Dataset::open(&run.data_dir)?;
+    let extras = run
+        .extra_data
+        .iter()
+        .map(|d| Dataset::open(d))
+        .collect::<odisp_data::error::Result<Vec<_>>>()?;
     let RunData {
         train_items,
         val_items,
         val_source,
         classes,
-    } = run_data(&ds, run, progress)?;
+    } = run_data(&ds, &extras, run, progress)?;
     cfg.classes = classes;
 
     std::fs::create_dir_all(&run.out).with_context(|| run.out.display().to_string())?;
@@ -1065,6 +1110,14 @@ fn prepare(run: &TrainRun, progress: &dyn Progress) -> Result<Prepared> {
     })
 }
 
+/// The run's `--extra-data` folders as they are recorded.
+fn extra_data_names(run: &TrainRun) -> Vec<String> {
+    run.extra_data
+        .iter()
+        .map(|d| d.display().to_string())
+        .collect()
+}
+
 /// Where [`start`] leaves a run.
 enum Start {
     /// The network, optimiser and run state to train from.
@@ -1096,10 +1149,25 @@ fn start(
             class_map,
             stale: 0,
             stopped_early: false,
+            extra_data: extra_data_names(run),
         };
         return Ok(Start::Train(net, optim, state));
     }
     let state = checkpoints.state()?;
+    if state.extra_data != extra_data_names(run) {
+        let list = |v: &[String]| {
+            if v.is_empty() {
+                "none".to_string()
+            } else {
+                v.join(", ")
+            }
+        };
+        bail!(
+            "--resume: the run trained on --extra-data {}, this command names {}: give the same folders",
+            list(&state.extra_data),
+            list(&extra_data_names(run))
+        );
+    }
     if state.steps_per_epoch != p.steps_per_epoch {
         bail!(
             "--resume: the training split changed ({} steps per epoch, the run had {})",

@@ -54,6 +54,7 @@ fn two_pairs_are_learned_to_sub_pixel_disparity() {
     let out = tmp.path().join("run");
     let run = TrainRun {
         data_dir: data.clone(),
+        extra_data: Vec::new(),
         out: out.clone(),
         cfg,
         resume: false,

@@ -76,6 +76,7 @@ fn run_from(
     train(
         &TrainRun {
             data_dir: data.to_path_buf(),
+            extra_data: Vec::new(),
             out: out.to_path_buf(),
             cfg: cfg.clone(),
             resume,
@@ -195,6 +196,67 @@ fn bad_data_is_refused_before_training() {
         .to_string();
     assert!(e.contains("no annotated object"), "{e}");
     assert!(!out.exists(), "nothing written for refused data");
+}
+
+/// `extra_data` folders' training images join the run's (validation stays the main folder's);
+/// an extra folder without training images is refused before training.
+#[test]
+fn extra_data_joins_the_training_images() {
+    let _turn = one_at_a_time();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset(tmp.path());
+    let extra = tmp.path().join("extra");
+    let xcfg = SynthConfig {
+        count: 6,
+        seed: 22,
+        val_fraction: 0.0,
+        test_fraction: 0.0,
+        ..SynthConfig::default()
+    };
+    write_dataset(&xcfg, &extra, false, &|| {}).unwrap();
+    let mut cfg = config();
+    cfg.epochs = 1;
+    let go_on = |extra_data: Vec<PathBuf>, out: &str, resume: bool, max_steps: Option<usize>| {
+        train(
+            &TrainRun {
+                data_dir: data.clone(),
+                extra_data,
+                out: tmp.path().join(out),
+                cfg: cfg.clone(),
+                resume,
+                command: "test".into(),
+                max_steps,
+                init: None,
+                device: burn::tensor::Device::flex(),
+            },
+            &Silent,
+        )
+    };
+    let go = |extra_data: Vec<PathBuf>, out: &str| go_on(extra_data, out, false, None);
+    // 4 images alone: 2 steps of batch 2; with the 6 extra ones: 5
+    assert_eq!(go(Vec::new(), "alone").unwrap().steps_per_epoch, 2);
+    let both = go(vec![extra.clone()], "both").unwrap();
+    assert_eq!(both.steps_per_epoch, 5);
+    // the model records where its training images came from
+    let (meta, _) = modelfile::read_meta(&tmp.path().join("both/last.odisp")).unwrap();
+    assert_eq!(
+        meta.training["extra_data"][0].as_str(),
+        Some(extra.display().to_string().as_str())
+    );
+    // a resumed run names the same folders
+    go_on(vec![extra.clone()], "stopped", false, Some(2)).unwrap();
+    let e = go_on(Vec::new(), "stopped", true, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("--extra-data") && e.contains("same folders"),
+        "{e}"
+    );
+    // every image moved to validation: no training images left in the extra folder
+    std::fs::write(extra.join("ImageSets/Main/train.txt"), "").unwrap();
+    std::fs::write(extra.join("ImageSets/Main/val.txt"), "000000\n000001\n").unwrap();
+    let e = go(vec![extra.clone()], "empty").unwrap_err().to_string();
+    assert!(e.contains("--extra-data") && e.contains("no images"), "{e}");
 }
 
 /// Every convolution weight of a model file, in module order.

@@ -20,6 +20,13 @@ pub struct Args {
     /// images beside their .xml files (all of them train; validation is carved when missing)
     #[arg(long)]
     pub data: PathBuf,
+    /// More training images: the split `train` of this dataset folder (every image of a folder
+    /// without split files) joins --data's; its other splits are not used, and validation comes
+    /// from --data.
+    /// Repeat for several folders. E.g. synthetic pairs of the classes the model already knows
+    /// beside your own, or object-free negatives (`odisp synth` with `empty = 1`)
+    #[arg(long, value_name = "DIR")]
+    pub extra_data: Vec<PathBuf>,
     /// Run folder for checkpoints, logs and the curve
     #[arg(long, required_unless_present = "preview")]
     pub out: Option<PathBuf>,
@@ -287,6 +294,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     };
     let run = TrainRun {
         data_dir: a.data.clone(),
+        extra_data: a.extra_data.clone(),
         out: out.clone(),
         cfg,
         resume: a.resume,
