@@ -33,7 +33,8 @@ trap 'rm -rf "$work"' EXIT
 
 echo "== copy $model -> models/od320.odisp"
 cp "$model" models/od320.odisp
-"$odisp" info models/od320.odisp | head -8
+"$odisp" info models/od320.odisp > "$work/info.txt"
+head -8 "$work/info.txt"
 
 echo "== export FP32 and INT8 (any input size)"
 "$odisp" export --model models/od320.odisp --out models/od320.onnx --any-size --force -q
