@@ -217,6 +217,15 @@ fn draw(rng: &mut ChaCha8Rng, r: [f32; 2]) -> f32 {
     }
 }
 
+/// A count from `[lo, hi]` (both included); no draw when the range is one value.
+fn draw_count(rng: &mut ChaCha8Rng, [lo, hi]: [u32; 2]) -> u32 {
+    if lo < hi {
+        rng.gen_range(lo..=hi)
+    } else {
+        lo
+    }
+}
+
 /// A coin with chance `p` (taken to six decimals, so `0.35` is the f64 0.35); no draw when `p` is
 /// 0 or 1.
 fn chance(rng: &mut ChaCha8Rng, p: f32) -> bool {
@@ -486,8 +495,7 @@ fn add_surfaces(sc: &mut Scene, st: &SynthStyle, rng: &mut ChaCha8Rng) {
 /// disparities between the far background and the nearest objects.
 fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
     let st = &cfg.style;
-    let [lo, hi] = st.distractors;
-    let n = if lo < hi { rng.gen_range(lo..=hi) } else { lo };
+    let n = draw_count(rng, st.distractors);
     let (w, h) = (sc.width as f32, sc.height as f32);
     let s = w / 640.0;
     for _ in 0..n {
@@ -534,8 +542,7 @@ fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
 /// disparity drawn log-uniformly between the far background's and the nearest objects'.
 fn add_panels(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
     let st = &cfg.style;
-    let [lo, hi] = st.panels;
-    let n = if lo < hi { rng.gen_range(lo..=hi) } else { lo };
+    let n = draw_count(rng, st.panels);
     let (w, h) = (sc.width as f32, sc.height as f32);
     let s = w / 640.0;
     let (d_lo, d_hi) = ((sc.d_wall + 0.2 * s).max(0.5 * s), cfg.d_max * s);
