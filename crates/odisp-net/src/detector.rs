@@ -164,10 +164,35 @@ pub struct Zoom {
     pub max_height: f32,
     /// ... and the first pass those at least `first_min_height`.
     pub first_min_height: f32,
+    /// The rows the zoomed pass covers, fractions of the eye height from the top: `[0, 1]` is
+    /// the whole pair; a band (on a road camera, the rows around the horizon where distant
+    /// objects are) costs its share of the full zoomed pass. Rounded outwards to whole cells of
+    /// the network's fold; detections of the zoomed pass touching an edge of the band inside the
+    /// image are dropped (they are cut by it).
+    pub rows: [f32; 2],
 }
+
+impl Zoom {
+    /// A zoom over the whole pair.
+    pub fn full(factor: u32, min_height: f32, max_height: f32, first_min_height: f32) -> Zoom {
+        Zoom {
+            factor,
+            min_height,
+            max_height,
+            first_min_height,
+            rows: [0.0, 1.0],
+        }
+    }
+}
+
+/// Zoomed-pass detections within this many pixels (pair pixels) of a band edge inside the image
+/// are taken as cut by the band and dropped.
+const BAND_EDGE_PX: f32 = 1.5;
 
 struct ZoomPass {
     zoom: Zoom,
+    /// The share of the eye height the zoomed pass covers (1 for the whole pair).
+    band: f32,
     preset: odisp_ssd::Preset,
     maps: Vec<(u32, u32)>,
     priors: Vec<Prior>,
@@ -243,6 +268,12 @@ impl Detector {
                 z.min_height, z.max_height, z.first_min_height
             ));
         }
+        let [top, bottom] = z.rows;
+        if !(fraction(top) && fraction(bottom)) || bottom <= top {
+            return Err(crate::error::invalid!(
+                "zoom rows {top} to {bottom}: expected fractions of the eye height in [0, 1], the top above the bottom"
+            ));
+        }
         if !self.engine.any_size() {
             return Err(crate::error::invalid!(
                 "the zoomed pass needs an engine that runs other input sizes than the model's; {} runs a graph of one size (export one of any size with `odisp export MODEL.odisp --any-size --onnx OUT.onnx`, or use --engine burn with the .odisp model)",
@@ -250,9 +281,21 @@ impl Detector {
             ));
         }
         let p = &self.meta.preset;
+        let full_height = p.eye_height * z.factor;
+        // the band's rows at the zoomed size, a whole number of the fold's cells
+        let cell = p.fold_stride.max(1);
+        let band_height = if top <= 0.0 && bottom >= 1.0 {
+            full_height
+        } else {
+            (((bottom - top) * full_height as f32).ceil() as u32)
+                .div_ceil(cell)
+                .max(1)
+                .saturating_mul(cell)
+                .min(full_height)
+        };
         let preset = odisp_ssd::Preset {
             eye_width: p.eye_width * z.factor,
-            eye_height: p.eye_height * z.factor,
+            eye_height: band_height,
             ..p.clone()
         };
         // The network has as many heads as the preset has maps; at a larger input each is
@@ -266,6 +309,7 @@ impl Detector {
         };
         self.zoom = Some(ZoomPass {
             zoom: z,
+            band: band_height as f32 / full_height as f32,
             preset,
             maps,
             priors: cfg.priors(),
@@ -290,9 +334,13 @@ impl Detector {
         }
         if let Some(z) = self.zoom() {
             s += &format!(
-                ", zoom {} (zoomed pass {}-{}, first pass from {} of the eye height)",
+                ", zoom {} (zoomed pass {}-{}, first pass from {} of the eye height",
                 z.factor, z.min_height, z.max_height, z.first_min_height
             );
+            if z.rows != [0.0, 1.0] {
+                s += &format!("; rows {}-{}", z.rows[0], z.rows[1]);
+            }
+            s += ")";
         }
         s
     }
@@ -522,7 +570,22 @@ impl Detector {
     ) -> (Vec<Detection>, (Duration, Duration)) {
         let norm = self.meta.normalisation;
         let tz0 = Instant::now();
-        let zscale = prepare_into(pair, &z.preset, norm.mean, norm.scale, zin);
+        let band = band_rows(pair.height(), z.zoom.rows[0], z.band);
+        let cropped;
+        let input_pair = match band {
+            Some((r0, rows)) => {
+                let crop = |img: &image::RgbImage| {
+                    image::imageops::crop_imm(img, 0, r0, img.width(), rows).to_image()
+                };
+                cropped = StereoPair {
+                    left: crop(&pair.left),
+                    right: crop(&pair.right),
+                };
+                &cropped
+            }
+            None => pair,
+        };
+        let zscale = prepare_into(input_pair, &z.preset, norm.mean, norm.scale, zin);
         let tz1 = Instant::now();
         let mut zraw = self
             .engine
@@ -534,7 +597,7 @@ impl Detector {
             .expect("set_zoom checked that the engine runs other sizes");
         let tz2 = Instant::now();
         let eye = (z.preset.eye_width as f32, z.preset.eye_height as f32);
-        let pool = to_pair_pixels(
+        let mut pool = to_pair_pixels(
             self.decode_on(
                 &zraw.pop().expect("one image"),
                 &z.maps,
@@ -544,6 +607,9 @@ impl Detector {
             ),
             &zscale,
         );
+        if let Some((r0, rows)) = band {
+            pool = from_band(pool, r0, rows, pair.height());
+        }
         (pool, (tz1 - tz0, tz2 - tz1))
     }
 
@@ -599,6 +665,38 @@ impl Detector {
     }
 }
 
+/// The first row and the number of rows of the zoomed pass's band in a pair `height` rows tall,
+/// starting at fraction `top` and covering `share` of the height; `None` for the whole pair.
+fn band_rows(height: u32, top: f32, share: f32) -> Option<(u32, u32)> {
+    if share >= 1.0 {
+        return None;
+    }
+    let rows = ((share * height as f32).round() as u32).clamp(1, height);
+    let r0 = ((top * height as f32).round() as u32).min(height - rows);
+    Some((r0, rows))
+}
+
+/// A band's detections (band pixels) moved to the pair's rows, those touching an edge of the band
+/// that lies inside the pair dropped: the band cuts them.
+fn from_band(dets: Vec<Detection>, r0: u32, rows: u32, height: u32) -> Vec<Detection> {
+    let (top_cut, bottom_cut) = (r0 > 0, r0 + rows < height);
+    let band_h = rows as f32;
+    dets.into_iter()
+        .filter(|d| {
+            !(top_cut && d.left.y0 < BAND_EDGE_PX
+                || bottom_cut && d.left.y1 > band_h - BAND_EDGE_PX)
+        })
+        .map(|mut d| {
+            let dy = r0 as f32;
+            for b in [&mut d.left, &mut d.right] {
+                b.y0 += dy;
+                b.y1 += dy;
+            }
+            d
+        })
+        .collect()
+}
+
 /// Detections in network pixels mapped back to the pair's own through the input's `scale`.
 fn to_pair_pixels(mut dets: Vec<Detection>, scale: &Scale) -> Vec<Detection> {
     for d in &mut dets {
@@ -643,13 +741,7 @@ mod tests {
     #[test]
     fn the_zoomed_pass_lays_its_priors_on_the_maps_the_network_makes_at_that_size() {
         let mut det = detector();
-        det.set_zoom(Some(Zoom {
-            factor: 2,
-            max_height: 0.2,
-            min_height: 0.0,
-            first_min_height: 0.0,
-        }))
-        .unwrap();
+        det.set_zoom(Some(Zoom::full(2, 0.0, 0.2, 0.0))).unwrap();
         let z = det.zoom.as_ref().unwrap();
         assert_eq!((z.preset.eye_width, z.preset.eye_height), (640, 320));
         // what the network really outputs for a 640x320 pair: one raw output per head, sized
@@ -679,14 +771,67 @@ mod tests {
     }
 
     #[test]
+    fn a_band_of_rows_zooms_on_whole_cells_and_maps_back_to_the_pair() {
+        let mut det = detector();
+        let fold = det.meta.preset.fold_stride;
+        det.set_zoom(Some(Zoom {
+            rows: [0.3, 0.7],
+            ..Zoom::full(2, 0.0, 0.2, 0.0)
+        }))
+        .unwrap();
+        let z = det.zoom.as_ref().unwrap();
+        // 0.4 of 320 zoomed rows: 128, a whole number of fold cells
+        assert_eq!((z.preset.eye_width, z.preset.eye_height), (640, 128));
+        assert_eq!(128 % fold, 0);
+        assert!((z.band - 0.4).abs() < 1e-6);
+        let input = vec![0f32; 3 * 2 * 128 * 640];
+        let raw = det.engine.raw_at(&[input], 640, 128).unwrap().remove(0);
+        assert_eq!(raw.len(), z.maps.len());
+        for ((conf, _), &(r, c)) in raw.iter().zip(&z.maps) {
+            assert_eq!(conf.len(), (r * c) as usize * 6 * 3, "map {r}x{c}");
+        }
+        // an odd band is rounded outwards to whole cells
+        det.set_zoom(Some(Zoom {
+            rows: [0.31, 0.62],
+            ..Zoom::full(2, 0.0, 0.2, 0.0)
+        }))
+        .unwrap();
+        let z = det.zoom.as_ref().unwrap();
+        assert!(z.preset.eye_height >= 100 && z.preset.eye_height % fold == 0);
+        assert!(det.settings().contains("rows 0.31-0.62"));
+
+        // rows of a 320-row pair
+        assert_eq!(band_rows(320, 0.3, 1.0), None);
+        assert_eq!(band_rows(320, 0.3, 0.4), Some((96, 128)));
+        // a band running past the bottom is moved up, not cut
+        assert_eq!(band_rows(320, 0.9, 0.4), Some((192, 128)));
+
+        let d = |y0: f32, y1: f32| {
+            let left = BBox {
+                x0: 10.0,
+                y0,
+                x1: 30.0,
+                y1,
+            };
+            Detection::from_disparity("car", 0.9, left, 5.0, 0.0)
+        };
+        let band = vec![d(0.5, 20.0), d(10.0, 30.0), d(100.0, 127.8)];
+        // inside the pair both edges cut: only the middle detection stays, moved down 96 rows
+        let kept = from_band(band.clone(), 96, 128, 320);
+        assert_eq!(kept.len(), 1);
+        assert_eq!((kept[0].left.y0, kept[0].left.y1), (106.0, 126.0));
+        assert_eq!((kept[0].right.y0, kept[0].right.y1), (106.0, 126.0));
+        assert_eq!(kept[0].right.x0, kept[0].left.x0 - 5.0);
+        // a band at the top of the pair: its top edge is the image's, nothing cut there
+        assert_eq!(from_band(band.clone(), 0, 128, 320).len(), 2);
+        // at the bottom: the bottom edge is the image's
+        assert_eq!(from_band(band, 192, 128, 320).len(), 2);
+    }
+
+    #[test]
     fn set_zoom_names_what_it_cannot_do() {
         let mut det = detector();
-        let z = |factor, max_height| Zoom {
-            factor,
-            max_height,
-            min_height: 0.0,
-            first_min_height: 0.0,
-        };
+        let z = |factor, max_height| Zoom::full(factor, 0.0, max_height, 0.0);
         assert!(det
             .set_zoom(Some(z(1, 0.2)))
             .unwrap_err()
@@ -697,6 +842,14 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("fraction"));
+        let rows = |rows| Zoom { rows, ..z(2, 0.2) };
+        for bad in [[0.5, 0.5], [0.7, 0.3], [-0.1, 0.5], [0.2, 1.5]] {
+            assert!(det
+                .set_zoom(Some(rows(bad)))
+                .unwrap_err()
+                .to_string()
+                .contains("zoom rows"));
+        }
         assert!(det.set_zoom(Some(z(2, 0.2))).is_ok());
         assert!(det.zoom().is_some());
         det.set_zoom(None).unwrap();

@@ -40,8 +40,13 @@ use std::collections::BTreeMap;
 pub struct TrackerParams {
     /// Detections at or above this score start tracks and are assigned first.
     pub birth_score: f64,
-    /// Smallest IoU between a track's predicted left box and a detection's.
+    /// Smallest IoU between a track's predicted left box and a detection's, both widened first
+    /// by [`TrackerParams::iou_pad_px`].
     pub min_iou: f64,
+    /// Pixels added on every side of both boxes before their IoU is taken for the assignment: a
+    /// box a few pixels tall overlaps its own prediction little after a pixel or two of error,
+    /// and widening both keeps small objects assignable (a buffered IoU). 0 = plain IoU.
+    pub iou_pad_px: f64,
     /// Disparity gate: `|Δd| <= disparity_gate_px + disparity_gate_rel * d`.
     pub disparity_gate_px: f64,
     pub disparity_gate_rel: f64,
@@ -69,6 +74,10 @@ pub struct TrackerParams {
     /// the prediction is down-weighted (its variance scaled by the square of the excess), so that
     /// one wrong match does not throw the rate off; a lasting change is still followed.
     pub disparity_outlier_sigmas: f64,
+    /// Closing speed is reported while its standard deviation is at most this (m/s): for a new
+    /// track's first frames, before its rate is known, the speed is left out (null) instead of
+    /// guessed. Distance and TTC are not affected.
+    pub max_speed_sd_mps: f64,
 }
 
 impl Default for TrackerParams {
@@ -76,6 +85,7 @@ impl Default for TrackerParams {
         TrackerParams {
             birth_score: 0.5,
             min_iou: 0.2,
+            iou_pad_px: 0.0,
             disparity_gate_px: 3.0,
             disparity_gate_rel: 0.4,
             class_change_cost: 0.3,
@@ -89,6 +99,7 @@ impl Default for TrackerParams {
             disparity_accel_rel: 0.3,
             closing_sigmas: 1.0,
             disparity_outlier_sigmas: 3.0,
+            max_speed_sd_mps: 3.0,
         }
     }
 }
@@ -114,6 +125,7 @@ impl TrackerParams {
         unit("min_iou", self.min_iou)?;
         non_negative("disparity_gate_px", self.disparity_gate_px)?;
         non_negative("disparity_gate_rel", self.disparity_gate_rel)?;
+        non_negative("iou_pad_px", self.iou_pad_px)?;
         non_negative("class_change_cost", self.class_change_cost)?;
         non_negative("max_coast_s", self.max_coast_s)?;
         non_negative("box_noise_rel", self.box_noise_rel)?;
@@ -125,6 +137,12 @@ impl TrackerParams {
             return Err(format!(
                 "disparity_outlier_sigmas = {}: expected a finite number > 0",
                 self.disparity_outlier_sigmas
+            ));
+        }
+        if !(self.max_speed_sd_mps > 0.0) {
+            return Err(format!(
+                "max_speed_sd_mps = {}: expected a number > 0 (inf: always report the speed)",
+                self.max_speed_sd_mps
             ));
         }
         for (name, v) in [
@@ -257,7 +275,8 @@ impl Tracker {
     /// The cost of giving detection `det` to track `t`, or infinity when a gate forbids it.
     fn cost(&self, t: &Track, det: &Detection) -> f64 {
         let p = &self.params;
-        let iou = t.predicted_box().iou(&det.left) as f64;
+        let pad = p.iou_pad_px as f32;
+        let iou = widened(&t.predicted_box(), pad).iou(&widened(&det.left, pad)) as f64;
         let d = t.d.value();
         let gate = p.disparity_gate_px + p.disparity_gate_rel * d.max(0.0);
         let dd = (det.dx as f64 - d).abs();
@@ -336,7 +355,7 @@ impl Tracker {
             .tracks
             .iter()
             .filter(|t| t.confirmed && t.hit_now)
-            .map(|t| tracked_object(t, fb, self.params.closing_sigmas))
+            .map(|t| tracked_object(t, fb, &self.params))
             .collect();
         out.sort_by_key(|o| o.track);
         out
@@ -367,6 +386,16 @@ fn disparity_motion(d: f64, r: f64, dt: f64) -> Option<([f64; 2], [[f64; 2]; 2])
         [-2.0 * d * r * r * dt / u3, d * d * (d + r * dt) / u3],
     ];
     Some((x_new, jac))
+}
+
+/// `b` with `pad` pixels added on every side.
+fn widened(b: &BBox, pad: f32) -> BBox {
+    BBox {
+        x0: b.x0 - pad,
+        y0: b.y0 - pad,
+        x1: b.x1 + pad,
+        y1: b.y1 + pad,
+    }
 }
 
 fn box_sd(p: &TrackerParams, height: f64) -> f64 {
@@ -434,10 +463,17 @@ fn robust_variance(f: &ConstantVelocity, z: f64, r: f64, k: f64) -> f64 {
     }
 }
 
-fn tracked_object(t: &Track, fb: Option<f64>, closing_sigmas: f64) -> TrackedObject {
+fn tracked_object(t: &Track, fb: Option<f64>, p: &TrackerParams) -> TrackedObject {
     let left = t.predicted_box();
     let dx = t.d.value() as f32;
-    let m = motion(t.d.value(), t.d.rate(), t.d.p, fb, closing_sigmas);
+    let m = motion(
+        t.d.value(),
+        t.d.rate(),
+        t.d.p,
+        fb,
+        p.closing_sigmas,
+        p.max_speed_sd_mps,
+    );
     let split = |v: Option<(f64, f64)>| (v.map(|x| x.0 as f32), v.map(|x| x.1 as f32));
     let (distance_m, distance_sd_m) = split(m.distance_m);
     let (closing_speed_mps, closing_speed_sd_mps) = split(m.closing_speed_mps);
@@ -467,6 +503,33 @@ mod tests {
 
     fn det(class: &str, score: f32, cx: f32, cy: f32, h: f32, dx: f32) -> Detection {
         Detection::from_disparity(class, score, BBox::from_center(cx, cy, h * 1.5, h), dx, 0.0)
+    }
+
+    #[test]
+    fn a_padded_iou_keeps_a_small_object_whose_box_jumps_a_few_pixels() {
+        // a still object 8 px tall (12 px wide), then one detection 9 px to the right: plain IoU
+        // 24 / 168 = 0.14 < min_iou 0.2; with 2 px of padding on every side 84 / 300 = 0.28
+        let run = |pad: f64| {
+            let mut tr = Tracker::new(TrackerParams {
+                iou_pad_px: pad,
+                ..Default::default()
+            });
+            for k in 0..4 {
+                let out = tr.update(
+                    k as f64 * 0.1,
+                    &[det("car", 0.9, 100.0, 150.0, 8.0, 4.0)],
+                    None,
+                );
+                assert_eq!(out.len(), 1);
+            }
+            tr.update(0.4, &[det("car", 0.9, 109.0, 150.0, 8.0, 4.0)], None)
+        };
+        // unpadded: the track misses (it coasts, unreported) and the detection starts a
+        // tentative one, not reported either
+        assert!(run(0.0).is_empty());
+        let out = run(2.0);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].track, 1);
     }
 
     #[test]
@@ -677,5 +740,17 @@ mod tests {
             ..Default::default()
         };
         assert!(p.validate().is_err());
+        for bad in [0.0, -1.0, f64::NAN] {
+            let p = TrackerParams {
+                max_speed_sd_mps: bad,
+                ..Default::default()
+            };
+            assert!(p.validate().unwrap_err().contains("max_speed_sd_mps"));
+        }
+        let p = TrackerParams {
+            max_speed_sd_mps: f64::INFINITY,
+            ..Default::default()
+        };
+        assert!(p.validate().is_ok());
     }
 }

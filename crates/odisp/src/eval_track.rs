@@ -193,12 +193,14 @@ fn print_report(r: &Report, ep: &EvalParams) {
             println!("  {range}  -");
         } else {
             println!(
-                "  {range}  n {:>5}  mean |error| {:.2} m ({:.1} %); closing speed |error| mean {:.2}, median {:.2} m/s",
+                "  {range}  n {:>5}  mean |error| {:.2} m ({:.1} %); closing speed |error| mean {:.2}, median {:.2} m/s (n {}: {:.0} % with a speed)",
                 b.count,
                 b.mean_abs_m,
                 100.0 * b.mean_rel,
                 b.closing_speed_error_mps.mean,
-                b.closing_speed_error_mps.median
+                b.closing_speed_error_mps.median,
+                b.closing_speed_error_mps.count,
+                100.0 * b.closing_speed_error_mps.count as f64 / b.count as f64
             );
         }
     }

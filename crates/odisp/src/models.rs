@@ -103,6 +103,17 @@ pub struct EngineArgs {
         requires = "zoom"
     )]
     pub zoom_heights: String,
+    /// With --zoom: the rows the zoomed pass covers, TOP,BOTTOM as fractions of the eye height
+    /// (0,1: all of them). On a road camera distant objects sit in a band around the horizon;
+    /// zooming on that band costs its share of the full zoomed pass (0.3,0.7: 0.4 of it).
+    /// Objects outside the band are found by the first pass alone
+    #[arg(
+        long,
+        value_name = "TOP,BOTTOM",
+        default_value = "0,1",
+        requires = "zoom"
+    )]
+    pub zoom_rows: String,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -162,11 +173,25 @@ impl EngineArgs {
                             self.zoom_heights
                         )
                     })?;
+                let rows: Vec<f32> = self
+                    .zoom_rows
+                    .split(',')
+                    .map(|t| t.trim().parse::<f32>())
+                    .collect::<Result<_, _>>()
+                    .ok()
+                    .filter(|v: &Vec<f32>| v.len() == 2)
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "--zoom-rows {}: expected TOP,BOTTOM, fractions of the eye height such as 0.3,0.7",
+                            self.zoom_rows
+                        )
+                    })?;
                 Some(odisp_net::detector::Zoom {
                     factor,
                     min_height: v[0],
                     max_height: v[1],
                     first_min_height: v.get(2).copied().unwrap_or(0.0),
+                    rows: [rows[0], rows[1]],
                 })
             }
         };

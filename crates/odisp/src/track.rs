@@ -74,7 +74,8 @@ pub struct Args {
     pub model: Option<PathBuf>,
     #[command(flatten)]
     pub rules: TrackerArgs,
-    /// Print the tracker's rules with their defaults as TOML and exit
+    /// Print the tracker's rules as TOML and exit: the defaults, or those --tracker FILE and the
+    /// score flags give
     #[arg(long)]
     pub print_tracker: bool,
     #[command(flatten)]
@@ -237,20 +238,20 @@ fn params(file: Option<&Path>, birth: Option<f32>, keep: f32) -> Result<TrackerP
 }
 
 /// The tracker's rules as TOML, every field with its default.
-pub fn tracker_toml() -> String {
+pub fn tracker_toml(p: &TrackerParams) -> String {
     format!(
         "# odisp tracker rules (odisp track --tracker FILE); see `odisp track --help`\n{}",
-        toml::to_string(&TrackerParams::default()).expect("parameters serialise")
+        toml::to_string(p).expect("parameters serialise")
     )
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let params = a.rules.params()?;
     if a.print_tracker {
-        print!("{}", tracker_toml());
+        print!("{}", tracker_toml(&params));
         return Ok(ExitCode::SUCCESS);
     }
     crate::threads::init(a.threads)?;
-    let params = a.rules.params()?;
     a.rig.check()?;
     let src = FrameSource::open(
         a.input.as_deref(),

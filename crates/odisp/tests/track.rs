@@ -245,3 +245,27 @@ fn a_missing_or_unreadable_video_is_a_one_line_error() {
         "{t}"
     );
 }
+
+#[test]
+fn print_tracker_shows_the_rules_a_tracker_file_gives_and_the_shipped_road_rules_load() {
+    let defaults = text(&odisp(&["track", "--print-tracker"]));
+    assert!(defaults.contains("min_hits = 2"), "{defaults}");
+    assert!(defaults.contains("max_speed_sd_mps = 3.0"), "{defaults}");
+    let road = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/track/road.toml");
+    let o = odisp(&["track", "--print-tracker", "--tracker", road]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    for line in ["min_hits = 3", "max_coast_s = 1.5", "iou_pad_px = 2.0"] {
+        assert!(t.contains(line), "{line} missing from\n{t}");
+    }
+    // and what it prints reads back as the same rules
+    let dir = tempfile::tempdir().unwrap();
+    let copy = dir.path().join("rules.toml");
+    std::fs::write(&copy, &o.stdout).unwrap();
+    let again = odisp(&["track", "--print-tracker", "--tracker", s(&copy)]);
+    assert_eq!(again.stdout, o.stdout);
+    // a field out of range is refused with its name
+    std::fs::write(&copy, "max_speed_sd_mps = 0\n").unwrap();
+    let bad = text(&odisp(&["track", "--print-tracker", "--tracker", s(&copy)]));
+    assert!(bad.contains("max_speed_sd_mps"), "{bad}");
+}
