@@ -74,6 +74,11 @@ pub struct TrackerParams {
     /// the prediction is down-weighted (its variance scaled by the square of the excess), so that
     /// one wrong match does not throw the rate off; a lasting change is still followed.
     pub disparity_outlier_sigmas: f64,
+    /// After this many disparity measurements in a row beyond `disparity_outlier_sigmas` of the
+    /// prediction, the disparity filter starts again from the latest one, its rate unknown: a
+    /// track born with a wrong disparity (a box matched to a neighbour in the right eye), or one
+    /// that took over another object, would otherwise follow the true one only slowly. 0 = never.
+    pub disparity_reset_after: u32,
     /// Closing speed is reported while its standard deviation is at most this (m/s): for a new
     /// track's first frames, before its rate is known, the speed is left out (null) instead of
     /// guessed. Distance and TTC are not affected.
@@ -99,6 +104,7 @@ impl Default for TrackerParams {
             disparity_accel_rel: 0.3,
             closing_sigmas: 1.0,
             disparity_outlier_sigmas: 3.0,
+            disparity_reset_after: 3,
             max_speed_sd_mps: 3.0,
         }
     }
@@ -175,6 +181,8 @@ struct Track {
     class_scores: BTreeMap<String, f32>,
     score: f32,
     hits: u32,
+    /// Disparity measurements in a row beyond the outlier limit.
+    outliers: u32,
     last_hit_s: f64,
     hit_now: bool,
 }
@@ -412,9 +420,6 @@ fn new_track(det: &Detection, time_s: f64, p: &TrackerParams) -> Track {
     let s = box_sd(p, h);
     // an unknown rate: up to about one box height (or half the disparity) per second
     let box_rate_var = h * h;
-    let d = det.dx as f64;
-    let sd = disparity_sd(p, d);
-    let d_rate_sd = 0.5 * d.abs() + 2.0;
     let f = |v: f32| ConstantVelocity::new(v as f64, s * s, box_rate_var);
     Track {
         id: 0,
@@ -423,14 +428,23 @@ fn new_track(det: &Detection, time_s: f64, p: &TrackerParams) -> Track {
         cy: f(b.cy()),
         w: f(b.width()),
         h: f(b.height()),
-        d: ConstantVelocity::new(d, sd * sd, d_rate_sd * d_rate_sd),
+        d: new_disparity_filter(det.dx as f64, p),
         dy: det.dy,
         class_scores: BTreeMap::from([(det.class.clone(), det.score)]),
         score: det.score,
         hits: 1,
+        outliers: 0,
         last_hit_s: time_s,
         hit_now: true,
     }
+}
+
+/// A disparity filter at a first measurement `d`, its rate unknown: up to about half the
+/// disparity per second.
+fn new_disparity_filter(d: f64, p: &TrackerParams) -> ConstantVelocity {
+    let sd = disparity_sd(p, d);
+    let rate_sd = 0.5 * d.abs() + 2.0;
+    ConstantVelocity::new(d, sd * sd, rate_sd * rate_sd)
 }
 
 fn update_track(t: &mut Track, det: &Detection, time_s: f64, p: &TrackerParams) {
@@ -440,9 +454,16 @@ fn update_track(t: &mut Track, det: &Detection, time_s: f64, p: &TrackerParams) 
     t.cy.update(b.cy() as f64, s * s);
     t.w.update(b.width() as f64, s * s);
     t.h.update(b.height() as f64, s * s);
-    let sd = disparity_sd(p, det.dx as f64);
-    let r = robust_variance(&t.d, det.dx as f64, sd * sd, p.disparity_outlier_sigmas);
-    t.d.update(det.dx as f64, r);
+    let z = det.dx as f64;
+    let sd = disparity_sd(p, z);
+    let r = robust_variance(&t.d, z, sd * sd, p.disparity_outlier_sigmas);
+    t.outliers = if r > sd * sd { t.outliers + 1 } else { 0 };
+    if p.disparity_reset_after > 0 && t.outliers >= p.disparity_reset_after {
+        t.d = new_disparity_filter(z, p);
+        t.outliers = 0;
+    } else {
+        t.d.update(z, r);
+    }
     t.dy = 0.5 * t.dy + 0.5 * det.dy;
     *t.class_scores.entry(det.class.clone()).or_default() += det.score;
     t.score = det.score;
@@ -530,6 +551,32 @@ mod tests {
         let out = run(2.0);
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].track, 1);
+    }
+
+    #[test]
+    fn a_track_born_with_a_wrong_disparity_restarts_it_after_three_outliers_in_a_row() {
+        // five frames at dx 40 (a box matched to a neighbour in the right eye), then the true 36
+        // (inside the gate 3 + 0.4 * 40 px, far beyond 3 sigmas of the prediction)
+        let run = |reset: u32| {
+            let mut tr = Tracker::new(TrackerParams {
+                disparity_reset_after: reset,
+                ..Default::default()
+            });
+            let mut last = Vec::new();
+            for k in 0..8 {
+                let d = if k < 5 { 40.0 } else { 36.0 };
+                last = tr.update(
+                    k as f64 * 0.1,
+                    &[det("car", 0.9, 200.0, 150.0, 40.0, d)],
+                    None,
+                );
+                assert_eq!(last.len(), 1, "frame {k}");
+            }
+            last[0].dx
+        };
+        assert!((run(3) - 36.0).abs() < 1e-3, "{}", run(3));
+        // without the restart, three down-weighted measurements leave it far from 36
+        assert!(run(0) > 37.0, "{}", run(0));
     }
 
     #[test]
@@ -735,6 +782,12 @@ mod tests {
             ..Default::default()
         };
         assert!(p.validate().unwrap_err().contains("max_coast_s"));
+        assert!(TrackerParams {
+            disparity_reset_after: 0,
+            ..Default::default()
+        }
+        .validate()
+        .is_ok());
         let p = TrackerParams {
             min_hits: 0,
             ..Default::default()
