@@ -555,16 +555,17 @@ mod tests {
 
     #[test]
     fn a_track_born_with_a_wrong_disparity_restarts_it_after_three_outliers_in_a_row() {
-        // five frames at dx 40 (a box matched to a neighbour in the right eye), then the true 36
-        // (inside the gate 3 + 0.4 * 40 px, far beyond 3 sigmas of the prediction)
+        // twenty frames at dx 40 (a box matched to a neighbour in the right eye: the filter is
+        // sure of it by then), then the true 30 (inside the gate 3 + 0.4 * 40 px, far beyond 3
+        // sigmas of the prediction)
         let run = |reset: u32| {
             let mut tr = Tracker::new(TrackerParams {
                 disparity_reset_after: reset,
                 ..Default::default()
             });
             let mut last = Vec::new();
-            for k in 0..8 {
-                let d = if k < 5 { 40.0 } else { 36.0 };
+            for k in 0..23 {
+                let d = if k < 20 { 40.0 } else { 30.0 };
                 last = tr.update(
                     k as f64 * 0.1,
                     &[det("car", 0.9, 200.0, 150.0, 40.0, d)],
@@ -574,9 +575,9 @@ mod tests {
             }
             last[0].dx
         };
-        assert!((run(3) - 36.0).abs() < 1e-3, "{}", run(3));
-        // without the restart, three down-weighted measurements leave it far from 36
-        assert!(run(0) > 37.0, "{}", run(0));
+        assert!((run(3) - 30.0).abs() < 1e-3, "{}", run(3));
+        // without the restart, three down-weighted measurements leave it far from 30
+        assert!(run(0) > 32.5, "{}", run(0));
     }
 
     #[test]
