@@ -15,6 +15,7 @@ mod export;
 mod frames;
 mod heap;
 mod info;
+mod int8_check;
 mod json_report;
 mod kitti;
 mod label;

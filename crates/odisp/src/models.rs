@@ -42,9 +42,9 @@ pub fn model_path(model: Option<&Path>) -> Result<PathBuf> {
 pub struct EngineArgs {
     /// Inference engine: burn (odisp's own, `.odisp` files) or ort (ONNX Runtime, `.onnx` files from
     /// `odisp export`) [default: with no --model, ort on the bundled models/od320.onnx when ONNX
-    /// Runtime is found (INT8 models/od320-int8.onnx where the CPU has VNNI dot products, which
-    /// INT8 needs to be faster), else burn on models/od320.odisp; ort for a .onnx --model, burn
-    /// for a .odisp one]
+    /// Runtime is found (INT8 models/od320-int8.onnx where it measured faster on this machine: a
+    /// check on the first run, cached; ODISP_INT8=0 or 1 decides instead), else burn on
+    /// models/od320.odisp; ort for a .onnx --model, burn for a .odisp one]
     #[arg(long, value_enum)]
     pub engine: Option<EngineKind>,
     /// ONNX Runtime shared library (default: $ORT_DYLIB_PATH, else the onnxruntime pip package of python3)
@@ -233,46 +233,31 @@ impl EngineArgs {
                 )
             }
         };
-        let int8 = int8_is_faster();
-        let file = if int8 { BUNDLED_INT8 } else { BUNDLED_ONNX };
-        match bundled(file) {
-            Some(path) => Choice {
-                kind: EngineKind::Ort,
-                model: Some(path),
-                why: format!(
-                    "ONNX Runtime found ({}); {}",
-                    lib.display(),
-                    if int8 {
-                        "INT8: this CPU has VNNI dot products"
-                    } else {
-                        "FP32: INT8 is slower without VNNI dot products on this CPU"
-                    }
-                ),
-            },
-            None => given(
+        let Some(fp32) = bundled(BUNDLED_ONNX) else {
+            return given(
                 EngineKind::Burn,
-                &format!("the bundled {file} was not found"),
-            ),
+                &format!("the bundled {BUNDLED_ONNX} was not found"),
+            );
+        };
+        let verdict = match bundled(BUNDLED_INT8) {
+            Some(int8) => crate::int8_check::decide(&lib, &fp32, &int8, |p| {
+                load_on(EngineKind::Ort, Some(p), None, self)
+            }),
+            None => crate::int8_check::Verdict {
+                int8: false,
+                why: format!("FP32: the bundled {BUNDLED_INT8} was not found"),
+            },
+        };
+        let path = if verdict.int8 {
+            bundled(BUNDLED_INT8).unwrap_or(fp32)
+        } else {
+            fp32
+        };
+        Choice {
+            kind: EngineKind::Ort,
+            model: Some(path),
+            why: format!("ONNX Runtime found ({}); {}", lib.display(), verdict.why),
         }
-    }
-}
-
-/// Whether this CPU runs ONNX Runtime's INT8 convolutions faster than FP32: where it has 8-bit
-/// dot-product instructions (x86 VNNI, AVX-512 or AVX; Arm's dot product). Without them INT8 was
-/// slower (README, Deploy: 18.3 against 16.3 ms on a 2-core AVX2 machine).
-pub fn int8_is_faster() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512vnni")
-            || std::arch::is_x86_feature_detected!("avxvnni")
-    }
-    #[cfg(target_arch = "aarch64")]
-    {
-        std::arch::is_aarch64_feature_detected!("dotprod")
-    }
-    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
-    {
-        false
     }
 }
 

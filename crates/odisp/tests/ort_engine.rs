@@ -203,6 +203,41 @@ fn with_no_model_the_bundled_onnx_model_runs_on_onnx_runtime_and_the_header_says
             && h.contains("ONNX Runtime found"),
         "{h}"
     );
+    // FP32 or INT8: measured once per machine and cached; ODISP_INT8 decides instead
+    let cache = tempfile::tempdir().unwrap();
+    let run_with = |k: &str, v: &str| {
+        Command::new(env!("CARGO_BIN_EXE_odisp"))
+            .args(["detect", sample])
+            .env(k, v)
+            .current_dir(root())
+            .output()
+            .unwrap()
+    };
+    let cache_dir = cache.path().to_str().unwrap();
+    let first = header(&run_with("ODISP_CACHE_DIR", cache_dir));
+    let file = cache.path().join("int8-check.json");
+    assert!(
+        first.contains("INT8 inference")
+            && first.contains(&format!("cached in {}", file.display())),
+        "{first}"
+    );
+    let cached: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    let entry = cached.as_object().unwrap().values().next().unwrap().clone();
+    assert!(entry["fp32_ms"].as_f64().unwrap() > 0.0, "{cached}");
+    // the second run reads the same answer back
+    let second = header(&run_with("ODISP_CACHE_DIR", cache_dir));
+    assert_eq!(first, second);
+    let h = header(&run_with("ODISP_INT8", "1"));
+    assert!(
+        h.contains("od320-int8.onnx on onnxruntime") && h.contains("INT8: ODISP_INT8=1"),
+        "{h}"
+    );
+    let h = header(&run_with("ODISP_INT8", "0"));
+    assert!(
+        h.contains("od320.onnx on onnxruntime") && h.contains("FP32: ODISP_INT8=0"),
+        "{h}"
+    );
     // --engine burn and a .odisp model choose burn, each saying why
     for (args, why) in [
         (["--engine", "burn"], "--engine"),
