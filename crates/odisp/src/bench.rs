@@ -65,6 +65,10 @@ pub struct Args {
     /// With --track: frame rate of a folder of frames
     #[arg(long, requires = "track")]
     pub fps: Option<f64>,
+    /// With --track: tracker rules from a TOML file, as `odisp track --tracker` (default: the
+    /// built-in rules)
+    #[arg(long, value_name = "FILE", requires = "track")]
+    pub tracker: Option<PathBuf>,
 }
 
 pub fn stats(mut v: Vec<Duration>) -> (f64, f64) {

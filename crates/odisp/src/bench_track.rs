@@ -7,7 +7,7 @@ use crate::bench::{stats, Args};
 use crate::frames::{FrameSource, Prefetch};
 use anyhow::{bail, Result};
 use odisp_core::plural::{count, count_s};
-use odisp_track::{Tracker, TrackerParams};
+use odisp_track::Tracker;
 use std::path::Path;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -15,6 +15,13 @@ use std::time::{Duration, Instant};
 pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
     let (mut det, choice) =
         crate::models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
+    let params = crate::track::TrackerArgs {
+        score_threshold: None,
+        keep_score: 0.3,
+        tracker: a.tracker.clone(),
+    }
+    .params()?;
+    // the detector's threshold is the tracker's keep score, as in `odisp track`
     det.decode.score_threshold = 0.3;
     let mut read = Vec::new();
     let mut detect = Vec::new();
@@ -29,7 +36,7 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
             .as_ref()
             .map(|i| crate::track::fb_at(&i.calibration, i.eye_width));
         let mut src = Prefetch::new(src, 2);
-        let mut tracker = Tracker::new(TrackerParams::default());
+        let mut tracker = Tracker::new(params.clone());
         passes += 1;
         let mut frames_this_pass = 0;
         loop {
