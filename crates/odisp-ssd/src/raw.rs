@@ -13,19 +13,76 @@ pub struct RawMap<'a> {
 }
 
 /// Returns `(probs, regression)`: `priors x classes` softmax probabilities and `priors x 6`.
+///
+/// Each map is read channel by channel along its rows (one contiguous plane per class or
+/// regression term), not prior by prior across the planes, and written straight to its place;
+/// the arithmetic per prior is the same (max, then the exponentials and their sum in class
+/// order), so the values are too, bit for bit.
 pub fn heads_to_priors(
     maps: &[RawMap<'_>],
     anchors: usize,
     classes: usize,
 ) -> (Vec<f32>, Vec<f32>) {
     let total: usize = maps.iter().map(|m| m.rows * m.cols * anchors).sum();
-    let mut probs = Vec::with_capacity(total * classes);
-    let mut reg = Vec::with_capacity(total * 6);
-    let mut logits = vec![0f32; classes];
+    let mut probs = vec![0f32; total * classes];
+    let mut reg = vec![0f32; total * 6];
+    let mut first = 0;
+    // per cell of one anchor: the running maximum, then the sum of the exponentials
+    let mut max = Vec::new();
+    let mut sum = Vec::new();
     for m in maps {
         let hw = m.rows * m.cols;
         assert_eq!(m.conf.len(), anchors * classes * hw, "conf map size");
         assert_eq!(m.loc.len(), anchors * 6 * hw, "loc map size");
+        let out = |cell: usize, a: usize| first + cell * anchors + a;
+        for a in 0..anchors {
+            let plane = |j: usize| &m.conf[(a * classes + j) * hw..(a * classes + j + 1) * hw];
+            max.clear();
+            max.resize(hw, f32::NEG_INFINITY);
+            for j in 0..classes {
+                for (mx, &l) in max.iter_mut().zip(plane(j)) {
+                    *mx = mx.max(l);
+                }
+            }
+            sum.clear();
+            sum.resize(hw, 0.0);
+            for j in 0..classes {
+                for (cell, (&l, s)) in plane(j).iter().zip(sum.iter_mut()).enumerate() {
+                    let e = (l - max[cell]).exp();
+                    probs[out(cell, a) * classes + j] = e;
+                    *s += e;
+                }
+            }
+            for (cell, s) in sum.iter().enumerate() {
+                let k = out(cell, a) * classes;
+                for p in &mut probs[k..k + classes] {
+                    *p /= s;
+                }
+            }
+            for t in 0..6 {
+                let plane = &m.loc[(a * 6 + t) * hw..(a * 6 + t + 1) * hw];
+                for (cell, &v) in plane.iter().enumerate() {
+                    reg[out(cell, a) * 6 + t] = v;
+                }
+            }
+        }
+        first += hw * anchors;
+    }
+    (probs, reg)
+}
+
+/// The prior-by-prior reading [`heads_to_priors`] replaces, kept as its reference in the tests.
+#[cfg(test)]
+fn heads_to_priors_reference(
+    maps: &[RawMap<'_>],
+    anchors: usize,
+    classes: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut probs = Vec::new();
+    let mut reg = Vec::new();
+    let mut logits = vec![0f32; classes];
+    for m in maps {
+        let hw = m.rows * m.cols;
         for cell in 0..hw {
             for a in 0..anchors {
                 for (j, l) in logits.iter_mut().enumerate() {
@@ -50,6 +107,40 @@ pub fn heads_to_priors(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn equals_the_prior_by_prior_reading_bit_for_bit_on_several_maps() {
+        // od320's six head sizes, 6 anchors, 5 classes, pseudo-random logits of a wide range
+        let (anchors, classes) = (6, 5);
+        let sizes = [(20, 40), (10, 20), (5, 10), (3, 5), (2, 3), (1, 2)];
+        let mut x = 12345u32;
+        let mut next = || {
+            x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (x >> 8) as f32 / (1u32 << 24) as f32 * 40.0 - 20.0
+        };
+        let data: Vec<(usize, usize, Vec<f32>, Vec<f32>)> = sizes
+            .iter()
+            .map(|&(r, c)| {
+                let conf = (0..anchors * classes * r * c).map(|_| next()).collect();
+                let loc = (0..anchors * 6 * r * c).map(|_| next()).collect();
+                (r, c, conf, loc)
+            })
+            .collect();
+        let maps: Vec<RawMap> = data
+            .iter()
+            .map(|(r, c, conf, loc)| RawMap {
+                rows: *r,
+                cols: *c,
+                conf,
+                loc,
+            })
+            .collect();
+        let (p, r) = heads_to_priors(&maps, anchors, classes);
+        let (pr, rr) = heads_to_priors_reference(&maps, anchors, classes);
+        assert_eq!(p.len(), pr.len());
+        assert!(p.iter().zip(&pr).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert_eq!(r, rr);
+    }
 
     #[test]
     fn layout_is_map_row_col_anchor() {
