@@ -160,32 +160,20 @@ impl EngineArgs {
         let zoom = match self.zoom {
             None => None,
             Some(factor) => {
-                let v: Vec<f32> = self
-                    .zoom_heights
-                    .split(',')
-                    .map(|t| t.trim().parse::<f32>())
-                    .collect::<Result<_, _>>()
-                    .ok()
-                    .filter(|v: &Vec<f32>| v.len() == 2 || v.len() == 3)
-                    .ok_or_else(|| {
-                        anyhow::anyhow!(
-                            "--zoom-heights {}: expected MIN,MAX or MIN,MAX,FIRST, fractions of the eye height such as 0.05,0.2,0",
-                            self.zoom_heights
-                        )
-                    })?;
-                let rows: Vec<f32> = self
-                    .zoom_rows
-                    .split(',')
-                    .map(|t| t.trim().parse::<f32>())
-                    .collect::<Result<_, _>>()
-                    .ok()
-                    .filter(|v: &Vec<f32>| v.len() == 2)
-                    .ok_or_else(|| {
-                        anyhow::anyhow!(
-                            "--zoom-rows {}: expected TOP,BOTTOM, fractions of the eye height such as 0.3,0.7",
-                            self.zoom_rows
-                        )
-                    })?;
+                let v = fractions(
+                    "--zoom-heights",
+                    &self.zoom_heights,
+                    &[2, 3],
+                    "MIN,MAX or MIN,MAX,FIRST",
+                    "0.05,0.2,0",
+                )?;
+                let rows = fractions(
+                    "--zoom-rows",
+                    &self.zoom_rows,
+                    &[2],
+                    "TOP,BOTTOM",
+                    "0.3,0.7",
+                )?;
                 Some(odisp_net::detector::Zoom {
                     factor,
                     min_height: v[0],
@@ -259,6 +247,27 @@ impl EngineArgs {
             why: format!("ONNX Runtime found ({}); {}", lib.display(), verdict.why),
         }
     }
+}
+
+/// A flag's comma-separated numbers (`lens`: the counts allowed), or a one-line error naming the
+/// flag, the expected `form` and an `example`.
+fn fractions(
+    flag: &str,
+    text: &str,
+    lens: &[usize],
+    form: &str,
+    example: &str,
+) -> Result<Vec<f32>> {
+    text.split(',')
+        .map(|t| t.trim().parse::<f32>())
+        .collect::<Result<Vec<f32>, _>>()
+        .ok()
+        .filter(|v| lens.contains(&v.len()))
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "{flag} {text}: expected {form}, fractions of the eye height such as {example}"
+            )
+        })
 }
 
 /// Which engine runs which file, and why (the header line of detect, eval and bench).
