@@ -9,12 +9,14 @@
 //!    `d' = d² / (d - ḋ dt)`, which a straight line in disparity would lag behind).
 //! 2. **Associate** by the Kuhn-Munkres method on the cost `(1 - IoU) + |Δd| / gate` (plus
 //!    [`TrackerParams::class_change_cost`] when the classes differ), between predicted and detected
-//!    left boxes. A pair is allowed when IoU >= [`TrackerParams::min_iou`] and `|Δd| <= gate`,
+//!    left boxes (each widened by [`TrackerParams::iou_pad_px`] for the IoU). A pair is allowed when IoU >= [`TrackerParams::min_iou`] and `|Δd| <= gate`,
 //!    `gate = disparity_gate_px + disparity_gate_rel * d`. Detections scoring at least
 //!    [`TrackerParams::birth_score`] are assigned first, to every live track; weaker ones (down to
 //!    the detector's threshold) then only to confirmed tracks still unmatched, so that an object
 //!    whose score dips keeps its track.
-//! 3. **Update** each matched track's filters with its detection.
+//! 3. **Update** each matched track's filters with its detection (a disparity far from the
+//!    prediction is down-weighted; after [`TrackerParams::disparity_reset_after`] such in a row the
+//!    disparity filter starts again from the latest).
 //! 4. **End** tentative tracks that missed, and confirmed tracks unmatched for longer than
 //!    [`TrackerParams::max_coast_s`] (they coast on their prediction until then, unreported).
 //! 5. **Birth**: every strong detection left over starts a tentative track. A track is confirmed
@@ -22,7 +24,8 @@
 //!    sequence's first `min_hits` frames.
 //!
 //! Reported objects carry the filtered box and disparity with their standard deviations and, from
-//! [`crate::motion`], distance, closing speed and time to collision.
+//! [`crate::motion`], distance, closing speed (while its deviation is at most
+//! [`TrackerParams::max_speed_sd_mps`]) and time to collision.
 
 use crate::assignment::min_cost;
 use crate::kalman::ConstantVelocity;
