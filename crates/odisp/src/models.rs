@@ -227,8 +227,9 @@ impl EngineArgs {
                 &format!("the bundled {BUNDLED_ONNX} was not found"),
             );
         };
-        let verdict = match bundled(BUNDLED_INT8) {
-            Some(int8) => crate::int8_check::decide(&lib, &fp32, &int8, |p| {
+        let int8 = bundled(BUNDLED_INT8);
+        let verdict = match &int8 {
+            Some(int8) => crate::int8_check::decide(&lib, &fp32, int8, |p| {
                 load_on(EngineKind::Ort, Some(p), None, self)
             }),
             None => crate::int8_check::Verdict {
@@ -236,10 +237,9 @@ impl EngineArgs {
                 why: format!("FP32: the bundled {BUNDLED_INT8} was not found"),
             },
         };
-        let path = if verdict.int8 {
-            bundled(BUNDLED_INT8).unwrap_or(fp32)
-        } else {
-            fp32
+        let path = match int8 {
+            Some(int8) if verdict.int8 => int8,
+            _ => fp32,
         };
         Choice {
             kind: EngineKind::Ort,
