@@ -9,7 +9,7 @@ use odisp_core::detection::Detection;
 use odisp_core::flip;
 use odisp_core::refine::{refine_detections, refine_detections_with, RefineConfig};
 use odisp_core::stereo::{Scale, StereoPair};
-use odisp_ssd::input::{prepare, prepare_into};
+use odisp_ssd::input::{prepare, prepare_into, push_normalised_rows};
 use odisp_ssd::raw::{heads_to_priors, RawMap};
 use odisp_ssd::{decode_detections, DecodeConfig, Prior};
 
@@ -571,21 +571,28 @@ impl Detector {
         let norm = self.meta.normalisation;
         let tz0 = Instant::now();
         let band = band_rows(pair.height(), z.zoom.rows[0], z.band);
-        let cropped;
-        let input_pair = match band {
+        let zscale = match band {
+            // the band's rows already at the zoomed size (a 640x320 pair at factor 2): normalised
+            // where they are, no copy
+            Some((r0, rows))
+                if pair.width() == z.preset.eye_width && rows == z.preset.eye_height =>
+            {
+                zin.clear();
+                push_normalised_rows(pair, r0, rows, norm.mean, norm.scale, zin);
+                Scale::default()
+            }
             Some((r0, rows)) => {
                 let crop = |img: &image::RgbImage| {
                     image::imageops::crop_imm(img, 0, r0, img.width(), rows).to_image()
                 };
-                cropped = StereoPair {
+                let cropped = StereoPair {
                     left: crop(&pair.left),
                     right: crop(&pair.right),
                 };
-                &cropped
+                prepare_into(&cropped, &z.preset, norm.mean, norm.scale, zin)
             }
-            None => pair,
+            None => prepare_into(pair, &z.preset, norm.mean, norm.scale, zin),
         };
-        let zscale = prepare_into(input_pair, &z.preset, norm.mean, norm.scale, zin);
         let tz1 = Instant::now();
         let mut zraw = self
             .engine

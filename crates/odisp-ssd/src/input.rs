@@ -8,19 +8,51 @@ use crate::preset::Preset;
 
 /// Append the normalised stacked image of `pair` (already at network size) to `out`.
 pub fn push_normalised(pair: &StereoPair, mean: f32, scale: f32, out: &mut Vec<f32>) {
-    let (w, h) = (pair.width() as usize, pair.height() as usize);
+    push_normalised_rows(pair, 0, pair.height(), mean, scale, out);
+}
+
+/// [`push_normalised`] of the rows `r0 .. r0 + rows` of both eyes (the zoomed pass's band),
+/// without copying them out first: per channel plane, each eye's rows through a table of the 256
+/// normalised levels (the same values, bit for bit), the two eyes on two threads.
+pub fn push_normalised_rows(
+    pair: &StereoPair,
+    r0: u32,
+    rows: u32,
+    mean: f32,
+    scale: f32,
+    out: &mut Vec<f32>,
+) {
+    assert!(r0 + rows <= pair.height(), "rows inside the pair");
+    let (w, h) = (pair.width() as usize, rows as usize);
     let start = out.len();
     out.resize(start + 3 * 2 * h * w, 0.0);
-    let plane = 2 * h * w;
+    let eye = h * w;
     let inv = 1.0 / scale;
-    for (e, eye) in [&pair.left, &pair.right].into_iter().enumerate() {
-        for (i, p) in eye.pixels().enumerate() {
-            let at = e * h * w + i;
-            for c in 0..3 {
-                out[start + c * plane + at] = (p[c] as f32 - mean) * inv;
-            }
-        }
+    let mut lut = [0f32; 256];
+    for (l, v) in lut.iter_mut().enumerate() {
+        *v = (l as f32 - mean) * inv;
     }
+    let first = r0 as usize * w * 3;
+    let (r, rest) = out[start..].split_at_mut(2 * eye);
+    let (g, b) = rest.split_at_mut(2 * eye);
+    let ((rl, rr), (gl, gr), (bl, br)) = (
+        r.split_at_mut(eye),
+        g.split_at_mut(eye),
+        b.split_at_mut(eye),
+    );
+    let fill = |src: &[u8], planes: [&mut [f32]; 3]| {
+        let src = &src[first..first + eye * 3];
+        let [r, g, b] = planes;
+        for (i, px) in src.chunks_exact(3).enumerate() {
+            r[i] = lut[px[0] as usize];
+            g[i] = lut[px[1] as usize];
+            b[i] = lut[px[2] as usize];
+        }
+    };
+    rayon::join(
+        || fill(pair.left.as_raw(), [rl, gl, bl]),
+        || fill(pair.right.as_raw(), [rr, gr, br]),
+    );
 }
 
 /// The taps of `image::imageops::resize(.., Triangle)` for output `o` of a factor-2 reduction of
@@ -228,6 +260,38 @@ pub fn prepare_into(
 mod tests {
     use super::*;
     use image::Rgb;
+
+    #[test]
+    fn normalising_a_band_of_rows_equals_normalising_the_cropped_pair() {
+        let eye = |k: u32| {
+            RgbImage::from_fn(37, 21, |x, y| {
+                Rgb([
+                    (x * 13 + y * 7 + k) as u8,
+                    (x * y + k) as u8,
+                    ((x ^ y) * 9) as u8,
+                ])
+            })
+        };
+        let pair = StereoPair::new(eye(0), eye(50)).unwrap();
+        let crop = |img: &RgbImage| image::imageops::crop_imm(img, 0, 5, 37, 9).to_image();
+        let cropped = StereoPair::new(crop(&pair.left), crop(&pair.right)).unwrap();
+        // the per-pixel formula, written out, on the cropped pair
+        let mut want = vec![0f32; 3 * 2 * 9 * 37];
+        for (e, img) in [&cropped.left, &cropped.right].into_iter().enumerate() {
+            for (i, p) in img.pixels().enumerate() {
+                for c in 0..3 {
+                    want[c * 2 * 9 * 37 + e * 9 * 37 + i] = (p[c] as f32 - 127.0) * (1.0 / 128.0);
+                }
+            }
+        }
+        let mut band = vec![1.0];
+        push_normalised_rows(&pair, 5, 9, 127.0, 128.0, &mut band);
+        assert_eq!(band[0], 1.0, "appended after what was there");
+        assert_eq!(&band[1..], &want[..]);
+        let mut whole = Vec::new();
+        push_normalised(&cropped, 127.0, 128.0, &mut whole);
+        assert_eq!(whole, want);
+    }
 
     #[test]
     fn fused_half_normalise_equals_the_two_steps() {
