@@ -6,6 +6,32 @@ use odisp_core::stereo::{Scale, StereoPair};
 
 use crate::preset::Preset;
 
+/// The normalised value of each of the 256 levels, `(l - mean) / scale`, looked up instead of
+/// computed per pixel (the same value as the formula, bit for bit).
+fn level_table(mean: f32, scale: f32) -> [f32; 256] {
+    let inv = 1.0 / scale;
+    let mut lut = [0f32; 256];
+    for (l, v) in lut.iter_mut().enumerate() {
+        *v = (l as f32 - mean) * inv;
+    }
+    lut
+}
+
+/// The channel-major planes of one stacked input of `eye` pixels per eye appended to `out` (each
+/// channel the left eye's rows, then the right eye's): the left eye's R, G, B and the right's.
+fn eye_planes(out: &mut Vec<f32>, eye: usize) -> ([&mut [f32]; 3], [&mut [f32]; 3]) {
+    let start = out.len();
+    out.resize(start + 3 * 2 * eye, 0.0);
+    let (r, rest) = out[start..].split_at_mut(2 * eye);
+    let (g, b) = rest.split_at_mut(2 * eye);
+    let ((rl, rr), (gl, gr), (bl, br)) = (
+        r.split_at_mut(eye),
+        g.split_at_mut(eye),
+        b.split_at_mut(eye),
+    );
+    ([rl, gl, bl], [rr, gr, br])
+}
+
 /// Append the normalised stacked image of `pair` (already at network size) to `out`.
 pub fn push_normalised(pair: &StereoPair, mean: f32, scale: f32, out: &mut Vec<f32>) {
     push_normalised_rows(pair, 0, pair.height(), mean, scale, out);
@@ -24,22 +50,10 @@ pub fn push_normalised_rows(
 ) {
     assert!(r0 + rows <= pair.height(), "rows inside the pair");
     let (w, h) = (pair.width() as usize, rows as usize);
-    let start = out.len();
-    out.resize(start + 3 * 2 * h * w, 0.0);
     let eye = h * w;
-    let inv = 1.0 / scale;
-    let mut lut = [0f32; 256];
-    for (l, v) in lut.iter_mut().enumerate() {
-        *v = (l as f32 - mean) * inv;
-    }
+    let lut = level_table(mean, scale);
     let first = r0 as usize * w * 3;
-    let (r, rest) = out[start..].split_at_mut(2 * eye);
-    let (g, b) = rest.split_at_mut(2 * eye);
-    let ((rl, rr), (gl, gr), (bl, br)) = (
-        r.split_at_mut(eye),
-        g.split_at_mut(eye),
-        b.split_at_mut(eye),
-    );
+    let (left, right) = eye_planes(out, eye);
     let fill = |src: &[u8], planes: [&mut [f32]; 3]| {
         let src = &src[first..first + eye * 3];
         let [r, g, b] = planes;
@@ -50,8 +64,8 @@ pub fn push_normalised_rows(
         }
     };
     rayon::join(
-        || fill(pair.left.as_raw(), [rl, gl, bl]),
-        || fill(pair.right.as_raw(), [rr, gr, br]),
+        || fill(pair.left.as_raw(), left),
+        || fill(pair.right.as_raw(), right),
     );
 }
 
@@ -197,26 +211,11 @@ fn half_normalised_eye(raw: &[u8], w: usize, h: usize, lut: &[f32; 256], planes:
 pub fn push_half_normalised(pair: &StereoPair, mean: f32, scale: f32, out: &mut Vec<f32>) {
     let (w, h) = (pair.width() as usize, pair.height() as usize);
     let (w2, h2) = (w / 2, h / 2);
-    let start = out.len();
-    out.resize(start + 3 * 2 * h2 * w2, 0.0);
-    let eye = h2 * w2;
-    let inv = 1.0 / scale;
-    // the normalised value of each level, looked up instead of computed
-    let mut lut = [0f32; 256];
-    for (l, v) in lut.iter_mut().enumerate() {
-        *v = (l as f32 - mean) * inv;
-    }
-    // channel-major planes, each the left eye's rows then the right eye's
-    let (r, rest) = out[start..].split_at_mut(2 * eye);
-    let (g, b) = rest.split_at_mut(2 * eye);
-    let ((rl, rr), (gl, gr), (bl, br)) = (
-        r.split_at_mut(eye),
-        g.split_at_mut(eye),
-        b.split_at_mut(eye),
-    );
+    let lut = level_table(mean, scale);
+    let (left, right) = eye_planes(out, h2 * w2);
     rayon::join(
-        || half_normalised_eye(pair.left.as_raw(), w, h, &lut, [rl, gl, bl]),
-        || half_normalised_eye(pair.right.as_raw(), w, h, &lut, [rr, gr, br]),
+        || half_normalised_eye(pair.left.as_raw(), w, h, &lut, left),
+        || half_normalised_eye(pair.right.as_raw(), w, h, &lut, right),
     );
 }
 
@@ -261,10 +260,10 @@ mod tests {
     use super::*;
     use image::Rgb;
 
-    #[test]
-    fn normalising_a_band_of_rows_equals_normalising_the_cropped_pair() {
+    /// A pair of `w` x `h` eyes with patterned, different content.
+    fn patterned_pair(w: u32, h: u32) -> StereoPair {
         let eye = |k: u32| {
-            RgbImage::from_fn(37, 21, |x, y| {
+            RgbImage::from_fn(w, h, |x, y| {
                 Rgb([
                     (x * 13 + y * 7 + k) as u8,
                     (x * y + k) as u8,
@@ -272,7 +271,12 @@ mod tests {
                 ])
             })
         };
-        let pair = StereoPair::new(eye(0), eye(50)).unwrap();
+        StereoPair::new(eye(0), eye(50)).unwrap()
+    }
+
+    #[test]
+    fn normalising_a_band_of_rows_equals_normalising_the_cropped_pair() {
+        let pair = patterned_pair(37, 21);
         let crop = |img: &RgbImage| image::imageops::crop_imm(img, 0, 5, 37, 9).to_image();
         let cropped = StereoPair::new(crop(&pair.left), crop(&pair.right)).unwrap();
         // the per-pixel formula, written out, on the cropped pair
@@ -295,16 +299,7 @@ mod tests {
 
     #[test]
     fn fused_half_normalise_equals_the_two_steps() {
-        let eye = |k: u32| {
-            RgbImage::from_fn(40, 22, |x, y| {
-                Rgb([
-                    (x * 13 + y * 7 + k) as u8,
-                    (x * y + k) as u8,
-                    ((x ^ y) * 9) as u8,
-                ])
-            })
-        };
-        let pair = StereoPair::new(eye(0), eye(50)).unwrap();
+        let pair = patterned_pair(40, 22);
         let mut fused = Vec::new();
         push_half_normalised(&pair, 127.0, 128.0, &mut fused);
         let small = StereoPair::new(half(&pair.left), half(&pair.right)).unwrap();
