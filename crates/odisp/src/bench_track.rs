@@ -17,12 +17,12 @@ pub fn run(a: &Args, input: &Path) -> Result<ExitCode> {
         crate::models::detector_chosen(a.model.as_deref(), a.preset.as_deref(), &a.engine)?;
     let params = crate::track::TrackerArgs {
         score_threshold: None,
-        keep_score: 0.3,
+        keep_score: crate::track::DEFAULT_KEEP_SCORE,
         tracker: a.tracker.clone(),
     }
     .params()?;
     // the detector's threshold is the tracker's keep score, as in `odisp track`
-    det.decode.score_threshold = 0.3;
+    det.decode.score_threshold = crate::track::DEFAULT_KEEP_SCORE;
     let mut read = Vec::new();
     let mut detect = Vec::new();
     let mut track = Vec::new();

@@ -90,6 +90,10 @@ pub struct Args {
     pub engine: crate::models::EngineArgs,
 }
 
+/// Default of `--keep-score`: the smallest score of a detection that continues a track, and the
+/// detector's threshold while tracking.
+pub const DEFAULT_KEEP_SCORE: f32 = 0.3;
+
 /// The tracker flags `track` and `eval-track` share.
 #[derive(clap::Args)]
 pub struct TrackerArgs {
@@ -98,7 +102,7 @@ pub struct TrackerArgs {
     #[arg(long)]
     pub score_threshold: Option<f32>,
     /// Smallest score of a detection that continues a confirmed track
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = DEFAULT_KEEP_SCORE)]
     pub keep_score: f32,
     /// Tracker rules from a TOML file (any field of `odisp track --print-tracker`; the rest keep
     /// their defaults)
@@ -117,7 +121,9 @@ impl TrackerArgs {
 
     /// Whether any flag differs from its default.
     pub fn given(&self) -> bool {
-        self.score_threshold.is_some() || self.tracker.is_some() || self.keep_score != 0.3
+        self.score_threshold.is_some()
+            || self.tracker.is_some()
+            || self.keep_score != DEFAULT_KEEP_SCORE
     }
 }
 
