@@ -409,3 +409,69 @@ fn photo_panels_are_unlabelled_photographs_at_object_disparities() {
     bad.panel_size = [0.5, 0.1];
     assert!(bad.validate().unwrap_err().contains("panel_size"));
 }
+
+/// The added looks: every added view of car, truck and pedestrian is drawn, side lighting and
+/// shadows come at the asked rates and only on annotated objects, labels stay consistent with the
+/// dense map; the plain styles draw none of it.
+#[test]
+fn added_views_lighting_and_shadows_are_drawn_on_request_only() {
+    use odisp_data::synth::scene::Shape;
+    let added = [
+        Shape::CarFront,
+        Shape::CarOblique,
+        Shape::Van,
+        Shape::TruckFront,
+        Shape::Walker,
+    ];
+    let mut style = SynthStyle::broad();
+    style.extra_views = 0.5;
+    style.side_light = 1.0;
+    style.shadows = 0.5;
+    let all = scenes(style.clone(), 80);
+    let objects: Vec<_> = all.iter().flat_map(|s| &s.objects).collect();
+    let labelled: Vec<_> = objects.iter().filter(|o| o.labelled).collect();
+    for shape in added {
+        let n = labelled.iter().filter(|o| o.shape == shape).count();
+        assert!(n >= 5, "{shape:?}: {n} of {}", labelled.len());
+    }
+    let old_views = labelled
+        .iter()
+        .filter(|o| !added.contains(&o.shape))
+        .count();
+    assert!(
+        old_views * 3 > labelled.len(),
+        "the plain views stay common"
+    );
+    assert!(labelled
+        .iter()
+        .all(|o| (0.15..=0.35).contains(&o.light.abs())));
+    let shadowed = labelled.iter().filter(|o| o.shadow > 0.0).count();
+    assert!(
+        (labelled.len() * 3 / 10..labelled.len() * 7 / 10).contains(&shadowed),
+        "{shadowed} of {} cast a shadow (chance 0.5)",
+        labelled.len()
+    );
+    assert!(objects
+        .iter()
+        .filter(|o| !o.labelled)
+        .all(|o| o.light == 0.0 && o.shadow == 0.0 && !added.contains(&o.shape)));
+    // the plain styles draw none of it
+    for plain in [
+        SynthStyle::broad(),
+        SynthStyle::street(),
+        SynthStyle::heldout(),
+    ] {
+        for s in scenes(plain, 40) {
+            assert!(s
+                .objects
+                .iter()
+                .all(|o| o.light == 0.0 && o.shadow == 0.0 && !added.contains(&o.shape)));
+        }
+    }
+    let mut c = cfg(60, 23);
+    c.style = style;
+    check_annotations_against_dense_map(c);
+    let mut bad = SynthStyle::broad();
+    bad.extra_views = -0.1;
+    assert!(bad.validate().unwrap_err().contains("extra_views"));
+}

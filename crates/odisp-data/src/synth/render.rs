@@ -27,14 +27,48 @@ enum Part {
     Shirt,
     Legs,
     Frame,
-    /// A distractor's second colour.
+    /// A distractor's second colour (and a bumper's).
     Accent,
+    /// A vehicle's front lamp.
+    Headlight,
+    /// A radiator grille: dark horizontal slats.
+    Grille,
+    Hair,
 }
 
 fn in_circle(u: f32, v: f32, cu: f32, cv: f32, r: f32, aspect: f32) -> bool {
     let du = (u - cu) * aspect;
     let dv = v - cv;
     du * du + dv * dv < r * r
+}
+
+/// Whether `(u, v)` lies within `half_width` (in box heights) of the segment from `a` to `b`
+/// (normalised box coordinates); `aspect` is the box's width / height.
+fn near_segment(
+    u: f32,
+    v: f32,
+    a: (f32, f32),
+    b: (f32, f32),
+    half_width: f32,
+    aspect: f32,
+) -> bool {
+    let (px, py) = (u * aspect, v);
+    let (ax, ay, bx, by) = (a.0 * aspect, a.1, b.0 * aspect, b.1);
+    let (dx, dy) = (bx - ax, by - ay);
+    let t = (((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy).max(1e-12)).clamp(0.0, 1.0);
+    let (ex, ey) = (px - ax - t * dx, py - ay - t * dy);
+    ex * ex + ey * ey < half_width * half_width
+}
+
+/// A car's wheel at centre `(cu, cv)`: the tyre, its rim inside.
+fn wheel(u: f32, v: f32, cu: f32, cv: f32, r: f32, aspect: f32) -> Option<Part> {
+    in_circle(u, v, cu, cv, r, aspect).then(|| {
+        if in_circle(u, v, cu, cv, r * 0.45, aspect) {
+            Part::Frame
+        } else {
+            Part::Wheel
+        }
+    })
 }
 
 /// The part of `shape` at normalised box coordinates `(u, v)` (0..1 each), if any.
@@ -44,12 +78,8 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
         Shape::CarSide => {
             let r = 0.2;
             for cu in [r / aspect + 0.1, 1.0 - r / aspect - 0.1] {
-                if in_circle(u, v, cu, 0.8, r, aspect) {
-                    return Some(if in_circle(u, v, cu, 0.8, r * 0.45, aspect) {
-                        Part::Frame
-                    } else {
-                        Part::Wheel
-                    });
+                if let Some(p) = wheel(u, v, cu, 0.8, r, aspect) {
+                    return Some(p);
                 }
             }
             if (0.4..0.86).contains(&v) {
@@ -214,6 +244,155 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
             }
             None
         }
+        Shape::CarFront => {
+            if v >= 0.88 {
+                return ((0.05..0.2).contains(&u) || (0.8..0.95).contains(&u))
+                    .then_some(Part::Wheel);
+            }
+            if v >= 0.42 {
+                if (0.5..0.6).contains(&v)
+                    && ((0.05..0.24).contains(&u) || (0.76..0.95).contains(&u))
+                {
+                    return Some(Part::Headlight);
+                }
+                if (0.52..0.68).contains(&v) && (0.3..0.7).contains(&u) {
+                    return Some(Part::Grille);
+                }
+                if (0.71..0.78).contains(&v) && (0.4..0.6).contains(&u) {
+                    return Some(Part::Plate);
+                }
+                return Some(if v >= 0.8 { Part::Accent } else { Part::Body });
+            }
+            let t = 1.0 - v / 0.42;
+            let (l, r) = (0.08 + 0.1 * t, 0.92 - 0.1 * t);
+            if u >= l && u <= r {
+                let inner = u > l + 0.04 && u < r - 0.04 && (0.08..0.38).contains(&v);
+                return Some(if inner { Part::Window } else { Part::Body });
+            }
+            // the door mirrors
+            ((0.3..0.38).contains(&v) && ((l - 0.07..l).contains(&u) || (r..r + 0.07).contains(&u)))
+                .then_some(Part::Body)
+        }
+        Shape::CarOblique => {
+            // the rear face on the first third of the box, the side on the rest
+            let k = 0.32;
+            if (k - 0.006..k + 0.006).contains(&u) && (0.4..0.86).contains(&v) {
+                return Some(Part::Frame); // the corner between the two faces
+            }
+            if u < k {
+                let uf = u / k;
+                if v >= 0.86 {
+                    return (0.06..0.24).contains(&uf).then_some(Part::Wheel);
+                }
+                if v >= 0.4 {
+                    if (0.5..0.6).contains(&v) && (0.06..0.26).contains(&uf) {
+                        return Some(Part::Light);
+                    }
+                    if (0.66..0.76).contains(&v) && (0.38..0.62).contains(&uf) {
+                        return Some(Part::Plate);
+                    }
+                    return Some(Part::Body);
+                }
+                let t = 1.0 - v / 0.4;
+                let l = 0.1 + 0.1 * t;
+                if uf >= l {
+                    let inner = uf > l + 0.05 && uf < 0.95 && v > 0.08;
+                    return Some(if inner { Part::Window } else { Part::Body });
+                }
+                return None;
+            }
+            let us = (u - k) / (1.0 - k);
+            let side_aspect = aspect * (1.0 - k);
+            let r = 0.19;
+            for cu in [r / side_aspect + 0.05, 1.0 - r / side_aspect - 0.1] {
+                if let Some(p) = wheel(us, v, cu, 0.81, r, side_aspect) {
+                    return Some(p);
+                }
+            }
+            if (0.4..0.86).contains(&v) {
+                if us > 0.965 && (0.45..0.55).contains(&v) {
+                    return Some(Part::Headlight);
+                }
+                return Some(Part::Body);
+            }
+            let t = 1.0 - v / 0.42;
+            let r = 0.74 - 0.12 * t;
+            if us <= r {
+                let inner = us > 0.02 && us < r - 0.03 && v > 0.07 && (us - 0.4).abs() > 0.012;
+                return Some(if inner { Part::Window } else { Part::Body });
+            }
+            None
+        }
+        Shape::Van => {
+            let r = 0.16;
+            for cu in [r / aspect + 0.08, 1.0 - r / aspect - 0.1] {
+                if let Some(p) = wheel(u, v, cu, 1.0 - r, r, aspect) {
+                    return Some(p);
+                }
+            }
+            if !(0.04..0.88).contains(&v) || (v < 0.1 && !(0.03..0.97).contains(&u)) {
+                return None; // under the body, and the roof's rounded corners
+            }
+            if (0.12..0.42).contains(&v) && (0.04..0.96).contains(&u) {
+                let k = (u * 4.0).fract();
+                return Some(if k > 0.06 { Part::Window } else { Part::Body });
+            }
+            if (0.45..0.84).contains(&v) && (u - 0.55).abs() < 0.004 {
+                return Some(Part::Frame); // the sliding door's seam
+            }
+            if u < 0.03 && (0.5..0.6).contains(&v) {
+                return Some(Part::Light);
+            }
+            Some(Part::Body)
+        }
+        Shape::TruckFront => {
+            if v >= 0.9 {
+                return ((0.04..0.22).contains(&u) || (0.78..0.96).contains(&u))
+                    .then_some(Part::Wheel);
+            }
+            if v < 0.06 {
+                // a roof fairing in the second colour, narrower than the cab
+                return (0.1..0.9).contains(&u).then_some(Part::Shirt);
+            }
+            if (0.1..0.42).contains(&v) && (0.07..0.93).contains(&u) {
+                return Some(if (u - 0.5).abs() < 0.012 {
+                    Part::Body
+                } else {
+                    Part::Window
+                });
+            }
+            if (0.64..0.74).contains(&v) && ((0.05..0.18).contains(&u) || (0.82..0.95).contains(&u))
+            {
+                return Some(Part::Headlight);
+            }
+            if (0.5..0.76).contains(&v) && (0.22..0.78).contains(&u) {
+                return Some(Part::Grille);
+            }
+            Some(if v >= 0.8 { Part::Accent } else { Part::Body })
+        }
+        Shape::Walker => {
+            if in_circle(u, v, 0.5, 0.075, 0.075, aspect) {
+                return Some(if v < 0.055 { Part::Hair } else { Part::Skin });
+            }
+            let hip = (0.5, 0.53);
+            for foot in [(0.2, 0.965), (0.8, 0.965)] {
+                if near_segment(u, v, hip, foot, 0.045, aspect) {
+                    return Some(if v > 0.95 { Part::Wheel } else { Part::Legs });
+                    // shoes
+                }
+            }
+            if (0.15..0.55).contains(&v) && (0.33..0.67).contains(&u) {
+                return Some(Part::Shirt);
+            }
+            let shoulder = (0.5, 0.19);
+            for hand in [(0.84, 0.47), (0.18, 0.45)] {
+                if near_segment(u, v, shoulder, hand, 0.035, aspect) {
+                    let at_hand = near_segment(u, v, hand, hand, 0.04, aspect);
+                    return Some(if at_hand { Part::Skin } else { Part::Shirt });
+                }
+            }
+            None
+        }
         Shape::Block => Some(if v < 0.16 {
             Part::Accent
         } else if (0.7..0.72).contains(&u) {
@@ -313,8 +492,50 @@ fn object_colour(o: &SceneObject, part: Part, u: f32, v: f32) -> [f32; 3] {
         }
         Part::Shirt | Part::Accent => o.colour2,
         Part::Legs => [40.0, 45.0, 70.0].map(|c| c * (0.7 + 0.6 * n)),
+        Part::Headlight => [240.0, 238.0, 220.0],
+        Part::Grille => {
+            let slat = (v * 60.0).fract() < 0.5;
+            [if slat { 28.0 } else { 70.0 }; 3]
+        }
+        Part::Hair => [45.0, 32.0, 24.0].map(|c| c * (0.5 + (o.tex_seed % 5) as f32 * 0.35)),
     };
-    base.map(|c| (c * shade).clamp(0.0, 255.0))
+    let c = base.map(|c| (c * shade).clamp(0.0, 255.0));
+    if o.light == 0.0 {
+        return c;
+    }
+    // side lighting: a ramp across the width, and a highlight along the upper body
+    let lit = 1.0 + o.light * (2.0 * u - 1.0);
+    let highlight = if matches!(part, Part::Body) && (0.44..0.5).contains(&v) {
+        30.0 * o.light.abs() / 0.35
+    } else {
+        0.0
+    };
+    c.map(|c| (c * lit + highlight).clamp(0.0, 255.0))
+}
+
+/// The ground's colour `c` at left-eye column `x` and disparity `d`, darkened under the objects
+/// that cast a shadow ([`SceneObject::shadow`]): from 0.6 m nearer than the object to 1.5 m behind
+/// it, across its width, with edges softened over 0.25 m. In ground metres, so both eyes agree.
+fn ground_shadow(c: [f32; 3], x: f32, d: f32, sc: &Scene) -> [f32; 3] {
+    let half = sc.width as f32 / 2.0;
+    let b = sc.baseline;
+    let (wx, wz) = ((x - half) * b / d, sc.focal * b / d);
+    let mut keep = 1.0f32;
+    for o in sc.objects.iter().filter(|o| o.shadow > 0.0) {
+        let (x0, x1) = (
+            (o.amodal.x0 - half) * b / o.d,
+            (o.amodal.x1 - half) * b / o.d,
+        );
+        let z = sc.focal * b / o.d;
+        let across = ((wx - x0).min(x1 - wx) / 0.25).clamp(0.0, 1.0);
+        let along = ((wz - (z - 0.6)).min(z + 1.5 - wz) / 0.25).clamp(0.0, 1.0);
+        keep *= 1.0 - o.shadow * across * along;
+    }
+    if keep == 1.0 {
+        c
+    } else {
+        c.map(|v| v * keep)
+    }
 }
 
 /// What a sample point sees.
@@ -433,7 +654,8 @@ fn shade(sc: &Scene, right: bool, x: f32, y: f32) -> ([f32; 3], Surface, f32) {
     let dg = sc.ground_d(yy);
     if dg >= sc.d_wall {
         let xx = if right { x + dg } else { x };
-        return (ground_colour(xx, dg, sc), Surface::Ground, dg);
+        let c = ground_shadow(ground_colour(xx, dg, sc), xx, dg, sc);
+        return (c, Surface::Ground, dg);
     }
     let xx = if right { x + sc.d_wall } else { x };
     if let Some(backdrop) = &sc.backdrop {
@@ -731,4 +953,90 @@ pub fn annotate(sc: &Scene, r: &Rendered) -> Vec<SynthObject> {
         });
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::scene::{sample_scene, SceneConfig, Shape};
+    use crate::synth::SynthStyle;
+    use rand::SeedableRng;
+
+    /// A street scene with one car that casts a shadow, and nothing else in the way.
+    fn scene_with_shadow(shadow: f32) -> Scene {
+        let mut st = SynthStyle::street();
+        st.shadows = 1.0;
+        let cfg = SceneConfig {
+            width: 320,
+            height: 160,
+            classes: vec!["car".into()],
+            max_objects: 2,
+            dy_max: 0.0,
+            d_min: 8.0,
+            d_max: 12.0,
+            min_height: 6.0,
+            style: st,
+        };
+        let mut sc = sample_scene(&cfg, &mut ChaCha8Rng::seed_from_u64(3));
+        sc.objects.truncate(1);
+        let o = &mut sc.objects[0];
+        o.shape = Shape::CarRear;
+        o.shadow = shadow;
+        let (w, h) = (o.amodal.width(), o.amodal.height());
+        let bottom = sc.horizon + sc.cam_h * o.d / sc.baseline;
+        o.amodal = odisp_core::BBox::new(160.0 - w / 2.0, bottom - h, 160.0 + w / 2.0, bottom);
+        sc
+    }
+
+    #[test]
+    fn a_shadow_darkens_the_ground_in_front_of_its_object_and_both_eyes_see_it_alike() {
+        let lit = scene_with_shadow(0.0);
+        let sc = scene_with_shadow(0.5);
+        let o = &sc.objects[0];
+        let (cx, bottom) = (o.amodal.cx(), o.amodal.y1);
+        // the ground 0.3 m nearer than the car, just under it: darker by half with the shadow,
+        // the same colour in the right eye at the ground's disparity
+        let z = sc.focal * sc.baseline / o.d;
+        let y = sc.horizon + sc.cam_h * (sc.focal / (z - 0.3));
+        assert!(
+            y > bottom && y < 160.0,
+            "row {y}, the car's bottom {bottom}"
+        );
+        let (left, surf, d) = shade(&sc, false, cx, y);
+        assert_eq!(surf, Surface::Ground);
+        let (plain, _, _) = shade(&lit, false, cx, y);
+        for k in 0..3 {
+            assert!(
+                (left[k] - 0.5 * plain[k]).abs() < 1e-3,
+                "{left:?} vs {plain:?}"
+            );
+        }
+        let (right, surf_r, _) = shade(&sc, true, cx - d, y);
+        assert_eq!(surf_r, Surface::Ground);
+        assert_eq!(left, right);
+        // far to the side of the car and far nearer than it, the ground is as lit
+        for (x, y) in [(cx + 2.0 * o.amodal.width(), y), (cx, 159.5)] {
+            assert_eq!(shade(&sc, false, x, y).0, shade(&lit, false, x, y).0);
+        }
+        // the object itself is drawn as before
+        let yo = (o.amodal.y0 + o.amodal.y1) / 2.0;
+        assert_eq!(shade(&sc, false, cx, yo).0, shade(&lit, false, cx, yo).0);
+    }
+
+    #[test]
+    fn side_light_ramps_across_the_object() {
+        let mut sc = scene_with_shadow(0.0);
+        let flat = sc.objects[0].clone();
+        sc.objects[0].light = 0.3;
+        let o = &sc.objects[0];
+        let at = |o: &SceneObject, u: f32| object_colour(o, Part::Body, u, 0.6);
+        // brighter on the lit side, darker on the other, unchanged in the middle
+        let (l, r, m) = (at(o, 0.05), at(o, 0.95), at(o, 0.5));
+        let (fl, fr, fm) = (at(&flat, 0.05), at(&flat, 0.95), at(&flat, 0.5));
+        assert!(
+            l[0] < fl[0] && r[0] > fr[0].min(254.0),
+            "{l:?} {r:?} vs {fl:?} {fr:?}"
+        );
+        assert_eq!(m, fm);
+    }
 }

@@ -24,6 +24,17 @@ pub enum Shape {
     BusRear,
     Pedestrian,
     Cyclist,
+    // the added looks of [`SynthStyle::extra_views`]
+    /// A car from the front: windscreen, headlights, grille.
+    CarFront,
+    /// A car at an angle: its rear (or front) face beside its side.
+    CarOblique,
+    /// A van from the side: a tall box with a row of windows.
+    Van,
+    /// A truck's cab from the front: a tall windscreen over a grille.
+    TruckFront,
+    /// A pedestrian walking in profile: legs apart, one arm swinging.
+    Walker,
     // unlabelled distractors
     /// A box, crate or cabinet.
     Block,
@@ -113,6 +124,12 @@ pub struct SceneObject {
     pub photo: Option<(usize, f32, f32, f32)>,
     /// False for distractors: drawn, in the dense disparity, never annotated.
     pub labelled: bool,
+    /// Side lighting ([`SynthStyle::side_light`]): the brightness changes by this share across
+    /// the object's width (negative: lit from the right); 0 = evenly lit.
+    pub light: f32,
+    /// Ground shadow ([`SynthStyle::shadows`]): how much of the light the ground under the object
+    /// loses (0 = no shadow).
+    pub shadow: f32,
 }
 
 #[derive(Debug, Clone)]
@@ -195,6 +212,11 @@ fn shape_size(shape: Shape) -> (f32, f32) {
         Shape::BusRear => (3.0, 2.5),
         Shape::Pedestrian => (1.75, 0.6),
         Shape::Cyclist => (1.75, 1.8),
+        Shape::CarFront => (1.5, 1.8),
+        Shape::CarOblique => (1.5, 3.6),
+        Shape::Van => (2.0, 4.9),
+        Shape::TruckFront => (3.2, 2.5),
+        Shape::Walker => (1.75, 0.8),
         Shape::Block => (1.0, 1.2),
         Shape::Pole => (3.5, 0.15),
         Shape::Sign => (2.4, 0.7),
@@ -307,6 +329,19 @@ fn scene_object(
         tex_seed: rng.gen(),
         photo,
         labelled: !class.is_empty(),
+        light: 0.0,
+        shadow: 0.0,
+    }
+}
+
+/// One of the added looks of a class ([`SynthStyle::extra_views`]), or `None` for a class that
+/// has none.
+fn extra_view(rng: &mut ChaCha8Rng, class: &str) -> Option<Shape> {
+    match class {
+        "car" => Some([Shape::CarFront, Shape::CarOblique, Shape::Van][rng.gen_range(0..3)]),
+        "truck" => Some(Shape::TruckFront),
+        "pedestrian" => Some(Shape::Walker),
+        _ => None,
     }
 }
 
@@ -391,6 +426,12 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
             "pedestrian" => Shape::Pedestrian,
             _ => Shape::Cyclist,
         };
+        // drawn only when asked for, so that styles without the added looks keep their images
+        let shape = if chance(rng, st.extra_views) {
+            extra_view(rng, class).unwrap_or(shape)
+        } else {
+            shape
+        };
         let (hm, wm) = shape_size(shape);
         let size_jitter = rng.gen_range(0.88..1.12);
         let (hm, wm) = (
@@ -412,8 +453,10 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
         if amodal.x1 <= 1.0 || amodal.x0 >= w - 1.0 || amodal.y0 >= h - 1.0 {
             continue;
         }
-        let photo = (matches!(shape, Shape::CarSide | Shape::TruckSide | Shape::TruckRear)
-            && chance(rng, st.object_photo))
+        let photo = (matches!(
+            shape,
+            Shape::CarSide | Shape::TruckSide | Shape::TruckRear | Shape::Van
+        ) && chance(rng, st.object_photo))
         .then(|| {
             (
                 rng.gen_range(0..2),
@@ -422,7 +465,14 @@ pub fn sample_scene(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Scene {
                 rng.gen_range(150.0..400.0),
             )
         });
-        objects.push(scene_object(rng, class, shape, d, amodal, photo));
+        let mut o = scene_object(rng, class, shape, d, amodal, photo);
+        if chance(rng, st.side_light) {
+            o.light = rng.gen_range(0.15..0.35) * if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
+        }
+        if chance(rng, st.shadows) {
+            o.shadow = rng.gen_range(0.3..0.65);
+        }
+        objects.push(o);
     }
     objects.sort_by(|a, b| b.d.total_cmp(&a.d));
     let shared_gain = draw(rng, st.gain);

@@ -180,10 +180,12 @@ fn mover(o: &SceneObject, sc: &Scene, id: u64, rng: &mut ChaCha8Rng) -> Mover {
                 m.vz = -rng.gen_range(5.0..12.0);
             }
         }
-        Shape::CarSide | Shape::TruckSide | Shape::BusSide if p >= 0.6 => {
+        // oncoming, or parked facing the camera
+        Shape::CarFront | Shape::TruckFront if p >= 0.35 => m.vz = -rng.gen_range(5.0..12.0),
+        Shape::CarSide | Shape::TruckSide | Shape::BusSide | Shape::Van if p >= 0.6 => {
             m.vx = side * rng.gen_range(2.0..8.0);
         }
-        Shape::Pedestrian if p >= 0.4 => m.vx = side * rng.gen_range(0.8..1.8),
+        Shape::Pedestrian | Shape::Walker if p >= 0.4 => m.vx = side * rng.gen_range(0.8..1.8),
         Shape::Cyclist if p >= 0.5 => m.vx = side * rng.gen_range(3.0..6.0),
         _ => {}
     }

@@ -72,6 +72,22 @@ pub struct SynthStyle {
     /// an aspect ratio from 0.5 to 2, in the eye's pixels).
     #[serde(default = "default_panel_size")]
     pub panel_size: [f32; 2],
+    /// Chance that an annotated object takes one of the added looks of its class instead of the
+    /// plain side or rear view: a car seen from the front, at an angle (a rear or front face beside
+    /// its side), or a van; a truck's cab from the front; a pedestrian walking in profile, arms and
+    /// legs apart. 0 in the built-in styles; a style file that leaves it out gets 0.
+    #[serde(default)]
+    pub extra_views: f32,
+    /// Chance that an annotated object is lit from one side: its brightness ramps across its width
+    /// by up to a third either way, with a highlight band along its upper body. 0 in the built-in
+    /// styles.
+    #[serde(default)]
+    pub side_light: f32,
+    /// Chance that an annotated object standing on the ground casts a shadow there: the ground
+    /// under and just in front of it, from its depth to 0.6 m nearer, darkened (on the ground
+    /// itself, so both eyes see it at the ground's disparity). 0 in the built-in styles.
+    #[serde(default)]
+    pub shadows: f32,
     /// Embedded photographs to draw from.
     pub photos: PhotoSet,
     /// Chance that both eyes are greyscale (as OAK-D and most machine-vision stereo cameras).
@@ -120,6 +136,9 @@ impl SynthStyle {
             empty: 0.0,
             panels: [0, 0],
             panel_size: default_panel_size(),
+            extra_views: 0.0,
+            side_light: 0.0,
+            shadows: 0.0,
             photos: PhotoSet::Train,
             greyscale: 0.0,
             jpeg: 0.0,
@@ -155,6 +174,9 @@ impl SynthStyle {
             empty: 0.0,
             panels: [0, 0],
             panel_size: default_panel_size(),
+            extra_views: 0.0,
+            side_light: 0.0,
+            shadows: 0.0,
             photos: PhotoSet::Train,
             greyscale: 0.35,
             jpeg: 0.3,
@@ -191,6 +213,9 @@ impl SynthStyle {
             empty: 0.0,
             panels: [0, 0],
             panel_size: default_panel_size(),
+            extra_views: 0.0,
+            side_light: 0.0,
+            shadows: 0.0,
             photos: PhotoSet::Heldout,
             greyscale: 1.0,
             jpeg: 0.0,
@@ -322,6 +347,9 @@ impl SynthStyle {
             ("backdrop_photo", self.backdrop_photo),
             ("object_photo", self.object_photo),
             ("empty", self.empty),
+            ("extra_views", self.extra_views),
+            ("side_light", self.side_light),
+            ("shadows", self.shadows),
             ("greyscale", self.greyscale),
             ("jpeg", self.jpeg),
             ("vignette", self.vignette),
@@ -402,6 +430,7 @@ mod tests {
             ("jpeg_quality = [0, 50]", "jpeg_quality"),
             ("street = 0.0", "all 0"),
             ("distractors = [5, 2]", "distractors"),
+            ("shadows = 2.0", "shadows"),
         ];
         for (text, needle) in cases {
             let e = SynthStyle::from_toml(text).unwrap_err();
