@@ -60,6 +60,11 @@ fn near_segment(
     ex * ex + ey * ey < half_width * half_width
 }
 
+/// Whether `u` lies in `lo..hi` or in its mirror image `1 - hi..1 - lo` (a pair of lamps, wheels).
+fn pair(u: f32, lo: f32, hi: f32) -> bool {
+    (lo..hi).contains(&u) || (1.0 - hi..1.0 - lo).contains(&u)
+}
+
 /// A car's wheel at centre `(cu, cv)`: the tyre, its rim inside.
 fn wheel(u: f32, v: f32, cu: f32, cv: f32, r: f32, aspect: f32) -> Option<Part> {
     in_circle(u, v, cu, cv, r, aspect).then(|| {
@@ -246,13 +251,10 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
         }
         Shape::CarFront => {
             if v >= 0.88 {
-                return ((0.05..0.2).contains(&u) || (0.8..0.95).contains(&u))
-                    .then_some(Part::Wheel);
+                return pair(u, 0.05, 0.2).then_some(Part::Wheel);
             }
             if v >= 0.42 {
-                if (0.5..0.6).contains(&v)
-                    && ((0.05..0.24).contains(&u) || (0.76..0.95).contains(&u))
-                {
+                if (0.5..0.6).contains(&v) && pair(u, 0.05, 0.24) {
                     return Some(Part::Headlight);
                 }
                 if (0.52..0.68).contains(&v) && (0.3..0.7).contains(&u) {
@@ -347,8 +349,7 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
         }
         Shape::TruckFront => {
             if v >= 0.9 {
-                return ((0.04..0.22).contains(&u) || (0.78..0.96).contains(&u))
-                    .then_some(Part::Wheel);
+                return pair(u, 0.04, 0.22).then_some(Part::Wheel);
             }
             if v < 0.06 {
                 // a roof fairing in the second colour, narrower than the cab
@@ -361,8 +362,7 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
                     Part::Window
                 });
             }
-            if (0.64..0.74).contains(&v) && ((0.05..0.18).contains(&u) || (0.82..0.95).contains(&u))
-            {
+            if (0.64..0.74).contains(&v) && pair(u, 0.05, 0.18) {
                 return Some(Part::Headlight);
             }
             if (0.5..0.76).contains(&v) && (0.22..0.78).contains(&u) {
