@@ -475,3 +475,40 @@ fn added_views_lighting_and_shadows_are_drawn_on_request_only() {
     bad.extra_views = -0.1;
     assert!(bad.validate().unwrap_err().contains("extra_views"));
 }
+
+/// Furniture distractors: drawn on request only, never annotated, a framed picture always shows a
+/// photograph and hangs above the ground, an armchair or sofa stands on it; objects behind them
+/// keep labels consistent with the dense map.
+#[test]
+fn furniture_is_unlabelled_and_drawn_on_request_only() {
+    use odisp_data::synth::scene::Shape;
+    let mut style = SynthStyle::broad();
+    style.furniture = 0.5;
+    let all = scenes(style.clone(), 60);
+    let mut counts = [0usize; 2];
+    for s in &all {
+        for o in &s.objects {
+            if let Some(k) = Shape::FURNITURE.iter().position(|&f| f == o.shape) {
+                counts[k] += 1;
+                assert!(!o.labelled);
+                let ground = s.horizon + s.cam_h * o.d / s.baseline;
+                if o.shape == Shape::FramedPicture {
+                    assert!(o.photo.is_some());
+                    assert!(o.amodal.y1 <= ground + 1e-3);
+                } else {
+                    assert!((o.amodal.y1 - ground).abs() < 1e-3, "a sofa on the ground");
+                }
+            }
+        }
+    }
+    assert!(counts.iter().all(|&n| n >= 20), "{counts:?}");
+    for s in scenes(SynthStyle::broad(), 40) {
+        assert!(s
+            .objects
+            .iter()
+            .all(|o| !Shape::FURNITURE.contains(&o.shape)));
+    }
+    let mut c = cfg(40, 29);
+    c.style = style;
+    check_annotations_against_dense_map(c);
+}

@@ -402,6 +402,33 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
         }),
         Shape::Pole => (0.3..0.7).contains(&u).then_some(Part::Body),
         Shape::Panel => Some(Part::Body),
+        Shape::Sofa => {
+            // a rounded back over the seat, an arm on each side, cushions, short legs
+            if v >= 0.92 {
+                return pair(u, 0.04, 0.1).then_some(Part::Frame);
+            }
+            let arm = 0.17;
+            let (du, dv) = ((u - 0.5) / 0.4, (v - 0.3) / 0.3);
+            let back = (0.1..0.9).contains(&u) && v < 0.6 && (v >= 0.3 || du * du + dv * dv < 1.0);
+            let side = u < arm || u > 1.0 - arm;
+            let cu = if u < 0.5 { arm / 2.0 } else { 1.0 - arm / 2.0 };
+            let arms = side
+                && (0.32..0.92).contains(&v)
+                && (v >= 0.4 || in_circle(u, v, cu, 0.4, arm * aspect / 2.0, aspect));
+            if (0.55..0.72).contains(&v) && !side {
+                // one seat cushion per 1.1 widths of height, up to three
+                let n = (aspect / 1.1).round().clamp(1.0, 3.0);
+                let k = ((u - arm) / (1.0 - 2.0 * arm) * n).fract();
+                return Some(if k < 0.015 { Part::Frame } else { Part::Accent });
+            }
+            (back || arms || (0.6..0.92).contains(&v)).then_some(Part::Body)
+        }
+        Shape::FramedPicture => {
+            // a border of even width (7 % of the height) around the photograph
+            let (bu, bv) = (0.07 / aspect.max(0.2), 0.07);
+            let border = u < bu || u > 1.0 - bu || v < bv || v > 1.0 - bv;
+            Some(if border { Part::Frame } else { Part::Body })
+        }
         Shape::Sign => {
             if v < 0.4 {
                 // a round or square plate with a border
@@ -468,6 +495,12 @@ fn object_hit(o: &SceneObject, x: f32, y: f32) -> Option<(Part, f32, f32)> {
 fn object_colour(o: &SceneObject, part: Part, u: f32, v: f32) -> [f32; 3] {
     if let (Shape::Panel, Some((pi, ox, oy, scale))) = (o.shape, o.photo) {
         return photo_sample(&photos()[pi], ox + u * scale, oy + v * scale * 0.6);
+    }
+    if let (Shape::FramedPicture, Some((pi, ox, oy, scale))) = (o.shape, o.photo) {
+        return match part {
+            Part::Frame => o.colour2,
+            _ => photo_sample(&photos()[pi], ox + u * scale, oy + v * scale),
+        };
     }
     let n = fbm(u * 9.0, v * 9.0, o.tex_seed);
     let shade = 0.8 + 0.4 * n;

@@ -54,6 +54,11 @@ pub enum Shape {
     Table,
     /// A photograph on a fronto-parallel rectangle, as it is (a poster, a door, a room's wall).
     Panel,
+    // the furniture of [`SynthStyle::furniture`] (unlabelled)
+    /// An upholstered armchair or sofa: a rounded back, two arms, seat cushions.
+    Sofa,
+    /// A photograph in a frame, hanging anywhere in the frame (on a wall, in a room).
+    FramedPicture,
 }
 
 impl Shape {
@@ -68,6 +73,9 @@ impl Shape {
         Shape::WindowRow,
         Shape::Table,
     ];
+
+    /// The furniture distractors ([`SynthStyle::furniture`]).
+    pub const FURNITURE: [Shape; 2] = [Shape::Sofa, Shape::FramedPicture];
 }
 
 /// What kind of place a scene is.
@@ -227,6 +235,8 @@ fn shape_size(shape: Shape) -> (f32, f32) {
         Shape::Table => (0.8, 1.6),
         // sized in pixels by `add_panels`
         Shape::Panel => (1.0, 1.0),
+        Shape::Sofa => (0.85, 1.4),
+        Shape::FramedPicture => (0.6, 0.5),
     }
 }
 
@@ -549,7 +559,12 @@ fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
     let (w, h) = (sc.width as f32, sc.height as f32);
     let s = w / 640.0;
     for _ in 0..n {
-        let shape = Shape::DISTRACTORS[rng.gen_range(0..Shape::DISTRACTORS.len())];
+        // drawn only when asked for, so that styles without furniture keep their images
+        let shape = if chance(rng, st.furniture) {
+            Shape::FURNITURE[rng.gen_range(0..Shape::FURNITURE.len())]
+        } else {
+            Shape::DISTRACTORS[rng.gen_range(0..Shape::DISTRACTORS.len())]
+        };
         let (hm, wm) = shape_size(shape);
         let (hm, wm) = (hm * rng.gen_range(0.4..2.2), wm * rng.gen_range(0.4..2.2));
         let d_lo = (cfg.min_height * sc.baseline / hm).max(sc.d_wall + 0.2 * s);
@@ -560,7 +575,8 @@ fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
         let d = (rng.gen_range(d_lo.ln()..d_hi.ln())).exp();
         let (hp, wp) = (hm * d / sc.baseline, wm * d / sc.baseline);
         let ground = sc.horizon + sc.cam_h * d / sc.baseline;
-        let floating = matches!(shape, Shape::Blob | Shape::WindowRow) && rng.gen_bool(0.5);
+        let floating = shape == Shape::FramedPicture
+            || matches!(shape, Shape::Blob | Shape::WindowRow) && rng.gen_bool(0.5);
         let bottom = if floating {
             rng.gen_range(hp.min(ground)..ground.max(hp.min(ground) + 1.0))
         } else {
@@ -571,7 +587,8 @@ fn add_distractors(sc: &mut Scene, cfg: &SceneConfig, rng: &mut ChaCha8Rng) {
         if amodal.x1 <= 1.0 || amodal.x0 >= w - 1.0 || amodal.y0 >= h - 1.0 {
             continue;
         }
-        let photo = chance(rng, 0.3).then(|| {
+        // a framed picture always shows a photograph
+        let photo = (shape == Shape::FramedPicture || chance(rng, 0.3)).then(|| {
             let r = photo_range(st.photos);
             (
                 rng.gen_range(r),

@@ -88,6 +88,11 @@ pub struct SynthStyle {
     /// itself, so both eyes see it at the ground's disparity). 0 in the built-in styles.
     #[serde(default)]
     pub shadows: f32,
+    /// Chance that a distractor is furniture instead of one of the plain kinds: an upholstered
+    /// armchair or sofa standing on the ground, or a framed photograph hanging anywhere. 0 in the
+    /// built-in styles.
+    #[serde(default)]
+    pub furniture: f32,
     /// Embedded photographs to draw from.
     pub photos: PhotoSet,
     /// Chance that both eyes are greyscale (as OAK-D and most machine-vision stereo cameras).
@@ -139,6 +144,7 @@ impl SynthStyle {
             extra_views: 0.0,
             side_light: 0.0,
             shadows: 0.0,
+            furniture: 0.0,
             photos: PhotoSet::Train,
             greyscale: 0.0,
             jpeg: 0.0,
@@ -177,6 +183,7 @@ impl SynthStyle {
             extra_views: 0.0,
             side_light: 0.0,
             shadows: 0.0,
+            furniture: 0.0,
             photos: PhotoSet::Train,
             greyscale: 0.35,
             jpeg: 0.3,
@@ -216,6 +223,7 @@ impl SynthStyle {
             extra_views: 0.0,
             side_light: 0.0,
             shadows: 0.0,
+            furniture: 0.0,
             photos: PhotoSet::Heldout,
             greyscale: 1.0,
             jpeg: 0.0,
@@ -350,6 +358,7 @@ impl SynthStyle {
             ("extra_views", self.extra_views),
             ("side_light", self.side_light),
             ("shadows", self.shadows),
+            ("furniture", self.furniture),
             ("greyscale", self.greyscale),
             ("jpeg", self.jpeg),
             ("vignette", self.vignette),
