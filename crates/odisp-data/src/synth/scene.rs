@@ -33,7 +33,7 @@ pub enum Shape {
     Van,
     /// A truck's cab from the front: a tall windscreen over a grille.
     TruckFront,
-    /// A pedestrian walking in profile: legs apart, one arm swinging.
+    /// A pedestrian walking in profile: legs apart, arms swinging.
     Walker,
     // unlabelled distractors
     /// A box, crate or cabinet.
@@ -133,7 +133,7 @@ pub struct SceneObject {
     /// False for distractors: drawn, in the dense disparity, never annotated.
     pub labelled: bool,
     /// Side lighting ([`SynthStyle::side_light`]): the brightness changes by this share across
-    /// the object's width (negative: lit from the right); 0 = evenly lit.
+    /// the object's width (its sign picks the side); 0 = evenly lit.
     pub light: f32,
     /// Ground shadow ([`SynthStyle::shadows`]): how much of the light the ground under the object
     /// loses (0 = no shadow).
