@@ -105,15 +105,13 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
         }
         Shape::CarRear => {
             if v >= 0.86 {
-                if (0.04..0.2).contains(&u) || (0.8..0.96).contains(&u) {
+                if pair(u, 0.04, 0.2) {
                     return Some(Part::Wheel);
                 }
                 return None;
             }
             if v >= 0.4 {
-                if (0.5..0.6).contains(&v)
-                    && ((0.05..0.22).contains(&u) || (0.78..0.95).contains(&u))
-                {
+                if (0.5..0.6).contains(&v) && pair(u, 0.05, 0.22) {
                     return Some(Part::Light);
                 }
                 if (0.66..0.76).contains(&v) && (0.38..0.62).contains(&u) {
@@ -152,12 +150,12 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
         }
         Shape::TruckRear => {
             if v >= 0.9 {
-                if (0.05..0.28).contains(&u) || (0.72..0.95).contains(&u) {
+                if pair(u, 0.05, 0.28) {
                     return Some(Part::Wheel);
                 }
                 return None;
             }
-            if v > 0.8 && ((0.03..0.15).contains(&u) || (0.85..0.97).contains(&u)) {
+            if v > 0.8 && pair(u, 0.03, 0.15) {
                 return Some(Part::Light);
             }
             if (u - 0.5).abs() < 0.01 && v < 0.8 {
@@ -190,7 +188,7 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
         }
         Shape::BusRear => {
             if v >= 0.92 {
-                if (0.06..0.26).contains(&u) || (0.74..0.94).contains(&u) {
+                if pair(u, 0.06, 0.26) {
                     return Some(Part::Wheel);
                 }
                 return None;
@@ -198,8 +196,7 @@ fn silhouette(shape: Shape, u: f32, v: f32, aspect: f32) -> Option<Part> {
             if (0.08..0.42).contains(&v) && (0.08..0.92).contains(&u) {
                 return Some(Part::Window);
             }
-            if (0.74..0.84).contains(&v) && ((0.05..0.17).contains(&u) || (0.83..0.95).contains(&u))
-            {
+            if (0.74..0.84).contains(&v) && pair(u, 0.05, 0.17) {
                 return Some(Part::Light);
             }
             if (0.62..0.7).contains(&v) && (0.38..0.62).contains(&u) {
