@@ -6,6 +6,9 @@
 # 1. Real OAK-D pairs (indoor; no real car, truck or cyclist: `cycles` shows a toy ride-on car and a
 #    kids' bike, `selfie` and `pov_hands` a person): every detection at score >= 0.5 is counted, and
 #    again at the model's own threshold (its operating point), which are drawn (OUT_DIR/oakd-drawn/).
+#    The rig's focal length and baseline are read from the folder's stereodemo_calibration.json
+#    (fx 451 px, baseline 0.075 m), so detections carry distances and get the size check (`odisp
+#    detect --help`, --no-size-check); ODISP_FLAGS adds flags to every detect and eval run (e.g. --no-size-check).
 #    Steps 2-4 score at the model's own threshold (`odisp eval`'s default).
 # 2. The held-out synthetic style (`odisp synth --style heldout`, a world no training style draws
 #    from): 120 pairs, seed 9101, scored by `odisp eval`.
@@ -29,18 +32,26 @@ threads=${ODISP_THREADS:-2}
 [ -x "$odisp" ] || { echo "error: $odisp not found; build it with cargo build --release" >&2; exit 1; }
 [ -d "$oakd" ] || { echo "error: OAK-D pairs not found in $oakd (set ODISP_OAKD)" >&2; exit 1; }
 mkdir -p "$out/oakd-stacked"
+# the rig: focal length and baseline from the pairs' calibration file
+rig=()
+if [ -f "$oakd/stereodemo_calibration.json" ]; then
+    read -r fx baseline < <(python3 -c 'import json,sys; c=json.load(open(sys.argv[1])); print(c["fx"], c["baseline_meters"])' "$oakd/stereodemo_calibration.json")
+    rig=(--focal "$fx" --baseline "$baseline")
+fi
+# shellcheck disable=SC2206 # extra flags are split on purpose
+extra=(${ODISP_FLAGS:-})
 
-echo "== real OAK-D pairs ($oakd), score >= 0.5"
+echo "== real OAK-D pairs ($oakd), score >= 0.5${rig:+, rig ${rig[*]}}"
 for left in "$oakd"/*_left.png; do
     name=$(basename "$left" _left.png)
     stacked="$out/oakd-stacked/$name.png"
     [ -f "$stacked" ] || "$odisp" stack "$left" "$oakd/${name}_right.png" -o "$stacked" >/dev/null
 done
 "$odisp" detect "$out/oakd-stacked" --model "$model" --threads "$threads" --force \
-    --score-threshold 0.5 --json "$out/oakd-detections.json" | tee "$out/oakd.txt" | tail -2
+    --score-threshold 0.5 "${rig[@]}" "${extra[@]}" --json "$out/oakd-detections.json" | tee "$out/oakd.txt" | tail -2
 echo "== real OAK-D pairs at the model's own score threshold (drawn)"
 "$odisp" detect "$out/oakd-stacked" --model "$model" --threads "$threads" --force \
-    --draw "$out/oakd-drawn" --json "$out/oakd-detections-default.json" \
+    "${rig[@]}" "${extra[@]}" --draw "$out/oakd-drawn" --json "$out/oakd-detections-default.json" \
     | tee "$out/oakd-default.txt" | grep '^score threshold' | cut -c1-40
 tail -2 "$out/oakd-default.txt"
 
@@ -66,21 +77,21 @@ PY
 echo "== held-out synthetic style (heldout, seed 9101, 120 pairs)"
 [ -d "$out/heldout-test" ] || "$odisp" synth --out "$out/heldout-test" --count 120 --seed 9101 \
     --style heldout --val-fraction 0 --test-fraction 1 >/dev/null
-"$odisp" eval --data "$out/heldout-test" --split test --model "$model" --threads "$threads" --json \
+"$odisp" eval --data "$out/heldout-test" --split test --model "$model" --threads "$threads" "${extra[@]}" --json \
     > "$out/heldout-eval.json"
 summary "$out/heldout-eval.json"
 
 echo "== in-world test split (street, seed 9001, 200 pairs), shift probe k = 20, 40, 60"
 [ -d "$out/synth-test" ] || "$odisp" synth --out "$out/synth-test" --count 200 --seed 9001 \
     --val-fraction 0 --test-fraction 1 >/dev/null
-"$odisp" eval --data "$out/synth-test" --split test --model "$model" --threads "$threads" \
+"$odisp" eval --data "$out/synth-test" --split test --model "$model" --threads "$threads" "${extra[@]}" \
     --shift-probe 20,40,60 --json > "$out/synth-test-eval.json"
 summary "$out/synth-test-eval.json"
 
 echo "== mixed rigs (street, seed 9201, 200 pairs: rectified, and misaligned up to dy 2 px)"
 [ -d "$out/rigs-test" ] || "$odisp" synth --out "$out/rigs-test" --count 200 --seed 9201 \
     --rig rectified:0 --rig misaligned:2 --val-fraction 0 --test-fraction 1 >/dev/null
-"$odisp" eval --data "$out/rigs-test" --split test --model "$model" --threads "$threads" --json \
+"$odisp" eval --data "$out/rigs-test" --split test --model "$model" --threads "$threads" "${extra[@]}" --json \
     > "$out/rigs-eval.json"
 python3 - "$out/rigs-eval.json" <<'PY'
 import json, sys

@@ -11,6 +11,7 @@
 //! * [`pair_check`]: whether two eye images look like two views of one scene (inputs read the
 //!   wrong way).
 //! * [`refine`]: a detection's dx refined by matching its left box in the right eye.
+//! * [`size_check`]: a detection's height in metres (box and disparity) against its class's.
 //! * [`flip`]: test-time stereo flip, detections of a pair and of its mirror image merged.
 //! * [`calib`]: focal length, baseline and distance `Z = f * B / d`.
 //! * [`draw`]: pictures of detections (Figure 6 style) with bundled-font labels.
@@ -33,6 +34,7 @@ pub mod outcomes;
 pub mod pair_check;
 pub mod plural;
 pub mod refine;
+pub mod size_check;
 pub mod stereo;
 pub mod tracks;
 pub mod zncc;

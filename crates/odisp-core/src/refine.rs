@@ -545,7 +545,11 @@ pub fn refine_disparity(
 /// Both eyes' luma over the rows the refinement of `dets` reads: the left boxes' rows, and in the
 /// right eye those rows moved by each detection's dy and the dy search (the two eyes converted on
 /// two threads).
-fn box_rows_luma(pair: &StereoPair, dets: &[Detection], cfg: &RefineConfig) -> (Luma, Luma) {
+pub(crate) fn box_rows_luma(
+    pair: &StereoPair,
+    dets: &[Detection],
+    cfg: &RefineConfig,
+) -> (Luma, Luma) {
     let (mut l, mut r) = (usize::MAX, 0usize);
     let (mut rl, mut rr) = (usize::MAX, 0usize);
     for d in dets.iter().filter(|d| d.score >= cfg.min_score) {

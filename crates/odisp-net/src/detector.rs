@@ -8,6 +8,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::detection::Detection;
 use odisp_core::flip;
 use odisp_core::refine::{refine_detections, refine_detections_with, RefineConfig};
+use odisp_core::size_check::SizeCheck;
 use odisp_core::stereo::{Scale, StereoPair};
 use odisp_ssd::input::{prepare, prepare_into, push_normalised_rows};
 use odisp_ssd::raw::{heads_to_priors, RawMap};
@@ -134,6 +135,10 @@ pub struct Detector {
     /// Refine each detection's dx and dy by matching its left box in the right eye
     /// (`odisp_core::refine`); `None` reports the network's own values.
     pub refine: Option<RefineConfig>,
+    /// Where the rig's baseline is known ([`detect_at`](Self::detect_at)), check each detection's
+    /// height in metres against its class's (`odisp_core::size_check`): an implausible one is
+    /// matched again or removed. `None` turns the check off.
+    pub size_check: Option<SizeCheck>,
     /// Also run the network on the pair's stereo mirror image and merge the two
     /// (`odisp_core::flip`): twice the inference, better calibrated scores.
     pub flip: bool,
@@ -228,6 +233,7 @@ impl Detector {
         // Validation during training measures the network itself.
         Detector {
             refine: None,
+            size_check: None,
             ..Detector::with_engine(meta.clone(), Box::new(engine))
         }
     }
@@ -240,6 +246,7 @@ impl Detector {
             engine,
             decode: DecodeConfig::default(),
             refine: Some(RefineConfig::default()),
+            size_check: Some(SizeCheck::default()),
             flip: false,
             zoom: None,
             inputs: Default::default(),
@@ -329,6 +336,9 @@ impl Detector {
         } else {
             ", network dx"
         };
+        if self.size_check.is_some() {
+            s += ", size check where the baseline is known";
+        }
         if self.flip {
             s += ", stereo flip";
         }
@@ -444,8 +454,19 @@ impl Detector {
     /// dx and dy refined by box matching unless `refine` is `None`. The steps: preprocessing and
     /// inference of the pair (and of its stereo mirror image with `--flip`), decoding (the
     /// [`flip_pass`](Self::flip_pass) merged in), the [`zoom_pass`](Self::zoom_pass) merged in
-    /// by [`merge_zoom`](Self::merge_zoom), and the refinement.
+    /// by [`merge_zoom`](Self::merge_zoom), and the refinement. No size check (no baseline):
+    /// see [`detect_at`](Self::detect_at).
     pub fn detect(&self, pair: &StereoPair) -> (Vec<Detection>, Timing) {
+        self.detect_at(pair, None)
+    }
+
+    /// [`detect`](Self::detect) for a rig of baseline `baseline_m` metres when it is known: then
+    /// the size check runs last (its time counted as refinement's).
+    pub fn detect_at(
+        &self,
+        pair: &StereoPair,
+        baseline_m: Option<f64>,
+    ) -> (Vec<Detection>, Timing) {
         let t0 = Instant::now();
         let norm = self.meta.normalisation;
         let mut reused = self.inputs.try_lock();
@@ -495,6 +516,9 @@ impl Detector {
         let t3 = Instant::now();
         if let Some(cfg) = &self.refine {
             refine_detections_with(pair, &mut dets, &alternatives, cfg);
+        }
+        if let (Some(check), Some(b)) = (&self.size_check, baseline_m) {
+            check.apply(pair, &mut dets, b as f32, self.refine.as_ref());
         }
         let t4 = Instant::now();
         (
@@ -775,6 +799,43 @@ mod tests {
         assert!(dets
             .iter()
             .all(|d| d.left.x1 <= 640.0 && d.left.y1 <= 320.0));
+    }
+
+    #[test]
+    fn the_size_check_runs_where_the_baseline_is_known() {
+        use odisp_core::size_check::Size;
+        let mut det = detector();
+        // a fresh network scores low: keep what it finds
+        det.decode.score_threshold = 0.0;
+        // a textured scene at disparity 30 everywhere: the refinement finds 30 for every box
+        let tex = |x: u32, y: u32| {
+            let mut s = x.wrapping_mul(2_654_435_761) ^ (y / 3).wrapping_mul(40_503);
+            s ^= s >> 13;
+            (s.wrapping_mul(1_274_126_177) >> 24) as u8
+        };
+        let left = image::RgbImage::from_fn(320, 160, |x, y| {
+            let v = tex(x, y);
+            image::Rgb([v, v, v])
+        });
+        let right = image::RgbImage::from_fn(320, 160, |x, y| {
+            let v = tex(x + 30, y);
+            image::Rgb([v, v, v])
+        });
+        let pair = StereoPair::new(left, right).unwrap();
+        let (all, _) = det.detect(&pair);
+        assert_eq!(det.detect_at(&pair, None).0, all, "no baseline, no check");
+        // at a baseline of 1 mm every box not cut by the top or bottom edge is millimetres tall
+        let check = det.size_check.unwrap();
+        let small = |d: &Detection| check.judge(d, 0.001, 160.0) == Size::TooSmall;
+        let n_small = all.iter().filter(|d| small(d)).count();
+        assert!(n_small > 0, "{} detections, none too small", all.len());
+        let (checked, _) = det.detect_at(&pair, Some(0.001));
+        assert_eq!(checked.len(), all.len() - n_small);
+        assert!(checked.iter().all(|d| !small(d)));
+        // turned off
+        det.size_check = None;
+        assert_eq!(det.detect_at(&pair, Some(0.001)).0, all);
+        assert!(!det.settings().contains("size check"));
     }
 
     #[test]

@@ -347,7 +347,7 @@ fn detect_one(
             None => None,
         },
     };
-    let (mut dets, t) = det.detect(&pair);
+    let (mut dets, t) = det.detect_at(&pair, calib.map(|c| c.baseline_m));
     apply_distance(&mut dets, calib.as_ref(), pair.width());
     Ok((pair, dets, t.total()))
 }

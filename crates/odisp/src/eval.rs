@@ -207,7 +207,12 @@ pub(crate) fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) ->
     let mut out = DetsById::new();
     for it in items {
         let pair = StereoPair::load_stacked(&it.image)?;
-        let (dets, _) = det.detect(&pair);
+        // the rig's baseline, for the size check
+        let baseline = match &it.calibration {
+            Some(c) => Some(odisp_core::calib::Calibration::load_json(c)?.baseline_m),
+            None => None,
+        };
+        let (dets, _) = det.detect_at(&pair, baseline);
         out.insert(
             it.id.clone(),
             ImageDetections {
@@ -301,6 +306,9 @@ pub fn run(mut a: Args) -> Result<ExitCode> {
             // Disparities are scored at the operating point only: refine just those detections.
             if let Some(r) = &mut det.refine {
                 r.min_score = threshold;
+            }
+            if let Some(c) = &mut det.size_check {
+                c.min_score = threshold;
             }
             let ds = Dataset::open(&a.data)?;
             let items = ds.split(&a.split)?;

@@ -61,6 +61,16 @@ pub struct EngineArgs {
     /// `dy_net` in --json output
     #[arg(long)]
     pub no_refine: bool,
+    /// Keep detections whatever size they imply. By default, where the rig's baseline B is known
+    /// (--baseline, --calib or a calibration beside the input), a detection h px tall at disparity
+    /// dx must be h * B / dx metres tall as its class can be: at least half and at most 1.6 times
+    /// a typical one (car 1.5 m, van 2 m, truck and bus 3 m, pedestrian and cyclist 1.7 m), with
+    /// 1 px + 10 % of dx allowed for the disparity's error, and only the upper bound for a box cut
+    /// by the top or bottom edge. One that is not is matched in the right eye once more from the
+    /// disparity at which it would be typical, and kept at that match if it correlates at least
+    /// 0.5 and makes the size plausible; otherwise it is removed
+    #[arg(long)]
+    pub no_size_check: bool,
     /// Also run the network on the pair's stereo mirror image (both eyes mirrored and swapped)
     /// and merge the two passes: an object both passes find keeps the mean score, one found by
     /// one pass only half its score. Twice the inference time
@@ -133,6 +143,9 @@ impl EngineArgs {
     pub fn apply_refine(&self, det: &mut Detector) -> Result<()> {
         if self.no_refine {
             det.refine = None;
+        }
+        if self.no_size_check {
+            det.size_check = None;
         }
         det.flip = self.flip;
         if let Some(iou) = self.box_vote {

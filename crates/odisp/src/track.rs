@@ -171,7 +171,7 @@ pub fn track_source(
             }
         }
         let t0 = Instant::now();
-        let (dets, _) = det.detect(&frame.pair);
+        let (dets, _) = det.detect_at(&frame.pair, calib.map(|c| c.baseline_m));
         let t1 = Instant::now();
         let fb = calib.map(|c| fb_at(c, frame.pair.width()));
         let objects = tracker.update(frame.time_s, &dets, fb);
