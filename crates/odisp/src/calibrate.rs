@@ -72,8 +72,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
         },
         device,
     );
-    // the threshold decides which boxes count; dx refinement does not change them
+    // the threshold decides which boxes count; dx refinement does not change them, and the size
+    // check, which would judge the network's own dx here, is left to `detect` and `eval`
     det.refine = None;
+    det.size_check = None;
     det.decode.score_threshold = operating_point::GRID[0];
     let by_id = crate::eval::run_model(&det, &items)?;
     let source = format!("{} split `{}`", a.data.display(), a.split);
