@@ -128,6 +128,8 @@ fn detect_json_draw_and_distance() {
         "700",
         "--baseline",
         "0.5",
+        // the run below without a rig gets no size check: compare like with like
+        "--no-size-check",
     ];
     let o = odisp(&args);
     let (out, err) = text(&o);
@@ -309,8 +311,10 @@ fn detect_sample(dir: &Path, extra: &[&str], name: &str) -> DetectionsFile {
 fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |extra: &[&str], name: &str| detect_sample(tmp.path(), extra, name);
-    let refined = run(&[], "refined.json");
-    let raw = run(&["--no-refine"], "raw.json");
+    // the sample's calibration beside it would turn the size check on, which judges refined and
+    // network disparities differently
+    let refined = run(&["--no-size-check"], "refined.json");
+    let raw = run(&["--no-refine", "--no-size-check"], "raw.json");
     let (r, n) = (&refined.images[0].detections, &raw.images[0].detections);
     assert!(!n.is_empty() && r.len() == n.len());
     assert!(n.iter().all(|d| d.dx_net.is_none() && d.dy_net.is_none()));
@@ -326,10 +330,58 @@ fn dx_refinement_keeps_the_network_value_and_no_refine_reports_it_alone() {
 }
 
 #[test]
+fn the_size_check_uses_the_calibration_beside_the_sample() {
+    use odisp_core::size_check::{Size, SizeCheck};
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], name: &str| detect_sample(tmp.path(), extra, name);
+    // a low threshold, so that there are boxes no car or truck could fill
+    let checked = run(&["--score-threshold", "0.05"], "checked.json");
+    let all = run(
+        &["--score-threshold", "0.05", "--no-size-check"],
+        "all.json",
+    );
+    let (c, a) = (&checked.images[0].detections, &all.images[0].detections);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let calib =
+        odisp_core::calib::Calibration::load_json(&root.join("samples/synth-000000.calib.json"))
+            .unwrap();
+    let check = SizeCheck::default();
+    let judge = |d: &odisp_core::detection::Detection| {
+        check.judge(
+            d,
+            calib.baseline_m as f32,
+            checked.images[0].eye_height as f32,
+        )
+    };
+    let implausible = a
+        .iter()
+        .filter(|d| judge(d) != Size::Plausible && judge(d) != Size::Unchecked);
+    let n = implausible.count();
+    assert!(n > 0, "no implausible detection among {}", a.len());
+    assert!(
+        c.len() < a.len() && c.len() >= a.len() - n,
+        "{} of {}",
+        c.len(),
+        a.len()
+    );
+    // every detection kept is plausible, and is one of the unchecked run's (rematched ones with a
+    // new disparity)
+    for d in c {
+        assert!(
+            matches!(judge(d), Size::Plausible | Size::Unchecked),
+            "{d:?}"
+        );
+        assert!(a
+            .iter()
+            .any(|e| e.left == d.left && e.class == d.class && e.score == d.score));
+    }
+}
+
+#[test]
 fn flip_merges_the_pair_with_its_stereo_mirror_image() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |extra: &[&str], name: &str| {
-        let mut args = vec!["--no-refine"];
+        let mut args = vec!["--no-refine", "--no-size-check"];
         args.extend_from_slice(extra);
         detect_sample(tmp.path(), &args, name)
     };
