@@ -48,12 +48,12 @@ for left in "$oakd"/*_left.png; do
     [ -f "$stacked" ] || "$odisp" stack "$left" "$oakd/${name}_right.png" -o "$stacked" >/dev/null
 done
 "$odisp" detect "$out/oakd-stacked" --model "$model" --threads "$threads" --force \
-    --score-threshold 0.5 "${rig[@]}" "${extra[@]}" --json "$out/oakd-detections.json" | tee "$out/oakd.txt" | tail -2
+    --score-threshold 0.5 "${rig[@]}" "${extra[@]}" --json "$out/oakd-detections.json" | tee "$out/oakd.txt" | tail -3
 echo "== real OAK-D pairs at the model's own score threshold (drawn)"
 "$odisp" detect "$out/oakd-stacked" --model "$model" --threads "$threads" --force \
     "${rig[@]}" "${extra[@]}" --draw "$out/oakd-drawn" --json "$out/oakd-detections-default.json" \
     | tee "$out/oakd-default.txt" | grep '^score threshold' | cut -c1-40
-tail -2 "$out/oakd-default.txt"
+tail -3 "$out/oakd-default.txt"
 
 summary() { # one line of figures from an `odisp eval --json` report
     python3 - "$1" <<'PY'

@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use odisp_core::detection::Detection;
 use odisp_core::flip;
 use odisp_core::refine::{refine_detections, refine_detections_with, RefineConfig};
-use odisp_core::size_check::SizeCheck;
+use odisp_core::size_check::{SizeCheck, SizeOutcome};
 use odisp_core::stereo::{Scale, StereoPair};
 use odisp_ssd::input::{prepare, prepare_into, push_normalised_rows};
 use odisp_ssd::raw::{heads_to_priors, RawMap};
@@ -467,6 +467,17 @@ impl Detector {
         pair: &StereoPair,
         baseline_m: Option<f64>,
     ) -> (Vec<Detection>, Timing) {
+        let (dets, t, _) = self.detect_checked(pair, baseline_m);
+        (dets, t)
+    }
+
+    /// [`detect_at`](Self::detect_at), also saying what the size check did (`None` where it did
+    /// not run: no baseline, or the check off).
+    pub fn detect_checked(
+        &self,
+        pair: &StereoPair,
+        baseline_m: Option<f64>,
+    ) -> (Vec<Detection>, Timing, Option<SizeOutcome>) {
         let t0 = Instant::now();
         let norm = self.meta.normalisation;
         let mut reused = self.inputs.try_lock();
@@ -517,9 +528,12 @@ impl Detector {
         if let Some(cfg) = &self.refine {
             refine_detections_with(pair, &mut dets, &alternatives, cfg);
         }
-        if let (Some(check), Some(b)) = (&self.size_check, baseline_m) {
-            check.apply(pair, &mut dets, b as f32, self.refine.as_ref());
-        }
+        let size = match (&self.size_check, baseline_m) {
+            (Some(check), Some(b)) => {
+                Some(check.apply(pair, &mut dets, b as f32, self.refine.as_ref()))
+            }
+            _ => None,
+        };
         let t4 = Instant::now();
         (
             dets,
@@ -531,6 +545,7 @@ impl Detector {
                     .saturating_sub(zoom_time.0 + zoom_time.1),
                 refine: t4 - t3 + flip_refine,
             },
+            size,
         )
     }
 

@@ -6,6 +6,7 @@ use anyhow::{bail, Context, Result};
 use odisp_core::calib::Calibration;
 use odisp_core::detection::{Detection, DetectionsFile, ImageDetections};
 use odisp_core::draw::{draw_detections, tidy};
+use odisp_core::size_check::SizeOutcome;
 use odisp_core::stereo::{save_rgb, StereoPair};
 use odisp_data::dataset::ground_truth;
 use odisp_data::voc;
@@ -225,9 +226,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let quiet = a.json.to_stdout();
     let mut images = Vec::new();
     let mut total = Duration::ZERO;
+    let mut sizes = SizeTally::default();
     for job in &jobs {
-        let (pair, dets, time) = detect_one(&det, &a, job)?;
+        let (pair, dets, time, size) = detect_one(&det, &a, job)?;
         total += time;
+        sizes.add(size);
         if !quiet {
             print_table(&job.name, &pair, &dets, time);
         }
@@ -262,8 +265,45 @@ pub fn run(a: Args) -> Result<ExitCode> {
             );
             println!("{summary}");
         }
+        if let Some(line) = sizes.line(jobs.len()) {
+            println!("{line}");
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What the size check did over a run's pairs.
+#[derive(Default)]
+struct SizeTally {
+    pairs: usize,
+    removed: usize,
+    rematched: usize,
+}
+
+impl SizeTally {
+    fn add(&mut self, o: Option<SizeOutcome>) {
+        if let Some(o) = o {
+            self.pairs += 1;
+            self.removed += o.removed;
+            self.rematched += o.rematched;
+        }
+    }
+
+    /// One line for the report, where the check ran on at least one pair.
+    fn line(&self, pairs: usize) -> Option<String> {
+        (self.pairs > 0).then(|| {
+            let n = |k: usize| if k == 1 { "" } else { "s" };
+            format!(
+                "size check (the rig's baseline known for {} of {pairs} pair{}): {} detection{} \
+                 removed, {} given a new disparity (--no-size-check keeps them as found)",
+                self.pairs,
+                n(pairs),
+                self.removed,
+                n(self.removed),
+                self.rematched
+            )
+        })
+    }
 }
 
 /// `./odisp-detect`, where a run without inputs draws the bundled samples: made (and marked) by
@@ -330,7 +370,7 @@ fn detect_one(
     det: &Detector,
     a: &Args,
     job: &Job,
-) -> Result<(StereoPair, Vec<Detection>, Duration)> {
+) -> Result<(StereoPair, Vec<Detection>, Duration, Option<SizeOutcome>)> {
     let pair = (job.load)()?;
     if job.first && !a.no_pair_check {
         let reading = match (&a.left, a.sbs) {
@@ -347,9 +387,9 @@ fn detect_one(
             None => None,
         },
     };
-    let (mut dets, t) = det.detect_at(&pair, calib.map(|c| c.baseline_m));
+    let (mut dets, t, size) = det.detect_checked(&pair, calib.map(|c| c.baseline_m));
     apply_distance(&mut dets, calib.as_ref(), pair.width());
-    Ok((pair, dets, t.total()))
+    Ok((pair, dets, t.total(), size))
 }
 
 /// The pair drawn with its detections (and the annotation beside it, when there is one) into

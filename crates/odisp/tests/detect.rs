@@ -364,6 +364,27 @@ fn the_size_check_uses_the_calibration_beside_the_sample() {
         c.len(),
         a.len()
     );
+    // the report says what the check did
+    let sample = root.join("samples/synth-000000.png");
+    let o = Command::new(env!("CARGO_BIN_EXE_odisp"))
+        .args(["detect", s(&sample), "--score-threshold", "0.05"])
+        .env("ODISP_HOME", &root)
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let removed = a.len() - c.len();
+    let word = if removed == 1 {
+        "detection"
+    } else {
+        "detections"
+    };
+    assert!(
+        out.contains(&format!(
+            "size check (the rig's baseline known for 1 of 1 pair): {removed} {word} removed"
+        )),
+        "{out}"
+    );
     // every detection kept is plausible, and is one of the unchecked run's (rematched ones with a
     // new disparity)
     for d in c {
