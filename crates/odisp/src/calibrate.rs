@@ -77,7 +77,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     det.refine = None;
     det.size_check = None;
     det.decode.score_threshold = operating_point::GRID[0];
-    let by_id = crate::eval::run_model(&det, &items)?;
+    let (by_id, _) = crate::eval::run_model(&det, &items)?;
     let source = format!("{} split `{}`", a.data.display(), a.split);
     let scoring = SplitScoring::load(&ds, &a.split, &by_id, &source, true)?;
     let images = scoring.images();

@@ -226,7 +226,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let quiet = a.json.to_stdout();
     let mut images = Vec::new();
     let mut total = Duration::ZERO;
-    let mut sizes = SizeTally::default();
+    let mut sizes = crate::size_tally::SizeTally::default();
     for job in &jobs {
         let (pair, dets, time, size) = detect_one(&det, &a, job)?;
         total += time;
@@ -270,40 +270,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// What the size check did over a run's pairs.
-#[derive(Default)]
-struct SizeTally {
-    pairs: usize,
-    removed: usize,
-    rematched: usize,
-}
-
-impl SizeTally {
-    fn add(&mut self, o: Option<SizeOutcome>) {
-        if let Some(o) = o {
-            self.pairs += 1;
-            self.removed += o.removed;
-            self.rematched += o.rematched;
-        }
-    }
-
-    /// One line for the report, where the check ran on at least one pair.
-    fn line(&self, pairs: usize) -> Option<String> {
-        (self.pairs > 0).then(|| {
-            let n = |k: usize| if k == 1 { "" } else { "s" };
-            format!(
-                "size check (the rig's baseline known for {} of {pairs} pair{}): {} detection{} \
-                 removed, {} given a new disparity (--no-size-check keeps them as found)",
-                self.pairs,
-                n(pairs),
-                self.removed,
-                n(self.removed),
-                self.rematched
-            )
-        })
-    }
 }
 
 /// `./odisp-detect`, where a run without inputs draws the bundled samples: made (and marked) by

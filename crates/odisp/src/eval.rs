@@ -1,6 +1,7 @@
 //! `odisp eval --data DIR [--model FILE | --detections FILE] [--shift-probe K,...] [--plots DIR]`.
 
 use crate::progress::bar;
+use crate::size_tally::SizeTally;
 use anyhow::{bail, Result};
 use odisp_core::detection::{DetectionsFile, ImageDetections};
 use odisp_core::metrics::{DisparityReport, EvalConfig, EvalReport};
@@ -201,10 +202,14 @@ fn load_detections(path: &std::path::Path) -> Result<DetsById> {
     Ok(by_id)
 }
 
-/// Run the detector over the split.
-pub(crate) fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) -> Result<DetsById> {
+/// Run the detector over the split; also what the size check did there.
+pub(crate) fn run_model(
+    det: &Detector,
+    items: &[&odisp_data::dataset::Item],
+) -> Result<(DetsById, SizeTally)> {
     let pb = bar(items.len() as u64, "detect");
     let mut out = DetsById::new();
+    let mut sizes = SizeTally::default();
     for it in items {
         let pair = StereoPair::load_stacked(&it.image)?;
         // the rig's baseline, for the size check
@@ -212,7 +217,8 @@ pub(crate) fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) ->
             Some(c) => Some(odisp_core::calib::Calibration::load_json(c)?.baseline_m),
             None => None,
         };
-        let (dets, _) = det.detect_at(&pair, baseline);
+        let (dets, _, size) = det.detect_checked(&pair, baseline);
+        sizes.add(size);
         out.insert(
             it.id.clone(),
             ImageDetections {
@@ -226,7 +232,7 @@ pub(crate) fn run_model(det: &Detector, items: &[&odisp_data::dataset::Item]) ->
         pb.inc(1);
     }
     pb.finish_and_clear();
-    Ok(out)
+    Ok((out, sizes))
 }
 
 /// What scoring a split gives.
@@ -286,6 +292,8 @@ pub fn run(mut a: Args) -> Result<ExitCode> {
     }
     let inputs = crate::outputs::Inputs::new(a.detections.iter().map(|p| p.as_path()));
     a.json.check(a.force, Some(&inputs))?;
+    // what the size check did (nothing when scoring a detections file)
+    let mut sizes = SizeTally::default();
     let (by_id, source, det) = match &a.detections {
         Some(p) => (load_detections(p)?, p.display().to_string(), None),
         None => {
@@ -312,7 +320,8 @@ pub fn run(mut a: Args) -> Result<ExitCode> {
             }
             let ds = Dataset::open(&a.data)?;
             let items = ds.split(&a.split)?;
-            let by_id = run_model(&det, &items)?;
+            let by_id;
+            (by_id, sizes) = run_model(&det, &items)?;
             (
                 by_id,
                 "the model's detections".to_string(),
@@ -362,11 +371,17 @@ pub fn run(mut a: Args) -> Result<ExitCode> {
         if !per_rig.is_empty() {
             v["per_rig"] = crate::json_report::to_value(&per_rig)?;
         }
+        if sizes.pairs > 0 {
+            v["size_check"] = crate::json_report::to_value(&sizes)?;
+        }
         a.json.write(&v)?;
     }
     if !a.json.to_stdout() {
         if let Some(s) = &settings {
             println!("Detector                            {s}");
+        }
+        if let Some(line) = sizes.line(r.images) {
+            println!("{line}");
         }
         print_report(&r);
         if let Some(n) = &network {

@@ -24,6 +24,7 @@ mod outputs;
 mod pair_check;
 mod progress;
 mod rig;
+mod size_tally;
 mod stack;
 mod synth;
 mod threads;
