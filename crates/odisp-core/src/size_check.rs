@@ -3,7 +3,8 @@
 //!
 //! An object `h` pixels tall at disparity `dx` pixels, seen by a rig of baseline `B` metres, is
 //! `H = h * B / dx` metres tall (the focal length cancels: `Z = f * B / dx` and `H = h * Z / f`).
-//! So once the baseline is known, every detection says how big it is. A box taken for a car that
+//! So once the baseline is known, every detection says how big it is (in an image of square
+//! pixels: one resized to another aspect ratio scales `h` and `dx` differently). A box taken for a car that
 //! would be 7 cm tall (a wall socket), or a "truck" 80 cm tall (an armchair), is not that object;
 //! nor is a box whose refined disparity latched onto a wrong match three times the true one (it
 //! would report the object three times nearer than it is).

@@ -68,7 +68,8 @@ pub struct EngineArgs {
     /// 1 px + 10 % of dx allowed for the disparity's error, and only the upper bound for a box cut
     /// by the top or bottom edge. One that is not is matched in the right eye once more from the
     /// disparity at which it would be typical, and kept at that match if it correlates at least
-    /// 0.5 and makes the size plausible; otherwise it is removed
+    /// 0.5 and makes the size plausible; otherwise it is removed. It assumes square pixels: for
+    /// a pair resized to another aspect ratio (`odisp stack --resize`), pass this flag
     #[arg(long)]
     pub no_size_check: bool,
     /// Also run the network on the pair's stereo mirror image (both eyes mirrored and swapped)

@@ -86,6 +86,14 @@ pub fn run_stack(a: StackArgs) -> Result<ExitCode> {
         scale.sy,
         1.0 / scale.sx
     );
+    if (scale.sy / scale.sx - 1.0).abs() > 0.02 {
+        println!(
+            "note: the eyes changed aspect ratio: heights in metres from a box and its disparity \
+             come out sy/sx = {:.3} times the true ones here, so detect, eval and track need \
+             --no-size-check on this image",
+            scale.sy / scale.sx
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 
