@@ -208,83 +208,42 @@ mod tests {
         Detection::from_disparity(class, 0.9, BBox::new(100.0, y0, 160.0, y0 + h), dx, 0.0)
     }
 
+    /// The default check's verdict on a box 60 px wide from row `y0`, `h` px tall at disparity
+    /// `dx`, baseline 0.5 m, in an image 320 rows tall.
+    fn size(class: &str, y0: f32, h: f32, dx: f32) -> Size {
+        SizeCheck::default().judge(&det(class, y0, h, dx), 0.5, 320.0)
+    }
+
     #[test]
     fn height_in_metres_decides() {
-        let c = SizeCheck::default();
         // baseline 0.5 m: a car 60 px tall at dx 20 is 1.5 m tall
-        assert_eq!(
-            c.judge(&det("car", 50.0, 60.0, 20.0), 0.5, 320.0),
-            Size::Plausible
-        );
+        assert_eq!(size("car", 50.0, 60.0, 20.0), Size::Plausible);
         // the same box at dx 80 would be 0.375 m; even at dx 71 (80 - 9 px) 0.42 m: too small
-        assert_eq!(
-            c.judge(&det("car", 50.0, 60.0, 80.0), 0.5, 320.0),
-            Size::TooSmall
-        );
+        assert_eq!(size("car", 50.0, 60.0, 80.0), Size::TooSmall);
         // at dx 5 it would be 6 m; at 6.5 (5 + 1.5 px) still 4.6 m > 2.4 m: too large
-        assert_eq!(
-            c.judge(&det("car", 50.0, 60.0, 5.0), 0.5, 320.0),
-            Size::TooLarge
-        );
+        assert_eq!(size("car", 50.0, 60.0, 5.0), Size::TooLarge);
         // the tolerance: at dx 50 the car is 0.6 m, but at dx 44 (50 - 6) 0.68 m, under 0.75
-        assert_eq!(
-            c.judge(&det("car", 50.0, 60.0, 50.0), 0.5, 320.0),
-            Size::TooSmall
-        );
+        assert_eq!(size("car", 50.0, 60.0, 50.0), Size::TooSmall);
         // at dx 40 it is 0.75 m, and 0.85 m at dx 35: plausible (a car half hidden)
-        assert_eq!(
-            c.judge(&det("car", 50.0, 60.0, 40.0), 0.5, 320.0),
-            Size::Plausible
-        );
+        assert_eq!(size("car", 50.0, 60.0, 40.0), Size::Plausible);
         // a truck must be taller than a car
-        assert_eq!(
-            c.judge(&det("truck", 50.0, 60.0, 20.0), 0.5, 320.0),
-            Size::Plausible
-        );
-        assert_eq!(
-            c.judge(&det("truck", 50.0, 60.0, 40.0), 0.5, 320.0),
-            Size::TooSmall
-        );
+        assert_eq!(size("truck", 50.0, 60.0, 20.0), Size::Plausible);
+        assert_eq!(size("truck", 50.0, 60.0, 40.0), Size::TooSmall);
     }
 
     #[test]
     fn cut_boxes_unknown_classes_and_no_disparity_are_not_too_small() {
-        let c = SizeCheck::default();
         // cut by the top or the bottom edge: only part of the object is seen
-        assert_eq!(
-            c.judge(&det("car", 0.0, 60.0, 80.0), 0.5, 320.0),
-            Size::Plausible
-        );
-        assert_eq!(
-            c.judge(&det("car", 260.0, 60.0, 80.0), 0.5, 320.0),
-            Size::Plausible
-        );
+        assert_eq!(size("car", 0.0, 60.0, 80.0), Size::Plausible);
+        assert_eq!(size("car", 260.0, 60.0, 80.0), Size::Plausible);
         // but a cut box can still be too large
-        assert_eq!(
-            c.judge(&det("car", 0.0, 60.0, 5.0), 0.5, 320.0),
-            Size::TooLarge
-        );
-        assert_eq!(
-            c.judge(&det("dog", 50.0, 60.0, 80.0), 0.5, 320.0),
-            Size::Unchecked
-        );
-        assert_eq!(
-            c.judge(&det("Car", 50.0, 60.0, 80.0), 0.5, 320.0),
-            Size::TooSmall
-        );
-        assert_eq!(
-            c.judge(&det("car", 50.0, 60.0, 0.0), 0.5, 320.0),
-            Size::Unchecked
-        );
-        assert_eq!(
-            c.judge(&det("car", 50.0, 60.0, f32::NAN), 0.5, 320.0),
-            Size::Unchecked
-        );
+        assert_eq!(size("car", 0.0, 60.0, 5.0), Size::TooLarge);
+        assert_eq!(size("dog", 50.0, 60.0, 80.0), Size::Unchecked);
+        assert_eq!(size("Car", 50.0, 60.0, 80.0), Size::TooSmall);
+        assert_eq!(size("car", 50.0, 60.0, 0.0), Size::Unchecked);
+        assert_eq!(size("car", 50.0, 60.0, f32::NAN), Size::Unchecked);
         // tiny disparities: the object may be arbitrarily far, never too small
-        assert_eq!(
-            c.judge(&det("car", 50.0, 4.0, 0.8), 0.5, 320.0),
-            Size::Plausible
-        );
+        assert_eq!(size("car", 50.0, 4.0, 0.8), Size::Plausible);
     }
 
     /// A 320x160 pair: a textured object (x 100..160, y 50..110 in the left eye) at disparity
