@@ -216,34 +216,39 @@ mod tests {
 
     #[test]
     fn height_in_metres_decides() {
-        // baseline 0.5 m: a car 60 px tall at dx 20 is 1.5 m tall
-        assert_eq!(size("car", 50.0, 60.0, 20.0), Size::Plausible);
-        // the same box at dx 80 would be 0.375 m; even at dx 71 (80 - 9 px) 0.42 m: too small
-        assert_eq!(size("car", 50.0, 60.0, 80.0), Size::TooSmall);
-        // at dx 5 it would be 6 m; at 6.5 (5 + 1.5 px) still 4.6 m > 2.4 m: too large
-        assert_eq!(size("car", 50.0, 60.0, 5.0), Size::TooLarge);
-        // the tolerance: at dx 50 the car is 0.6 m, but at dx 44 (50 - 6) 0.68 m, under 0.75
-        assert_eq!(size("car", 50.0, 60.0, 50.0), Size::TooSmall);
-        // at dx 40 it is 0.75 m, and 0.85 m at dx 35: plausible (a car half hidden)
-        assert_eq!(size("car", 50.0, 60.0, 40.0), Size::Plausible);
-        // a truck must be taller than a car
-        assert_eq!(size("truck", 50.0, 60.0, 20.0), Size::Plausible);
-        assert_eq!(size("truck", 50.0, 60.0, 40.0), Size::TooSmall);
-    }
-
-    #[test]
-    fn cut_boxes_unknown_classes_and_no_disparity_are_not_too_small() {
-        // cut by the top or the bottom edge: only part of the object is seen
-        assert_eq!(size("car", 0.0, 60.0, 80.0), Size::Plausible);
-        assert_eq!(size("car", 260.0, 60.0, 80.0), Size::Plausible);
-        // but a cut box can still be too large
-        assert_eq!(size("car", 0.0, 60.0, 5.0), Size::TooLarge);
-        assert_eq!(size("dog", 50.0, 60.0, 80.0), Size::Unchecked);
-        assert_eq!(size("Car", 50.0, 60.0, 80.0), Size::TooSmall);
-        assert_eq!(size("car", 50.0, 60.0, 0.0), Size::Unchecked);
-        assert_eq!(size("car", 50.0, 60.0, f32::NAN), Size::Unchecked);
-        // tiny disparities: the object may be arbitrarily far, never too small
-        assert_eq!(size("car", 50.0, 4.0, 0.8), Size::Plausible);
+        use Size::*;
+        // (class, top row, height, dx, verdict); baseline 0.5 m, so a car 60 px tall at dx 20 is
+        // 1.5 m tall
+        let cases = [
+            ("car", 50.0, 60.0, 20.0, Plausible),
+            // at dx 80 it would be 0.375 m; even at dx 71 (80 - 9 px) 0.42 m
+            ("car", 50.0, 60.0, 80.0, TooSmall),
+            // at dx 5 it would be 6 m; at 6.5 (5 + 1.5 px) still 4.6 m > 2.4 m
+            ("car", 50.0, 60.0, 5.0, TooLarge),
+            // the tolerance: at dx 50 the car is 0.6 m, at dx 44 (50 - 6) 0.68 m, under 0.75
+            ("car", 50.0, 60.0, 50.0, TooSmall),
+            // at dx 40 it is 0.75 m, and 0.86 m at dx 35: a car half hidden
+            ("car", 50.0, 60.0, 40.0, Plausible),
+            // a truck must be taller than a car
+            ("truck", 50.0, 60.0, 20.0, Plausible),
+            ("truck", 50.0, 60.0, 40.0, TooSmall),
+            // cut by the top or the bottom edge: only part of the object is seen ...
+            ("car", 0.0, 60.0, 80.0, Plausible),
+            ("car", 260.0, 60.0, 80.0, Plausible),
+            // ... but a cut box can still be too large
+            ("car", 0.0, 60.0, 5.0, TooLarge),
+            // classes without a typical height, and no disparity to measure by
+            ("dog", 50.0, 60.0, 80.0, Unchecked),
+            ("Car", 50.0, 60.0, 80.0, TooSmall),
+            ("car", 50.0, 60.0, 0.0, Unchecked),
+            ("car", 50.0, 60.0, f32::NAN, Unchecked),
+            // tiny disparities: the object may be arbitrarily far, never too small
+            ("car", 50.0, 4.0, 0.8, Plausible),
+        ];
+        for (class, y0, h, dx, want) in cases {
+            let got = SizeCheck::default().judge(&det(class, y0, h, dx), 0.5, 320.0);
+            assert_eq!(got, want, "{class} from row {y0}, {h} px tall at dx {dx}");
+        }
     }
 
     /// A 320x160 pair: a textured object (x 100..160, y 50..110 in the left eye) at disparity
