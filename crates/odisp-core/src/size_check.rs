@@ -159,6 +159,11 @@ impl SizeCheck {
         }
         let mut keep = vec![true; dets.len()];
         if let Some(cfg) = refine {
+            // every implausible detection is matched, whatever the refinement's own `min_score`
+            let cfg = &RefineConfig {
+                min_score: f32::NEG_INFINITY,
+                ..*cfg
+            };
             let subset: Vec<Detection> = bad.iter().map(|&i| dets[i].clone()).collect();
             let (left, right) = box_rows_luma(pair, &subset, cfg);
             for &i in &bad {
@@ -299,6 +304,25 @@ mod tests {
         assert!((dets[0].right.x0 - 80.0).abs() < 0.3);
         assert_eq!(dets[1].dx, 20.0, "a plausible detection is left alone");
         assert_eq!(dets[2].dx, 80.0, "an unchecked class is left alone");
+        // the refinement's own score floor does not keep a detection from being matched again
+        let high = RefineConfig {
+            min_score: 0.95,
+            ..cfg
+        };
+        let mut dets = vec![det("car", 50.0, 60.0, 80.0)];
+        let out = c.apply(&p, &mut dets, 0.5, Some(&high));
+        assert_eq!(
+            out,
+            SizeOutcome {
+                rematched: 1,
+                removed: 0
+            }
+        );
+        assert!(
+            (dets[0].dx - 20.0).abs() < 0.3,
+            "rematched at {}",
+            dets[0].dx
+        );
         // without refinement the implausible one goes
         let mut dets = vec![det("car", 50.0, 60.0, 80.0), det("car", 50.0, 60.0, 20.0)];
         let out = c.apply(&p, &mut dets, 0.5, None);
