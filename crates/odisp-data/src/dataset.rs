@@ -8,7 +8,8 @@
 //! DIR/Disparity/NAME.png          optional dense left-eye disparity, KITTI 16-bit encoding
 //! DIR/Calibration/NAME.json       optional {"focal_px", "baseline_m"} for distance
 //! ```
-//! **Flat layout** (labelImg's default): each image beside its same-named `.xml`.
+//! **Flat layout** (labelImg's default): each image beside its same-named `.xml`, and optionally
+//! `NAME.calib.json` (its rig, as in `Calibration/`).
 
 use crate::error::{invalid, io, Result};
 use crate::voc::{self, Annotation, Loaded};
@@ -144,7 +145,7 @@ impl Dataset {
                     Item {
                         annotation: existing(p.with_extension("xml")),
                         disparity: None,
-                        calibration: None,
+                        calibration: existing(root.join(format!("{id}.calib.json"))),
                         image: p,
                         id,
                     }

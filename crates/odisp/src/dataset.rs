@@ -1,4 +1,4 @@
-//! `odisp dataset check`.
+//! `odisp dataset check` and `odisp dataset rig`.
 
 use crate::progress::bar;
 use anyhow::Result;
@@ -26,6 +26,29 @@ Example:\n  odisp dataset check data/synth"
         /// Print every warning (by default the first 10)
         #[arg(long)]
         all_warnings: bool,
+    },
+    /// Record the stereo rig of every image of a dataset, for distances and the size check
+    #[command(
+        after_help = "Writes each image's calibration where `odisp eval`, `detect` and `train` look for it: \
+DIR/Calibration/NAME.json in the VOC layout, NAME.calib.json beside the image in a flat folder (such as \
+`odisp label` works on). The focal length is in pixels at the image's per-eye width, which the file \
+records. With the baseline known, `odisp eval` and `detect` check each detection's height in metres \
+(`odisp detect --help`, --no-size-check) and `detect` reports distances. Existing calibration files are \
+kept unless --force is given.\n\n\
+Examples:\n  odisp dataset rig data/mine --focal 451 --baseline 0.075\n  odisp dataset rig data/kitti-like --calib calib_cam_to_cam.txt --name kitti"
+    )]
+    Rig {
+        /// Dataset folder (VOC layout or flat labelImg folder)
+        dir: PathBuf,
+        #[command(flatten)]
+        rig: crate::rig::RigArgs,
+        /// A name for the rig, written into each file: a dataset whose images name two or more
+        /// rigs gets a report per rig from `odisp eval`
+        #[arg(long)]
+        name: Option<String>,
+        /// Replace calibration files that exist
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -105,6 +128,12 @@ pub fn print_report(r: &CheckReport, all_warnings: bool) {
 
 pub fn run(c: Command) -> Result<ExitCode> {
     match c {
+        Command::Rig {
+            dir,
+            rig,
+            name,
+            force,
+        } => crate::dataset_rig::run(&dir, &rig, name.as_deref(), force),
         Command::Check {
             dir,
             json,

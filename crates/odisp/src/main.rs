@@ -7,6 +7,7 @@ mod bench_train;
 mod broken_pipe;
 mod calibrate;
 mod dataset;
+mod dataset_rig;
 mod demo;
 mod detect;
 mod eval;

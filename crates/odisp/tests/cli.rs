@@ -669,3 +669,71 @@ fn a_closed_stdout_ends_quietly() {
     assert_eq!(o.status.code(), Some(141), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn dataset_rig_records_the_rig_beside_every_image() {
+    let tmp = tempfile::tempdir().unwrap();
+    let voc = tmp.path().join("s");
+    synth(&voc, "3");
+    let v = voc.to_str().unwrap();
+    // the synthetic set has its rig already: not replaced without --force
+    let o = odisp(&["dataset", "rig", v, "--focal", "300", "--baseline", "0.2"]);
+    assert_one_line_error(&o, "Calibration", "--force");
+    assert_one_line_error(
+        &odisp(&["dataset", "rig", v]),
+        "odisp dataset rig",
+        "--focal",
+    );
+    let o = odisp(&[
+        "dataset",
+        "rig",
+        v,
+        "--focal",
+        "300",
+        "--baseline",
+        "0.2",
+        "--name",
+        "mine",
+        "--force",
+    ]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(
+        text(&o).0.contains("wrote 3 calibration files"),
+        "{:?}",
+        text(&o)
+    );
+    let c: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(voc.join("Calibration/000002.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        (c["focal_px"].as_f64(), c["baseline_m"].as_f64()),
+        (Some(300.0), Some(0.2))
+    );
+    assert_eq!(
+        (c["image_width"].as_u64(), c["rig"].as_str()),
+        (Some(160), Some("mine"))
+    );
+    // a flat folder (images beside their annotations) gets NAME.calib.json, which its loader reads
+    let flat = tmp.path().join("f");
+    std::fs::create_dir(&flat).unwrap();
+    for sub in ["JPEGImages", "Annotations"] {
+        for e in std::fs::read_dir(voc.join(sub)).unwrap() {
+            let p = e.unwrap().path();
+            std::fs::copy(&p, flat.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let f = flat.to_str().unwrap();
+    let o = odisp(&["dataset", "rig", f, "--focal", "300", "--baseline", "0.2"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(flat.join("000000.calib.json").is_file());
+    let o = odisp(&[
+        "eval", "--data", f, "--split", "all", "-q", "--engine", "burn",
+    ]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        out.contains("size check (the rig's baseline known for 3 of 3 pairs)"),
+        "{out}"
+    );
+}
