@@ -1,5 +1,5 @@
 //! The README's own-data walkthrough end to end, as a user runs it: a flat folder of stacked pairs
-//! labelled through `odisp label`'s HTTP API (the browser's calls), `odisp train --data` with no
+//! labelled through `odisp label`'s HTTP API (the browser's calls), its rig recorded by `odisp dataset rig`, `odisp train --data` with no
 //! other flag than a step limit (fine-tuning the bundled model; `person`, a class it does not know,
 //! is added and `truck` dropped), `odisp eval --plots`, `odisp export`, and `odisp detect --engine
 //! ort` on the export. Needs ONNX Runtime for the last step (`pip install onnxruntime`; `bash
@@ -138,6 +138,18 @@ fn label_fine_tune_evaluate_export_detect() {
         "{labelled:?} cars and persons"
     );
 
+    // the rig, for distances and the size check
+    let (out, _) = ok(&odisp(&[
+        "dataset",
+        "rig",
+        pairs.to_str().unwrap(),
+        "--focal",
+        "451",
+        "--baseline",
+        "0.075",
+    ]));
+    assert!(out.contains("NAME.calib.json beside each image"), "{out}");
+
     // 3. fine-tune the bundled model: no config, two steps
     let run = tmp.path().join("run");
     let (out, err) = ok(&odisp(&[
@@ -184,6 +196,10 @@ fn label_fine_tune_evaluate_export_detect() {
         plots.to_str().unwrap(),
     ]));
     assert!(out.contains("Precision (all classes)"), "{out}");
+    assert!(
+        out.contains("size check (the rig's baseline known for"),
+        "{out}"
+    );
     for f in odisp_plot::report::FILES {
         let img = image::open(plots.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         assert!(img.width() >= 480, "{f}");
@@ -217,6 +233,11 @@ fn label_fine_tune_evaluate_export_detect() {
     ]));
     let dets: DetectionsFile = serde_json::from_str(&out).unwrap();
     assert_eq!(dets.images.len(), 1);
+    // the rig beside the pair gives each detection with a disparity its distance
+    assert!(dets.images[0]
+        .detections
+        .iter()
+        .all(|d| d.distance_m.is_some() == (d.dx > 0.0)));
     assert!(dets.images[0]
         .detections
         .iter()
