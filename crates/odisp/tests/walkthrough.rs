@@ -1,9 +1,10 @@
 //! The README's own-data walkthrough end to end, as a user runs it: a flat folder of stacked pairs
-//! labelled through `odisp label`'s HTTP API (the browser's calls), its rig recorded by `odisp dataset rig`, `odisp train --data` with no
-//! other flag than a step limit (fine-tuning the bundled model; `person`, a class it does not know,
-//! is added and `truck` dropped), `odisp eval --plots`, `odisp export`, and `odisp detect --engine
-//! ort` on the export. Needs ONNX Runtime for the last step (`pip install onnxruntime`; `bash
-//! .ci/run` installs it); `ODISP_SKIP_ONNX_TEST=1` skips that step explicitly.
+//! labelled through `odisp label`'s HTTP API (the browser's calls), its rig recorded by `odisp
+//! dataset rig`, `odisp train --data` with no other flag than a step limit (fine-tuning the bundled
+//! model; `person`, a class it does not know, is added and `truck` dropped), `odisp eval --plots`,
+//! `odisp export`, and `odisp detect --engine ort` on the export. Needs ONNX Runtime for the last
+//! step (`pip install onnxruntime`; `bash .ci/run` installs it); `ODISP_SKIP_ONNX_TEST=1` skips that
+//! step explicitly.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
