@@ -33,14 +33,16 @@ use crate::stereo::StereoPair;
 use serde::{Deserialize, Serialize};
 
 /// Typical heights in metres of the classes odisp's models know (and of common others a user may
-/// label): a car 1.5 m, a van 2.0 m, a truck or bus 3.0 m, a person walking or cycling 1.7 m. `None`
-/// for any other class (not checked). Names are compared without regard to case.
+/// label, KITTI's among them): a car 1.5 m, a van 2.0 m, a truck or bus 3.0 m, a person walking or
+/// cycling 1.7 m, a person sitting 1.3 m. `None` for any other class (not checked). Names are
+/// compared without regard to case.
 pub fn typical_height_m(class: &str) -> Option<f32> {
     match class.to_ascii_lowercase().as_str() {
         "car" => Some(1.5),
         "van" => Some(2.0),
         "truck" | "bus" => Some(3.0),
-        "pedestrian" | "person" | "cyclist" | "person_sitting" => Some(1.7),
+        "pedestrian" | "person" | "cyclist" => Some(1.7),
+        "person_sitting" => Some(1.3),
         _ => None,
     }
 }

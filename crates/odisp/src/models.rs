@@ -64,12 +64,13 @@ pub struct EngineArgs {
     /// Keep detections whatever size they imply. By default, where the rig's baseline B is known
     /// (--baseline, --calib or a calibration beside the input), a detection h px tall at disparity
     /// dx must be h * B / dx metres tall as its class can be: at least half and at most 1.6 times
-    /// a typical one (car 1.5 m, van 2 m, truck and bus 3 m, pedestrian and cyclist 1.7 m), with
-    /// 1 px + 10 % of dx allowed for the disparity's error, and only the upper bound for a box cut
-    /// by the top or bottom edge. One that is not is matched in the right eye once more from the
-    /// disparity at which it would be typical, and kept at that match if it correlates at least
-    /// 0.5 and makes the size plausible; otherwise it is removed. It assumes square pixels: for
-    /// a pair resized to another aspect ratio (`odisp stack --resize`), pass this flag
+    /// a typical one (car 1.5 m, van 2 m, truck and bus 3 m, pedestrian and cyclist 1.7 m, person
+    /// sitting 1.3 m; other classes are not checked), with 1 px + 10 % of dx allowed for the
+    /// disparity's error, and only the upper bound for a box cut by the top or bottom edge. One
+    /// that is not is matched in the right eye once more from the disparity at which it would be
+    /// typical, and kept at that match if it correlates at least 0.5 and makes the size plausible;
+    /// otherwise it is removed. It assumes square pixels: for a pair resized to another aspect
+    /// ratio (`odisp stack --resize`), pass this flag
     #[arg(long)]
     pub no_size_check: bool,
     /// Also run the network on the pair's stereo mirror image (both eyes mirrored and swapped)
