@@ -278,31 +278,32 @@ mod tests {
         StereoPair::new(left, right).unwrap()
     }
 
+    /// `dets` through the default check on `pair(20)` at baseline 0.5 m: what is left, and the
+    /// counts (rematched, removed).
+    fn checked(
+        dets: Vec<Detection>,
+        refine: Option<&RefineConfig>,
+    ) -> (Vec<Detection>, [usize; 2]) {
+        let mut dets = dets;
+        let o = SizeCheck::default().apply(&pair(20), &mut dets, 0.5, refine);
+        (dets, [o.rematched, o.removed])
+    }
+
     #[test]
     fn an_implausible_disparity_is_matched_again_or_removed() {
-        let p = pair(20);
-        let c = SizeCheck::default();
         let cfg = RefineConfig::default();
+        let near = |d: &Detection| (d.dx - 20.0).abs() < 0.3;
         // the true disparity 20 makes the 60 px car 1.5 m tall at baseline 0.5 m; given 80
-        let mut dets = vec![
-            det("car", 50.0, 60.0, 80.0),
-            det("car", 50.0, 60.0, 20.0),
-            det("dog", 50.0, 60.0, 80.0),
-        ];
-        let out = c.apply(&p, &mut dets, 0.5, Some(&cfg));
-        assert_eq!(
-            out,
-            SizeOutcome {
-                rematched: 1,
-                removed: 0
-            }
+        let (dets, n) = checked(
+            vec![
+                det("car", 50.0, 60.0, 80.0),
+                det("car", 50.0, 60.0, 20.0),
+                det("dog", 50.0, 60.0, 80.0),
+            ],
+            Some(&cfg),
         );
-        assert_eq!(dets.len(), 3);
-        assert!(
-            (dets[0].dx - 20.0).abs() < 0.3,
-            "rematched at {}",
-            dets[0].dx
-        );
+        assert_eq!((n, dets.len()), ([1, 0], 3));
+        assert!(near(&dets[0]), "rematched at {}", dets[0].dx);
         assert!((dets[0].right.x0 - 80.0).abs() < 0.3);
         assert_eq!(dets[1].dx, 20.0, "a plausible detection is left alone");
         assert_eq!(dets[2].dx, 80.0, "an unchecked class is left alone");
@@ -311,60 +312,23 @@ mod tests {
             min_score: 0.95,
             ..cfg
         };
-        let mut dets = vec![det("car", 50.0, 60.0, 80.0)];
-        let out = c.apply(&p, &mut dets, 0.5, Some(&high));
-        assert_eq!(
-            out,
-            SizeOutcome {
-                rematched: 1,
-                removed: 0
-            }
-        );
-        assert!(
-            (dets[0].dx - 20.0).abs() < 0.3,
-            "rematched at {}",
-            dets[0].dx
-        );
+        let (dets, n) = checked(vec![det("car", 50.0, 60.0, 80.0)], Some(&high));
+        assert_eq!(n, [1, 0]);
+        assert!(near(&dets[0]), "rematched at {}", dets[0].dx);
         // without refinement the implausible one goes
-        let mut dets = vec![det("car", 50.0, 60.0, 80.0), det("car", 50.0, 60.0, 20.0)];
-        let out = c.apply(&p, &mut dets, 0.5, None);
-        assert_eq!(
-            out,
-            SizeOutcome {
-                rematched: 0,
-                removed: 1
-            }
-        );
-        assert_eq!(dets.len(), 1);
-        assert_eq!(dets[0].dx, 20.0);
+        let two = vec![det("car", 50.0, 60.0, 80.0), det("car", 50.0, 60.0, 20.0)];
+        let (dets, n) = checked(two, None);
+        assert_eq!((n, dets.len(), dets[0].dx), ([0, 1], 1, 20.0));
         // a "truck" there would be at most 0.86 m tall at dx 40; the match at its typical height
         // finds the object's true 20, which makes it 1.5 m: it stays, at the new disparity
-        let mut dets = vec![det("truck", 50.0, 60.0, 40.0)];
-        let out = c.apply(&p, &mut dets, 0.5, Some(&cfg));
-        assert_eq!(
-            out,
-            SizeOutcome {
-                rematched: 1,
-                removed: 0
-            }
-        );
-        assert!(
-            (dets[0].dx - 20.0).abs() < 0.3,
-            "rematched at {}",
-            dets[0].dx
-        );
+        let (dets, n) = checked(vec![det("truck", 50.0, 60.0, 40.0)], Some(&cfg));
+        assert_eq!(n, [1, 0]);
+        assert!(near(&dets[0]), "rematched at {}", dets[0].dx);
         // a car box over the flat background matches nowhere: removed
         let flat =
             Detection::from_disparity("car", 0.9, BBox::new(200.0, 50.0, 260.0, 110.0), 80.0, 0.0);
-        let mut dets = vec![flat];
-        let out = c.apply(&p, &mut dets, 0.5, Some(&cfg));
-        assert_eq!(
-            out,
-            SizeOutcome {
-                rematched: 0,
-                removed: 1
-            }
-        );
+        let (dets, n) = checked(vec![flat], Some(&cfg));
+        assert_eq!(n, [0, 1]);
         assert!(dets.is_empty());
     }
 
