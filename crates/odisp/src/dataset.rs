@@ -29,7 +29,7 @@ Example:\n  odisp dataset check data/synth"
     },
     /// Record the stereo rig of every image of a dataset, for distances and the size check
     #[command(
-        after_help = "Writes each image's calibration where `odisp eval`, `detect` and `train` look for it: \
+        after_help = "Writes each image's calibration where `odisp eval` and `detect` look for it: \
 DIR/Calibration/NAME.json in the VOC layout, NAME.calib.json beside the image in a flat folder (such as \
 `odisp label` works on). The focal length is in pixels at the image's per-eye width, which the file \
 records. With the baseline known, `odisp eval` and `detect` check each detection's height in metres \
