@@ -212,10 +212,10 @@ pub(crate) fn run_model(
     let mut sizes = SizeTally::default();
     for it in items {
         let pair = StereoPair::load_stacked(&it.image)?;
-        // the rig's baseline, for the size check
-        let baseline = match &it.calibration {
-            Some(c) => Some(odisp_core::calib::Calibration::load_json(c)?.baseline_m),
-            None => None,
+        // the rig's baseline, read only where the size check will use it
+        let baseline = match (&det.size_check, &it.calibration) {
+            (Some(_), Some(c)) => Some(odisp_core::calib::Calibration::load_json(c)?.baseline_m),
+            _ => None,
         };
         let (dets, _, size) = det.detect_checked(&pair, baseline);
         sizes.add(size);
