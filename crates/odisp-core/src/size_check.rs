@@ -253,7 +253,7 @@ mod tests {
             ("car", 50.0, 4.0, 0.8, Plausible),
         ];
         for (class, y0, h, dx, want) in cases {
-            let got = SizeCheck::default().judge(&det(class, y0, h, dx), 0.5, 320.0);
+            let got = size(class, y0, h, dx);
             assert_eq!(got, want, "{class} from row {y0}, {h} px tall at dx {dx}");
         }
     }

@@ -151,21 +151,39 @@ impl StereoPair {
         })
     }
 
-    /// Resize both eyes to `eye_w x eye_h` (bilinear), returning the scale from the original size.
+    /// Resize both eyes to `eye_w x eye_h` (bilinear, see [`resize_rgb`]; the two eyes on two
+    /// threads), returning the scale from the original size.
     pub fn resize(&self, eye_w: u32, eye_h: u32) -> (StereoPair, Scale) {
         let scale = Scale::between(self.width(), self.height(), eye_w, eye_h);
         if (eye_w, eye_h) == self.left.dimensions() {
             return (self.clone(), scale);
         }
-        let f = imageops::FilterType::Triangle;
-        (
-            StereoPair {
-                left: imageops::resize(&self.left, eye_w, eye_h, f),
-                right: imageops::resize(&self.right, eye_w, eye_h, f),
-            },
-            scale,
-        )
+        let (left, right) = rayon::join(
+            || resize_rgb(&self.left, eye_w, eye_h),
+            || resize_rgb(&self.right, eye_w, eye_h),
+        );
+        (StereoPair { left, right }, scale)
     }
+}
+
+/// `img` resized to `w x h` with the triangle (bilinear) filter, widened by the reduction factor
+/// when shrinking, as `image::imageops::resize(.., FilterType::Triangle)` does; computed by
+/// `fast_image_resize`'s SIMD convolution in fixed point (within 1 grey level of `imageops`, whose
+/// generic code is about seven times slower).
+pub fn resize_rgb(img: &RgbImage, w: u32, h: u32) -> RgbImage {
+    use fast_image_resize as fr;
+    if w == 0 || h == 0 || img.width() == 0 || img.height() == 0 {
+        return RgbImage::new(w, h);
+    }
+    let src =
+        fr::images::ImageRef::new(img.width(), img.height(), img.as_raw(), fr::PixelType::U8x3)
+            .expect("an RgbImage's buffer holds width x height RGB pixels");
+    let mut dst = fr::images::Image::new(w, h, fr::PixelType::U8x3);
+    let filter = fr::ResizeAlg::Convolution(fr::FilterType::Bilinear);
+    fr::Resizer::new()
+        .resize(&src, &mut dst, &fr::ResizeOptions::new().resize_alg(filter))
+        .expect("both images are RGB and non-empty");
+    RgbImage::from_raw(w, h, dst.into_vec()).expect("the resized buffer holds w x h RGB pixels")
 }
 
 /// Extensions of the image files odisp reads (lower case; matched case-insensitively).
@@ -287,6 +305,52 @@ mod tests {
         let e = StereoPair::new(eye(8, 5, 0), eye(8, 6, 0)).unwrap_err();
         assert!(e.to_string().contains("8x5"));
         assert!(StereoPair::from_sbs(&eye(7, 4, 0), "y").is_err());
+    }
+
+    /// A textured eye: gradients, a checkerboard and sharp-edged blocks, so that a wrong filter
+    /// width, phase or rounding shows.
+    fn textured(w: u32, h: u32) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| {
+            let check = if (x / 7 + y / 5) % 2 == 0 { 200u32 } else { 30 };
+            let block = if (x / 40 + y / 23) % 3 == 0 { 90 } else { 0 };
+            image::Rgb([
+                ((x * 255) / w.max(1)) as u8,
+                ((check + block) % 256) as u8,
+                ((x * 3 + y * 11) % 256) as u8,
+            ])
+        })
+    }
+
+    #[test]
+    fn resize_matches_the_image_crates_triangle_filter() {
+        // down by non-integer factors (a camera's frames into a preset), up (the zoomed pass at
+        // od640), and one axis each way
+        for ((w, h), (nw, nh)) in [
+            ((640, 480), (320, 160)),
+            ((1280, 720), (640, 320)),
+            ((1242, 375), (320, 160)),
+            ((640, 320), (1280, 640)),
+            ((333, 200), (640, 101)),
+        ] {
+            let img = textured(w, h);
+            let ours = resize_rgb(&img, nw, nh);
+            let reference = imageops::resize(&img, nw, nh, imageops::FilterType::Triangle);
+            assert_eq!(ours.dimensions(), (nw, nh));
+            let diffs: Vec<i32> = ours
+                .as_raw()
+                .iter()
+                .zip(reference.as_raw())
+                .map(|(&a, &b)| (a as i32 - b as i32).abs())
+                .collect();
+            let max = diffs.iter().copied().max().unwrap();
+            let mean = diffs.iter().sum::<i32>() as f64 / diffs.len() as f64;
+            assert!(
+                max <= 1,
+                "{w}x{h} -> {nw}x{nh}: max difference {max} levels"
+            );
+            assert!(mean < 0.5, "{w}x{h} -> {nw}x{nh}: mean difference {mean}");
+        }
+        assert_eq!(resize_rgb(&textured(8, 8), 0, 4).dimensions(), (0, 4));
     }
 
     #[test]

@@ -19,18 +19,25 @@ impl Luma {
     }
 
     /// The luma of `rows` only (clamped to the image), the other rows left 0: the refinement reads
-    /// only the rows of the boxes it matches.
+    /// only the rows of the boxes it matches. Each channel's 256 weighted levels come from a
+    /// table (the same products, summed in the same order: the formula's value bit for bit), and
+    /// only the rows outside `rows` are zero-filled.
     pub fn from_rgb_rows(img: &RgbImage, rows: std::ops::Range<usize>) -> Luma {
         let (width, height) = (img.width() as usize, img.height() as usize);
-        let mut data = vec![0f32; width * height];
-        let (y0, y1) = (rows.start.min(height), rows.end.min(height));
+        let (y0, y1) = (
+            rows.start.min(height),
+            rows.end.min(height).max(rows.start.min(height)),
+        );
+        let table = |k: f32| -> [f32; 256] { std::array::from_fn(|l| k * l as f32) };
+        let (tr, tg, tb) = (table(0.299), table(0.587), table(0.114));
+        let mut data = Vec::with_capacity(width * height);
+        data.resize(y0 * width, 0f32);
         let src = &img.as_raw()[y0 * width * 3..y1 * width * 3];
-        for (v, p) in data[y0 * width..y1 * width]
-            .iter_mut()
-            .zip(src.chunks_exact(3))
-        {
-            *v = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
-        }
+        data.extend(
+            src.chunks_exact(3)
+                .map(|p| tr[p[0] as usize] + tg[p[1] as usize] + tb[p[2] as usize]),
+        );
+        data.resize(width * height, 0f32);
         Luma {
             width,
             height,
@@ -147,7 +154,33 @@ mod tests {
         let v = 0.299 * 100.0 + 0.587 * 50.0 + 0.114 * 20.0;
         assert!((l.data[2 * 2 + 1] - v).abs() < 1e-4);
         let part = Luma::from_rgb_rows(&img, 1..2);
+        assert_eq!(part.data.len(), 6);
         assert_eq!(part.data[0], 0.0);
         assert_eq!(part.data[2], l.data[2]);
+        assert_eq!(part.data[4], 0.0);
+        // an empty or reversed range converts nothing
+        assert!(Luma::from_rgb_rows(&img, 2..1)
+            .data
+            .iter()
+            .all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn the_level_tables_give_the_formulas_value_bit_for_bit() {
+        // every level of each channel, and mixed pixels
+        let img = RgbImage::from_fn(256, 4, |x, y| {
+            let l = x as u8;
+            match y {
+                0 => image::Rgb([l, 0, 0]),
+                1 => image::Rgb([0, l, 0]),
+                2 => image::Rgb([0, 0, l]),
+                _ => image::Rgb([l, l.wrapping_mul(7), l.wrapping_mul(31)]),
+            }
+        });
+        let l = Luma::from_rgb(&img);
+        for (p, v) in img.pixels().zip(&l.data) {
+            let want = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
+            assert_eq!(v.to_bits(), want.to_bits(), "{p:?}");
+        }
     }
 }

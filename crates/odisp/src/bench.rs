@@ -11,7 +11,7 @@ use std::time::Duration;
 
 #[derive(clap::Args)]
 #[command(
-    after_help = "Runs the detector on a synthetic 640x320-per-eye pair (seed 7) --iters times after --warmup \
+    after_help = "Runs the detector on a synthetic pair (seed 7; 640x320 per eye, or --eye-size) --iters times after --warmup \
 untimed runs and prints median and 90th percentile per frame of: preprocessing (resize to the preset, \
 normalise), inference (the network), decode + NMS, dx refinement (matching each detection's box in the \
 right eye; 0 with --no-refine), and the total; with the backend, thread count, \
@@ -19,7 +19,7 @@ whether --flip runs a second pass on the stereo mirror image (inference and refi
 parameter count and model size. With no --model it uses the bundled model when its preset matches, \
 else freshly initialised weights of the preset (same cost for preprocessing and inference; decode + \
 NMS then sees few candidates, so say so when quoting it).\n\n\
-Examples:\n  odisp bench\n  odisp bench --preset od640 --iters 20 --threads 2"
+Examples:\n  odisp bench\n  odisp bench --preset od640 --iters 20 --threads 2\n  odisp bench --eye-size 1280x720   # a camera's frame size: its resize is part of preprocessing"
 )]
 pub struct Args {
     /// Preset to measure: od320 or od640 (default: the model's)
@@ -37,6 +37,10 @@ pub struct Args {
     /// Worker threads (default: all cores)
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Size of each eye of the synthetic bench pair, WIDTHxHEIGHT: a camera's frame size times
+    /// its resize to the preset too (640x320 needs none at od640 and an exact halving at od320)
+    #[arg(long, default_value = "640x320", value_name = "WxH", conflicts_with_all = ["train", "track"])]
+    pub eye_size: String,
     #[command(flatten)]
     pub engine: crate::models::EngineArgs,
     #[command(flatten)]
@@ -69,6 +73,17 @@ pub struct Args {
     /// built-in rules)
     #[arg(long, value_name = "FILE", requires = "track")]
     pub tracker: Option<PathBuf>,
+}
+
+/// The synthetic pair every detection bench runs on: seed 7 at `eye_size` (`WxH`).
+fn bench_pair(eye_size: &str) -> Result<odisp_core::stereo::StereoPair> {
+    let (w, h) = crate::synth::eye_size(eye_size)?;
+    let cfg = SynthConfig {
+        eye_width: w,
+        eye_height: h,
+        ..SynthConfig::default()
+    };
+    Ok(generate(&cfg, 7).pair)
 }
 
 pub fn stats(mut v: Vec<Duration>) -> (f64, f64) {
@@ -127,8 +142,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             (det, "freshly initialised weights on burn".to_string(), None)
         };
 
-    let sample = generate(&SynthConfig::default(), 7);
-    let pair = sample.pair;
+    let pair = bench_pair(&a.eye_size)?;
     for _ in 0..a.warmup {
         det.detect(&pair);
     }
@@ -162,6 +176,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             "preset": det.meta.preset.name, "model": source, "backend": backend,
             "threads": threads, "iters": a.iters, "parameters": params, "fp32_bytes": bytes,
             "file_bytes": file_bytes, "detections": n_dets,
+            "eye_size": [pair.width(), pair.height()],
         });
         for (k, (m, p)) in rows {
             v[k.replace(" + ", "_").replace(' ', "_")] =
@@ -182,8 +197,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
         (None, None) => String::new(),
     };
     println!(
-        "backend {backend}, {threads} thread{}, {size}, input 640x320 per eye, {} iterations, {n_dets} detections{}{}",
+        "backend {backend}, {threads} thread{}, {size}, input {}x{} per eye, {} iterations, {n_dets} detections{}{}",
         if threads == 1 { "" } else { "s" },
+        pair.width(),
+        pair.height(),
         a.iters,
         if det.flip { ", --flip (two passes)" } else { "" },
         match det.zoom() {

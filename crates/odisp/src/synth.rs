@@ -105,9 +105,10 @@ const MAX_COUNT: usize = 10_000_000;
 /// Longest side of a synthetic eye, in pixels.
 const MAX_EYE_SIDE: u32 = 8192;
 
-pub fn config(a: &Args) -> Result<SynthConfig> {
-    let style = SynthStyle::resolve(&a.style).map_err(anyhow::Error::msg)?;
-    let (w, h) = parse_size(&a.eye_size)?;
+/// `--eye-size WxH` of a synthetic pair (`odisp synth`, `odisp bench`): parsed and within
+/// 32x16 ..= 8192 px a side.
+pub fn eye_size(text: &str) -> Result<(u32, u32)> {
+    let (w, h) = parse_size(text)?;
     if w < 32 || h < 16 {
         bail!("--eye-size {w}x{h} is too small: each eye must be at least 32x16");
     }
@@ -116,6 +117,12 @@ pub fn config(a: &Args) -> Result<SynthConfig> {
             "--eye-size {w}x{h} is too large: each side of an eye may be at most {MAX_EYE_SIDE} px"
         );
     }
+    Ok((w, h))
+}
+
+pub fn config(a: &Args) -> Result<SynthConfig> {
+    let style = SynthStyle::resolve(&a.style).map_err(anyhow::Error::msg)?;
+    let (w, h) = eye_size(&a.eye_size)?;
     for c in &a.classes {
         if !CLASSES.contains(&c.as_str()) {
             bail!(

@@ -40,6 +40,14 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// `odisp ARGS` that must succeed, its stdout read as JSON.
+fn json_ok(args: &[&str]) -> serde_json::Value {
+    let o = odisp(args);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"))
+}
+
 fn assert_error(o: &Output, needle: &str) {
     let (_, err) = text(o);
     assert!(!o.status.success(), "expected failure: {err}");
@@ -222,7 +230,7 @@ fn eval_with_model_info_and_bench() {
     ])
     .status
     .success());
-    let o = odisp(&[
+    let v = json_ok(&[
         "eval",
         "--data",
         s(&data),
@@ -234,11 +242,8 @@ fn eval_with_model_info_and_bench() {
         "--shift-probe",
         "10,20",
     ]);
-    let (out, err) = text(&o);
-    assert!(o.status.success(), "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["images"], 3);
-    assert!(v["recall_by_height"]["64+"].is_object(), "{out}");
+    assert!(v["recall_by_height"]["64+"].is_object(), "{v}");
     assert_eq!(v["shift_probe"].as_array().unwrap().len(), 2);
     let o = odisp(&["info", "--model", s(&m)]);
     let (out, err) = text(&o);
@@ -247,7 +252,7 @@ fn eval_with_model_info_and_bench() {
         out.contains("parameters") && out.contains("FP32 size") && out.contains("od320"),
         "{out}"
     );
-    let o = odisp(&[
+    let v = json_ok(&[
         "bench",
         "--model",
         s(&m),
@@ -257,12 +262,28 @@ fn eval_with_model_info_and_bench() {
         "0",
         "--json",
     ]);
-    let (out, err) = text(&o);
-    assert!(o.status.success(), "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     for k in ["preprocess", "inference", "decode_NMS", "total"] {
-        assert!(v[k]["median_ms"].as_f64().unwrap() >= 0.0, "{k}: {out}");
+        assert!(v[k]["median_ms"].as_f64().unwrap() >= 0.0, "{k}: {v}");
     }
+    assert_eq!(v["eye_size"], serde_json::json!([640, 320]));
+    // a camera's own frame size: the bench pair is drawn at it and resized to the preset
+    let v = json_ok(&[
+        "bench",
+        "--model",
+        s(&m),
+        "--iters",
+        "1",
+        "--warmup",
+        "0",
+        "--eye-size",
+        "200x150",
+        "--json",
+    ]);
+    assert_eq!(v["eye_size"], serde_json::json!([200, 150]), "{v}");
+    assert_error(
+        &odisp(&["bench", "--model", s(&m), "--eye-size", "10x5"]),
+        "--eye-size 10x5",
+    );
 }
 
 #[test]
