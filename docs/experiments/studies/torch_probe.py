@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Independent re-implementation of odisp's od320 training step in PyTorch (a diagnosis tool, not
+"""Independent re-implementation of odisp's od320 training step (the network also at od640) in PyTorch (a diagnosis tool, not
 part of CI: PyTorch is a multi-GB install).
 
 It trains on batches written by `cargo run --release -p odisp-net --example dump_batches`, i.e.
@@ -89,16 +89,19 @@ def fold(x):
 
 
 class OdSsd(nn.Module):
-    def __init__(self, plain_heads=False, bg_prior=0.99):
+    def __init__(self, plain_heads=False, bg_prior=0.99, preset="od320"):
         super().__init__()
+        # od320 folds fire5's map (stride 8) and feeds a head before fire6-9; od640 folds fire9's
+        # (stride 16), then five extras: six maps either way (crates/odisp-net/src/model.rs)
+        self.fold8 = {"od320": True, "od640": False}[preset]
         self.conv1 = ConvBn(3, 64, 3, 2, 1)
         self.pool = nn.MaxPool2d(3, 2, ceil_mode=True)
         self.f4 = nn.Sequential(Fire(64, 16, 64, 64), Fire(128, 16, 64, 64))
         self.f8 = nn.Sequential(Fire(128, 32, 128, 128), Fire(256, 32, 128, 128))
-        self.f16 = nn.Sequential(Fire(512, 48, 192, 192), Fire(384, 48, 192, 192),
+        self.f16 = nn.Sequential(Fire(512 if self.fold8 else 256, 48, 192, 192), Fire(384, 48, 192, 192),
                                  Fire(384, 64, 128, 128), Fire(256, 64, 128, 128))
-        outs = [256, 256, 128, 128]
-        chans = [512, 256]
+        outs = [256, 256, 128, 128] if self.fold8 else [256, 256, 128, 128, 128]
+        chans = [512, 256] if self.fold8 else [512]
         ex = []
         for c in outs:
             ex.append(Extra(chans[-1], c))
@@ -114,9 +117,14 @@ class OdSsd(nn.Module):
     def forward(self, x):
         x = self.pool(self.conv1(x))
         x = self.pool(self.f4(x))
-        x = fold(self.f8(x))
-        maps = [x]
+        x = self.f8(x)
+        maps = []
+        if self.fold8:
+            x = fold(x)
+            maps.append(x)
         x = self.f16(self.pool(x))
+        if not self.fold8:
+            x = fold(x)
         maps.append(x)
         for e in self.extras:
             x = e(x)

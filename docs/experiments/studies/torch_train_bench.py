@@ -21,7 +21,7 @@ import torch_probe as tp  # noqa: E402
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--preset", default="od320", choices=["od320"])
+    ap.add_argument("--preset", default="od320", choices=["od320", "od640"])
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=3)
@@ -32,10 +32,11 @@ def main():
     torch.manual_seed(0)
     torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
-    net = tp.OdSsd().to(dev)
+    net = tp.OdSsd(preset=a.preset).to(dev)
     params = sum(p.numel() for p in net.parameters())
     opt = torch.optim.AdamW(net.parameters(), lr=1e-3, eps=1e-5, weight_decay=1e-4)
-    n, h2, w = a.batch, 320, 320
+    side = {"od320": 320, "od640": 640}[a.preset]  # the stacked input is square
+    n, h2, w = a.batch, side, side
     x = torch.randn(n, 3, h2, w, device=dev)
     with torch.no_grad():
         conf, _ = net(x)
@@ -74,10 +75,10 @@ def main():
     ips = n / (med["step"] / 1e3)
     if a.json:
         print(json.dumps({"engine": f"pytorch {torch.__version__}", "device": a.device, "threads": a.threads,
-                          "batch": n, "parameters": params, "images_per_s": ips,
+                          "preset": a.preset, "batch": n, "parameters": params, "images_per_s": ips,
                           **{k: {"median_ms": v} for k, v in med.items()}}))
         return
-    print(f"PyTorch {torch.__version__} {a.device}, {a.threads} threads, od320 batch {n}, {params} parameters")
+    print(f"PyTorch {torch.__version__} {a.device}, {a.threads} threads, {a.preset} batch {n}, {params} parameters")
     for k, v in med.items():
         print(f"{k:<10} {v:10.1f} ms")
     print(f"{ips:.2f} images/s")
