@@ -44,7 +44,7 @@ use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
 use crate::geometry::BBox;
 use crate::stereo::StereoPair;
-pub use crate::zncc::Luma;
+pub use crate::zncc::{Luma, LumaSource, RgbLuma};
 use crate::zncc::{parabola_vertex, Sums};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -202,12 +202,15 @@ fn right_lanes(acc: &mut [[f32; LANES]; 3], l: &[f32], r: &[f32], n: usize) {
     let [mut sb, mut sbb, mut sab] = *acc;
     let (lc, rc) = (l.chunks_exact(LANES), r.chunks_exact(LANES));
     let (lt, rt) = (lc.remainder(), rc.remainder());
+    // plain per-lane loops over fixed-size arrays: the compiler makes each a packed operation
     for (a, b) in lc.zip(rc) {
         let a: &[f32; LANES] = a.try_into().expect("a chunk");
         let b: &[f32; LANES] = b.try_into().expect("a chunk");
-        sb = std::array::from_fn(|i| sb[i] + b[i]);
-        sbb = std::array::from_fn(|i| sbb[i] + b[i] * b[i]);
-        sab = std::array::from_fn(|i| sab[i] + a[i] * b[i]);
+        for i in 0..LANES {
+            sb[i] += b[i];
+            sbb[i] += b[i] * b[i];
+            sab[i] += a[i] * b[i];
+        }
     }
     for (i, (&a, &b)) in lt.iter().zip(rt).enumerate() {
         sb[i] += b;
@@ -267,8 +270,8 @@ fn push_prefix(run: &[f32], out: &mut Vec<[f64; 2]>) {
 }
 
 impl<'a> Samples<'a> {
-    fn new(left: &Luma, right: &Luma, grid: &'a Grid, dy: i64) -> Self {
-        let (w, h) = (left.width as i64, left.height as i64);
+    fn new(left: &impl LumaSource, right: &impl LumaSource, grid: &'a Grid, dy: i64) -> Self {
+        let (w, h) = (left.width() as i64, left.height() as i64);
         let step = grid.step as usize;
         let nk = grid.cols.iter().map(|c| c.end).max().unwrap_or(0).max(0) as usize;
         let wd = (w as usize).div_ceil(step);
@@ -278,17 +281,18 @@ impl<'a> Samples<'a> {
         let mut rsamples = vec![0f32; rows * step * wd];
         let mut right_row = Vec::with_capacity(rows);
         let mut used = 0;
+        let mut buf = Vec::new();
         for &(y, _) in &grid.ys {
-            let row = &left.data[(y * w) as usize..((y + 1) * w) as usize];
             let at = lsamples.len();
-            lsamples.extend((0..nk).map(|k| row[grid.x0 as usize + k * step] - CENTRE));
+            lsamples
+                .extend((0..nk).map(|k| left.at(grid.x0 as usize + k * step, y as usize) - CENTRE));
             push_prefix(&lsamples[at..], &mut left_prefix);
             let yr = y.saturating_sub(dy);
             if !(0..h).contains(&yr) {
                 right_row.push(None);
                 continue;
             }
-            let src = &right.data[(yr * w) as usize..((yr + 1) * w) as usize];
+            let src = right.row(yr as usize, &mut buf);
             for res in 0..step {
                 let at = (used * step + res) * wd;
                 let dst = &mut rsamples[at..at + wd];
@@ -375,8 +379,14 @@ fn match_score(s: &Samples, d: i64, cells: &mut [CellSums]) -> Option<f64> {
 /// [`match_score`] computed sample by sample in f64, without laying the samples out first: for
 /// the few offsets of the row search, where the layout would cost more than it saves (and the
 /// reference the laid-out sums are tested against).
-fn match_score_direct(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -> Option<f64> {
-    let (w, h) = (left.width as i64, left.height as i64);
+fn match_score_direct(
+    left: &impl LumaSource,
+    right: &impl LumaSource,
+    grid: &Grid,
+    d: i64,
+    dy: i64,
+) -> Option<f64> {
+    let (w, h) = (left.width() as i64, left.height() as i64);
     let mut cells = vec![Sums::default(); grid.g * grid.g];
     for &(y, cy) in &grid.ys {
         let yr = y - dy;
@@ -391,8 +401,8 @@ fn match_score_direct(left: &Luma, right: &Luma, grid: &Grid, d: i64, dy: i64) -
                     continue;
                 }
                 cell.add(
-                    left.data[(y * w + x) as usize] as f64,
-                    right.data[(yr * w + x - d) as usize] as f64,
+                    left.at(x as usize, y as usize) as f64,
+                    right.at((x - d) as usize, yr as usize) as f64,
                 );
             }
         }
@@ -449,8 +459,8 @@ fn peak(
 /// matches better, `dx` once more at that row. This relies on the network's row being close enough
 /// for the box to correlate there (neighbouring rows of real images are alike).
 pub fn refine_disparity(
-    left: &Luma,
-    right: &Luma,
+    left: &impl LumaSource,
+    right: &impl LumaSource,
     b: &BBox,
     dx: f32,
     dy: f32,
@@ -459,7 +469,7 @@ pub fn refine_disparity(
     if !(dx.is_finite() && dy.is_finite() && b.is_valid()) {
         return None;
     }
-    let (w, h) = (left.width as i64, left.height as i64);
+    let (w, h) = (left.width() as i64, left.height() as i64);
     let x0 = (b.x0.round() as i64).max(0);
     let y0 = (b.y0.round() as i64).max(0);
     let x1 = (b.x1.round() as i64).min(w);
@@ -542,38 +552,6 @@ pub fn refine_disparity(
     })
 }
 
-/// Both eyes' luma over the rows the refinement of `dets` reads: the left boxes' rows, and in the
-/// right eye those rows moved by each detection's dy and the dy search (the two eyes converted on
-/// two threads).
-pub(crate) fn box_rows_luma(
-    pair: &StereoPair,
-    dets: &[Detection],
-    cfg: &RefineConfig,
-) -> (Luma, Luma) {
-    let (mut l, mut r) = (usize::MAX, 0usize);
-    let (mut rl, mut rr) = (usize::MAX, 0usize);
-    for d in dets.iter().filter(|d| d.score >= cfg.min_score) {
-        if !(d.left.is_valid() && d.dy.is_finite()) {
-            continue;
-        }
-        let y0 = (d.left.y0.round().max(0.0) as usize).saturating_sub(1);
-        let y1 = d.left.y1.round().max(0.0) as usize + 1;
-        // the right eye's row of left row y is y - dy, dy within round(dy) +- dy_radius
-        let reach = (d.dy.abs().ceil() as usize).saturating_add(cfg.dy_radius + 1);
-        l = l.min(y0);
-        r = r.max(y1);
-        rl = rl.min(y0.saturating_sub(reach));
-        rr = rr.max(y1.saturating_add(reach));
-    }
-    if l > r {
-        (l, r, rl, rr) = (0, 0, 0, 0);
-    }
-    rayon::join(
-        || Luma::from_rgb_rows(&pair.left, l..r),
-        || Luma::from_rgb_rows(&pair.right, rl..rr),
-    )
-}
-
 /// Refine every detection of a pair in place (boxes and disparities in the pair's own pixels):
 /// `dx` and `dy` become the matched values, the network's are kept in `dx_net` and `dy_net`, and
 /// the right box is the left box moved by the new `(dx, dy)`.
@@ -594,7 +572,8 @@ pub fn refine_detections_with(
     if !dets.iter().any(|d| d.score >= cfg.min_score) {
         return;
     }
-    let (left, right) = box_rows_luma(pair, dets, cfg);
+    // each box's sampled pixels are converted to luma as its search reads them
+    let (left, right) = (RgbLuma::new(&pair.left), RgbLuma::new(&pair.right));
     let (w, h) = (pair.width() as f32, pair.height() as f32);
     // Each detection is matched on its own: spread them over the worker threads.
     dets.par_iter_mut()
@@ -975,7 +954,7 @@ mod tests {
     }
 
     #[test]
-    fn only_the_rows_the_boxes_reach_are_converted_and_they_suffice() {
+    fn reading_luma_from_rgb_where_it_is_read_matches_the_converted_eyes() {
         // the pair moved down 2 rows in the right eye, the network one row off (dy -1)
         let p = pair(12.0);
         let mut right = RgbImage::new(200, 80);
@@ -988,27 +967,30 @@ mod tests {
             left: p.left.clone(),
             right,
         };
+        let (full_l, full_r) = (Luma::from_rgb(&shifted.left), Luma::from_rgb(&shifted.right));
+        let (rgb_l, rgb_r) = (RgbLuma::new(&shifted.left), RgbLuma::new(&shifted.right));
+        let subsampled = RefineConfig {
+            max_samples: 300,
+            ..RefineConfig::default()
+        };
+        // a box well inside, one subsampled, one touching the top edge and one far off (the wide
+        // search)
+        for (b, dx, cfg) in [
+            (BBox::new(60.0, 20.0, 140.0, 50.0), 15.0, RefineConfig::default()),
+            (BBox::new(30.0, 5.0, 190.0, 75.0), 14.0, subsampled),
+            (BBox::new(70.0, 0.0, 120.0, 30.0), 11.0, RefineConfig::default()),
+            (BBox::new(60.0, 20.0, 140.0, 50.0), 40.0, RefineConfig::default()),
+        ] {
+            let want = refine_disparity(&full_l, &full_r, &b, dx, -1.0, &cfg);
+            let got = refine_disparity(&rgb_l, &rgb_r, &b, dx, -1.0, &cfg);
+            assert!(want.is_some(), "{b:?}");
+            assert_eq!(got, want, "{b:?}");
+        }
         let mut d =
             Detection::from_disparity("car", 0.9, BBox::new(60.0, 20.0, 140.0, 50.0), 15.0, -1.0);
-        let (l, r) = box_rows_luma(&shifted, std::slice::from_ref(&d), &RefineConfig::default());
-        let full_l = Luma::from_rgb(&shifted.left);
-        assert!(
-            l.data[..19 * 200].iter().all(|&v| v == 0.0),
-            "rows above the box left out"
-        );
-        assert_eq!(l.data[19 * 200..51 * 200], full_l.data[19 * 200..51 * 200]);
         let cfg = RefineConfig::default();
-        let want = refine_disparity(
-            &full_l,
-            &Luma::from_rgb(&shifted.right),
-            &d.left,
-            15.0,
-            -1.0,
-            &cfg,
-        );
-        assert_eq!(refine_disparity(&l, &r, &d.left, 15.0, -1.0, &cfg), want);
+        let want = refine_disparity(&full_l, &full_r, &d.left, 15.0, -1.0, &cfg).expect("a match");
         refine_detections(&shifted, std::slice::from_mut(&mut d), &cfg);
-        let want = want.expect("a match");
         assert_eq!((d.dx, d.dy), (want.dx, want.dy));
         assert!((d.dy + 2.0).abs() < 0.25, "{d:?}");
     }

@@ -28,7 +28,7 @@
 
 use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
-use crate::refine::{box_rows_luma, refine_disparity, RefineConfig};
+use crate::refine::{refine_disparity, RefineConfig, RgbLuma};
 use crate::stereo::StereoPair;
 use serde::{Deserialize, Serialize};
 
@@ -162,12 +162,8 @@ impl SizeCheck {
         let mut keep = vec![true; dets.len()];
         if let Some(cfg) = refine {
             // every implausible detection is matched, whatever the refinement's own `min_score`
-            let cfg = &RefineConfig {
-                min_score: f32::NEG_INFINITY,
-                ..*cfg
-            };
-            let subset: Vec<Detection> = bad.iter().map(|&i| dets[i].clone()).collect();
-            let (left, right) = box_rows_luma(pair, &subset, cfg);
+            // (which only `refine_detections` applies)
+            let (left, right) = (RgbLuma::new(&pair.left), RgbLuma::new(&pair.right));
             for &i in &bad {
                 let d = &dets[i];
                 let typical = typical_height_m(&d.class).expect("checked classes have one");

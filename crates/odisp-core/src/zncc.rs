@@ -13,36 +13,92 @@ pub struct Luma {
     pub data: Vec<f32>,
 }
 
+/// Each channel's 256 weighted levels (`0.299 l`, `0.587 l`, `0.114 l`): a pixel's luma is the sum
+/// of its three entries, in that order, the formula's value bit for bit.
+fn level_tables() -> &'static [[f32; 256]; 3] {
+    static TABLES: std::sync::OnceLock<[[f32; 256]; 3]> = std::sync::OnceLock::new();
+    TABLES.get_or_init(|| {
+        let table = |k: f32| -> [f32; 256] { std::array::from_fn(|l| k * l as f32) };
+        [table(0.299), table(0.587), table(0.114)]
+    })
+}
+
+#[inline]
+fn luma_of(t: &[[f32; 256]; 3], p: &[u8]) -> f32 {
+    t[0][p[0] as usize] + t[1][p[1] as usize] + t[2][p[2] as usize]
+}
+
 impl Luma {
     pub fn from_rgb(img: &RgbImage) -> Luma {
-        Luma::from_rgb_rows(img, 0..img.height() as usize)
-    }
-
-    /// The luma of `rows` only (clamped to the image), the other rows left 0: the refinement reads
-    /// only the rows of the boxes it matches. Each channel's 256 weighted levels come from a
-    /// table (the same products, summed in the same order: the formula's value bit for bit), and
-    /// only the rows outside `rows` are zero-filled.
-    pub fn from_rgb_rows(img: &RgbImage, rows: std::ops::Range<usize>) -> Luma {
-        let (width, height) = (img.width() as usize, img.height() as usize);
-        let (y0, y1) = (
-            rows.start.min(height),
-            rows.end.min(height).max(rows.start.min(height)),
-        );
-        let table = |k: f32| -> [f32; 256] { std::array::from_fn(|l| k * l as f32) };
-        let (tr, tg, tb) = (table(0.299), table(0.587), table(0.114));
-        let mut data = Vec::with_capacity(width * height);
-        data.resize(y0 * width, 0f32);
-        let src = &img.as_raw()[y0 * width * 3..y1 * width * 3];
-        data.extend(
-            src.chunks_exact(3)
-                .map(|p| tr[p[0] as usize] + tg[p[1] as usize] + tb[p[2] as usize]),
-        );
-        data.resize(width * height, 0f32);
+        let t = level_tables();
         Luma {
-            width,
-            height,
-            data,
+            width: img.width() as usize,
+            height: img.height() as usize,
+            data: img.as_raw().chunks_exact(3).map(|p| luma_of(t, p)).collect(),
         }
+    }
+}
+
+/// One eye's luma as a matcher reads it: a pixel or a row at a time, from a converted [`Luma`] or
+/// straight from the RGB image ([`RgbLuma`]), the same values bit for bit.
+pub trait LumaSource: Sync {
+    fn width(&self) -> usize;
+    fn height(&self) -> usize;
+    /// The luma of pixel `(x, y)` (inside the image).
+    fn at(&self, x: usize, y: usize) -> f32;
+    /// Row `y`, borrowed, or converted into `buf`.
+    fn row<'s>(&'s self, y: usize, buf: &'s mut Vec<f32>) -> &'s [f32];
+}
+
+impl LumaSource for Luma {
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+    fn row<'s>(&'s self, y: usize, _: &'s mut Vec<f32>) -> &'s [f32] {
+        &self.data[y * self.width..(y + 1) * self.width]
+    }
+}
+
+/// An RGB eye read as luma where it is read: a matcher that samples a few rows and pixels of a
+/// box converts only those, not the image.
+#[derive(Clone, Copy)]
+pub struct RgbLuma<'a> {
+    img: &'a RgbImage,
+    tables: &'static [[f32; 256]; 3],
+}
+
+impl<'a> RgbLuma<'a> {
+    pub fn new(img: &'a RgbImage) -> Self {
+        RgbLuma {
+            img,
+            tables: level_tables(),
+        }
+    }
+}
+
+impl LumaSource for RgbLuma<'_> {
+    fn width(&self) -> usize {
+        self.img.width() as usize
+    }
+    fn height(&self) -> usize {
+        self.img.height() as usize
+    }
+    fn at(&self, x: usize, y: usize) -> f32 {
+        let i = (y * self.width() + x) * 3;
+        luma_of(self.tables, &self.img.as_raw()[i..i + 3])
+    }
+    fn row<'s>(&'s self, y: usize, buf: &'s mut Vec<f32>) -> &'s [f32] {
+        let w = self.width();
+        let src = &self.img.as_raw()[y * w * 3..(y + 1) * w * 3];
+        buf.clear();
+        buf.extend(src.chunks_exact(3).map(|p| luma_of(self.tables, p)));
+        buf
     }
 }
 
@@ -147,22 +203,23 @@ mod tests {
     }
 
     #[test]
-    fn luma_weights_the_channels_and_converts_only_the_rows_asked() {
+    fn luma_weights_the_channels_and_reads_the_same_from_rgb() {
         let img = RgbImage::from_fn(2, 3, |x, y| image::Rgb([100 * x as u8, 50, 10 * y as u8]));
         let l = Luma::from_rgb(&img);
         assert_eq!((l.width, l.height), (2, 3));
         let v = 0.299 * 100.0 + 0.587 * 50.0 + 0.114 * 20.0;
         assert!((l.data[2 * 2 + 1] - v).abs() < 1e-4);
-        let part = Luma::from_rgb_rows(&img, 1..2);
-        assert_eq!(part.data.len(), 6);
-        assert_eq!(part.data[0], 0.0);
-        assert_eq!(part.data[2], l.data[2]);
-        assert_eq!(part.data[4], 0.0);
-        // an empty or reversed range converts nothing
-        assert!(Luma::from_rgb_rows(&img, 2..1)
-            .data
-            .iter()
-            .all(|&v| v == 0.0));
+        let direct = RgbLuma::new(&img);
+        assert_eq!((direct.width(), direct.height()), (2, 3));
+        let mut buf = vec![7.0; 9];
+        for y in 0..3 {
+            assert_eq!(direct.row(y, &mut buf), &l.data[y * 2..y * 2 + 2]);
+            let mut none = Vec::new();
+            assert_eq!(l.row(y, &mut none), &l.data[y * 2..y * 2 + 2]);
+            for x in 0..2 {
+                assert_eq!(direct.at(x, y).to_bits(), l.at(x, y).to_bits());
+            }
+        }
     }
 
     #[test]

@@ -114,8 +114,7 @@ fn half_rows(raw: &[u8], row: usize, h: usize, o: usize, out: &mut [f32]) {
     }
 }
 
-/// The horizontal pass of [`half`] on one vertically filtered row: calls `put(x, channel, level)`
-/// with each output level, rounded as the image crate rounds it.
+/// One output column's taps: input indices, weights, and how many of them are used.
 type Taps = ([usize; 4], [f32; 4], usize);
 
 fn column_taps(w: usize) -> Vec<Taps> {
@@ -129,26 +128,13 @@ fn level(t: f32) -> u8 {
     (t.clamp(0.0, 255.0) + 0.5) as u8
 }
 
+/// The horizontal pass of [`half`] on one vertically filtered row: calls `put(x, channel, level)`
+/// with each output level, rounded as the image crate rounds it.
 fn half_cols(v: &[f32], cols: &[Taps], mut put: impl FnMut(usize, usize, u8)) {
-    for (x, &(idx, wt, k)) in cols.iter().enumerate() {
-        if k == 4 {
-            let b = 3 * idx[0];
-            for c in 0..3 {
-                let t = 0.0
-                    + v[b + c] * wt[0]
-                    + v[b + 3 + c] * wt[1]
-                    + v[b + 6 + c] * wt[2]
-                    + v[b + 9 + c] * wt[3];
-                put(x, c, level(t));
-            }
-        } else {
-            for c in 0..3 {
-                let mut t = 0f32;
-                for j in 0..k {
-                    t += v[idx[j] * 3 + c] * wt[j];
-                }
-                put(x, c, level(t));
-            }
+    for (x, &taps) in cols.iter().enumerate() {
+        let t = float_cols(v, taps);
+        for (c, &t) in t.iter().enumerate() {
+            put(x, c, level(t));
         }
     }
 }
@@ -172,37 +158,95 @@ pub fn half(src: &RgbImage) -> RgbImage {
     RgbImage::from_raw(w2 as u32, h2 as u32, out).expect("buffer size")
 }
 
-/// One eye of [`push_half_normalised`]: each output row filtered vertically into `v`, then
-/// horizontally, and each level's normalised value written to the eye's three channel planes.
+/// One eye of [`push_half_normalised`]: each output row filtered vertically, then horizontally,
+/// and each level's normalised value written to the eye's three channel planes.
+///
+/// Inside the image the four taps weigh `1/8, 3/8, 3/8, 1/8`, and every partial sum of the float
+/// filter is a multiple of 1/64 under 256, which f32 holds exactly: there the filter is integer
+/// arithmetic, `(a + 3b + 3c + d)` down the rows, the same along the row, and the level
+/// `(s + 32) >> 6`, the float path's value bit for bit, in 16-bit lanes. The first and last rows
+/// and columns (three taps, renormalised) keep the float path.
 fn half_normalised_eye(raw: &[u8], w: usize, h: usize, lut: &[f32; 256], planes: [&mut [f32]; 3]) {
     let (w2, h2) = (w / 2, h / 2);
     let row = w * 3;
     let mut v = vec![0f32; row];
+    let mut vi = vec![0u16; row];
+    let mut hi = vec![0u16; row];
     let cols = column_taps(w);
     let [r, g, b] = planes;
     for y in 0..h2 {
-        half_rows(raw, row, h, y, &mut v);
         let o = y * w2;
         let (r, g, b) = (&mut r[o..o + w2], &mut g[o..o + w2], &mut b[o..o + w2]);
-        for (x, &(idx, wt, k)) in cols.iter().enumerate() {
-            let mut t = [0f32; 3];
-            if k == 4 {
-                let s = &v[3 * idx[0]..3 * idx[0] + 12];
-                for (c, t) in t.iter_mut().enumerate() {
-                    *t =
-                        0.0 + s[c] * wt[0] + s[3 + c] * wt[1] + s[6 + c] * wt[2] + s[9 + c] * wt[3];
-                }
-            } else {
-                for (c, t) in t.iter_mut().enumerate() {
-                    for j in 0..k {
-                        *t += v[idx[j] * 3 + c] * wt[j];
-                    }
-                }
+        let interior_row = y >= 1 && 2 * y + 2 < h;
+        if interior_row && w2 >= 3 {
+            vertical_int(raw, row, y, &mut vi);
+            horizontal_int(&vi, &mut hi);
+            for x in 1..w2 - 1 {
+                let s = &hi[6 * x - 3..6 * x];
+                r[x] = lut[((s[0] + 32) >> 6) as usize];
+                g[x] = lut[((s[1] + 32) >> 6) as usize];
+                b[x] = lut[((s[2] + 32) >> 6) as usize];
             }
+            // the border columns through the float taps, on the same (exact) vertical sums
+            for (d, &s) in v.iter_mut().zip(&vi) {
+                *d = s as f32 * 0.125;
+            }
+            for x in [0, w2 - 1] {
+                let t = float_cols(&v, cols[x]);
+                r[x] = lut[level(t[0]) as usize];
+                g[x] = lut[level(t[1]) as usize];
+                b[x] = lut[level(t[2]) as usize];
+            }
+            continue;
+        }
+        half_rows(raw, row, h, y, &mut v);
+        for (x, &taps) in cols.iter().enumerate() {
+            let t = float_cols(&v, taps);
             r[x] = lut[level(t[0]) as usize];
             g[x] = lut[level(t[1]) as usize];
             b[x] = lut[level(t[2]) as usize];
         }
+    }
+}
+
+/// The three channels' float taps of one output column on a vertically filtered row `v`, summed
+/// in tap order as the image crate sums them.
+#[inline]
+fn float_cols(v: &[f32], (idx, wt, k): Taps) -> [f32; 3] {
+    let mut t = [0f32; 3];
+    if k == 4 {
+        let s = &v[3 * idx[0]..3 * idx[0] + 12];
+        for (c, t) in t.iter_mut().enumerate() {
+            *t = 0.0 + s[c] * wt[0] + s[3 + c] * wt[1] + s[6 + c] * wt[2] + s[9 + c] * wt[3];
+        }
+    } else {
+        for (c, t) in t.iter_mut().enumerate() {
+            for j in 0..k {
+                *t += v[idx[j] * 3 + c] * wt[j];
+            }
+        }
+    }
+    t
+}
+
+/// Output row `y`'s vertical sums `a + 3b + 3c + d` of the rows `2y - 1 ..= 2y + 2` (all inside
+/// the image): eight times the float filter's value, exactly.
+fn vertical_int(raw: &[u8], row: usize, y: usize, out: &mut [u16]) {
+    let r = |i: usize| &raw[i * row..(i + 1) * row];
+    let (a, b, c, d) = (r(2 * y - 1), r(2 * y), r(2 * y + 1), r(2 * y + 2));
+    for ((((o, &a), &b), &c), &d) in out.iter_mut().zip(a).zip(b).zip(c).zip(d) {
+        *o = a as u16 + 3 * (b as u16 + c as u16) + d as u16;
+    }
+}
+
+/// The horizontal sums `v[j] + 3 v[j + 3] + 3 v[j + 6] + v[j + 9]` of interleaved RGB sums (the
+/// four pixels from the one at `j / 3`, channel `j % 3`), at every `j` the row allows: output
+/// column `x`'s channel `c` is at `6x - 3 + c`. At most 64 x 255, well inside 16 bits.
+fn horizontal_int(v: &[u16], out: &mut [u16]) {
+    let n = v.len().saturating_sub(9);
+    let (a, b, c, d) = (&v[..n], &v[3..n + 3], &v[6..n + 6], &v[9..n + 9]);
+    for ((((o, &a), &b), &c), &d) in out[..n].iter_mut().zip(a).zip(b).zip(c).zip(d) {
+        *o = a + 3 * (b + c) + d;
     }
 }
 
@@ -313,6 +357,36 @@ mod tests {
             ..Preset::od320()
         };
         assert_eq!(prepare(&pair, &preset, 127.0, 128.0).0, two);
+    }
+
+    #[test]
+    fn the_integer_interior_equals_the_float_filter_at_every_extreme() {
+        // saturated and empty stretches (the largest sums), stripes at the Nyquist frequency and
+        // a pseudo-random texture over all levels, in eyes whose rows and columns are not
+        // multiples of a vector's width
+        let eye = |k: u32| {
+            RgbImage::from_fn(70, 46, |x, y| {
+                let h = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503) ^ k)
+                    .wrapping_mul(2_246_822_519);
+                let stripe = if (x + y) % 2 == 0 { 255 } else { 0 };
+                match (x / 10 + y / 9 + k) % 4 {
+                    0 => Rgb([255, 255, 255]),
+                    1 => Rgb([stripe, 255 - stripe, 0]),
+                    2 => Rgb([(h >> 24) as u8, (h >> 16) as u8, (h >> 8) as u8]),
+                    _ => Rgb([0, (h >> 3) as u8, 255]),
+                }
+            })
+        };
+        let pair = StereoPair::new(eye(0), eye(1)).unwrap();
+        let mut fused = Vec::new();
+        push_half_normalised(&pair, 127.0, 128.0, &mut fused);
+        let small = StereoPair::new(half(&pair.left), half(&pair.right)).unwrap();
+        let mut two = Vec::new();
+        push_normalised(&small, 127.0, 128.0, &mut two);
+        assert_eq!(fused.len(), two.len());
+        for (i, (a, b)) in fused.iter().zip(&two).enumerate() {
+            assert_eq!(a.to_bits(), b.to_bits(), "value {i}");
+        }
     }
 
     #[test]
