@@ -239,7 +239,8 @@ impl CellSums {
 /// pixels of each sampled row gathered into one contiguous run, and the right eye's row `y - dy`
 /// of each sampled row `y` split into `step` decimated copies (column `x` at copy `x % step`,
 /// index `x / step`), so that the right samples of any offset `d` are contiguous too; with f64
-/// prefix sums of the left runs' values and squares, which do not depend on the offset.
+/// prefix sums of the left runs' values and squares, which do not depend on the offset. Only the
+/// right columns the offsets `reach` can bring under the box are filled.
 struct Samples<'a> {
     grid: &'a Grid,
     width: i64,
@@ -270,11 +271,21 @@ fn push_prefix(run: &[f32], out: &mut Vec<[f64; 2]>) {
 }
 
 impl<'a> Samples<'a> {
-    fn new(left: &impl LumaSource, right: &impl LumaSource, grid: &'a Grid, dy: i64) -> Self {
+    fn new(
+        left: &impl LumaSource,
+        right: &impl LumaSource,
+        grid: &'a Grid,
+        dy: i64,
+        reach: std::ops::RangeInclusive<i64>,
+    ) -> Self {
         let (w, h) = (left.width() as i64, left.height() as i64);
         let step = grid.step as usize;
         let nk = grid.cols.iter().map(|c| c.end).max().unwrap_or(0).max(0) as usize;
         let wd = (w as usize).div_ceil(step);
+        // the right columns `x - d` of the sampled columns `x` at the offsets `d` in `reach`
+        let last = grid.x0 + (nk.max(1) as i64 - 1) * grid.step;
+        let c_lo = (grid.x0 - reach.end()).clamp(0, w) as usize;
+        let c_hi = (last + 1 - reach.start()).clamp(0, w) as usize;
         let rows = grid.ys.len();
         let mut lsamples = Vec::with_capacity(rows * nk);
         let mut left_prefix = Vec::with_capacity(rows * (nk + 1));
@@ -292,12 +303,20 @@ impl<'a> Samples<'a> {
                 right_row.push(None);
                 continue;
             }
-            let src = right.row(yr as usize, &mut buf);
-            for res in 0..step {
-                let at = (used * step + res) * wd;
-                let dst = &mut rsamples[at..at + wd];
-                for (d, &v) in dst.iter_mut().zip(src[res..].iter().step_by(step)) {
-                    *d = v - CENTRE;
+            if c_lo < c_hi {
+                let src = right.row(yr as usize, c_lo..c_hi, &mut buf);
+                for res in 0..step {
+                    // the first column at or after `c_lo` of this copy
+                    let first = c_lo + (res + step - c_lo % step) % step;
+                    if first >= c_hi {
+                        continue;
+                    }
+                    let at = (used * step + res) * wd;
+                    let dst = &mut rsamples[at + first / step..at + wd];
+                    let src = src[first - c_lo..].iter().step_by(step);
+                    for (d, &v) in dst.iter_mut().zip(src) {
+                        *d = v - CENTRE;
+                    }
                 }
             }
             right_row.push(Some(used));
@@ -453,6 +472,9 @@ fn peak(
     Some((v, score, best))
 }
 
+/// The fewest offsets of one search a worker thread takes on at once (a few dozen microseconds).
+const OFFSETS_PER_TASK: usize = 8;
+
 /// Refine one detection's `(dx, dy)` (pixels of these images) by matching its left box in the
 /// right eye; `None` keeps the network's values. `dx` is searched at the network's rounded `dy`;
 /// then `dy` within `± dy_radius` rows at the best whole-pixel `dx`, and where a different row
@@ -498,14 +520,18 @@ pub fn refine_disparity(
     // highest correlation wins, on every row searched.
     let pen = cfg.distance_penalty as f64 / r.max(1) as f64;
     let row = dy.round() as i64;
-    let cells = std::cell::RefCell::new(vec![CellSums::default(); g * g]);
-    // offsets along one row, each scored on the samples laid out for that row
+    // offsets along one row, each scored on the samples laid out for that row (spread over the
+    // worker threads in runs of offsets, each with its own scratch cells)
     let along_x = |dxs: &[i64], row: i64, pen: f64| -> Option<(f64, f64, usize)> {
-        let samples = Samples::new(left, right, &grid, row);
-        let mut cells = cells.borrow_mut();
+        let reach = dxs[0]..=*dxs.last().expect("offsets");
+        let samples = Samples::new(left, right, &grid, row, reach);
         let scores: Vec<Option<f64>> = dxs
-            .iter()
-            .map(|&d| match_score(&samples, d, &mut cells))
+            .par_iter()
+            .with_min_len(OFFSETS_PER_TASK)
+            .map_init(
+                || vec![CellSums::default(); g * g],
+                |cells, &d| match_score(&samples, d, cells),
+            )
             .collect();
         peak(dxs, &scores, |d, s| s - pen * (d as f64 - dx as f64).abs())
     };
@@ -937,10 +963,17 @@ mod tests {
             let grid = Grid::new(b, step, g);
             let mut cells = vec![CellSums::default(); g * g];
             for dy in [-3i64, 0, 2] {
-                let samples = Samples::new(&l, &r, &grid, dy);
+                let samples = Samples::new(&l, &r, &grid, dy, 0..=120);
                 for d in [0i64, 3, 9, 13, 14, 40, 120] {
                     let want = match_score_direct(&l, &r, &grid, d, dy);
                     let got = match_score(&samples, d, &mut cells);
+                    // laid out for this offset only: the columns it reaches suffice
+                    let alone = Samples::new(&l, &r, &grid, dy, d..=d);
+                    assert_eq!(
+                        match_score(&alone, d, &mut cells).map(f64::to_bits),
+                        got.map(f64::to_bits),
+                        "box {b:?} d {d} dy {dy}"
+                    );
                     assert_eq!(want.is_some(), got.is_some(), "box {b:?} d {d} dy {dy}");
                     if let (Some(a), Some(b)) = (want, got) {
                         worst = worst.max((a - b).abs());

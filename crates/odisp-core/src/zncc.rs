@@ -4,6 +4,7 @@
 //! ([`parabola_vertex`]).
 
 use image::RgbImage;
+use std::ops::Range;
 
 /// One eye as luma (`0.299 R + 0.587 G + 0.114 B`), row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,8 +47,8 @@ pub trait LumaSource: Sync {
     fn height(&self) -> usize;
     /// The luma of pixel `(x, y)` (inside the image).
     fn at(&self, x: usize, y: usize) -> f32;
-    /// Row `y`, borrowed, or converted into `buf`.
-    fn row<'s>(&'s self, y: usize, buf: &'s mut Vec<f32>) -> &'s [f32];
+    /// The columns `cols` of row `y` (inside the image), borrowed, or converted into `buf`.
+    fn row<'s>(&'s self, y: usize, cols: Range<usize>, buf: &'s mut Vec<f32>) -> &'s [f32];
 }
 
 impl LumaSource for Luma {
@@ -60,8 +61,8 @@ impl LumaSource for Luma {
     fn at(&self, x: usize, y: usize) -> f32 {
         self.data[y * self.width + x]
     }
-    fn row<'s>(&'s self, y: usize, _: &'s mut Vec<f32>) -> &'s [f32] {
-        &self.data[y * self.width..(y + 1) * self.width]
+    fn row<'s>(&'s self, y: usize, cols: Range<usize>, _: &'s mut Vec<f32>) -> &'s [f32] {
+        &self.data[y * self.width + cols.start..y * self.width + cols.end]
     }
 }
 
@@ -93,9 +94,9 @@ impl LumaSource for RgbLuma<'_> {
         let i = (y * self.width() + x) * 3;
         luma_of(self.tables, &self.img.as_raw()[i..i + 3])
     }
-    fn row<'s>(&'s self, y: usize, buf: &'s mut Vec<f32>) -> &'s [f32] {
-        let w = self.width();
-        let src = &self.img.as_raw()[y * w * 3..(y + 1) * w * 3];
+    fn row<'s>(&'s self, y: usize, cols: Range<usize>, buf: &'s mut Vec<f32>) -> &'s [f32] {
+        let at = y * self.width();
+        let src = &self.img.as_raw()[(at + cols.start) * 3..(at + cols.end) * 3];
         buf.clear();
         buf.extend(src.chunks_exact(3).map(|p| luma_of(self.tables, p)));
         buf
@@ -213,9 +214,11 @@ mod tests {
         assert_eq!((direct.width(), direct.height()), (2, 3));
         let mut buf = vec![7.0; 9];
         for y in 0..3 {
-            assert_eq!(direct.row(y, &mut buf), &l.data[y * 2..y * 2 + 2]);
+            assert_eq!(direct.row(y, 0..2, &mut buf), &l.data[y * 2..y * 2 + 2]);
+            assert_eq!(direct.row(y, 1..2, &mut buf), &l.data[y * 2 + 1..y * 2 + 2]);
             let mut none = Vec::new();
-            assert_eq!(l.row(y, &mut none), &l.data[y * 2..y * 2 + 2]);
+            assert_eq!(l.row(y, 0..2, &mut none), &l.data[y * 2..y * 2 + 2]);
+            assert_eq!(l.row(y, 1..2, &mut none), &l.data[y * 2 + 1..y * 2 + 2]);
             for x in 0..2 {
                 assert_eq!(direct.at(x, y).to_bits(), l.at(x, y).to_bits());
             }

@@ -124,8 +124,6 @@ impl OrtEngine {
             .map_err(|e| err(&e))?
             .with_inter_threads(1)
             .map_err(|e| err(&e))?
-            .with_intra_op_spinning(std::env::var("ODISP_ORT_SPIN").map_or(true, |v| v != "0"))
-            .map_err(|e| err(&e))?
             .commit_from_file(model)
             .map_err(|e| {
                 format!(
