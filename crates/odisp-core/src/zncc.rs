@@ -1,5 +1,6 @@
 //! The stereo patch matcher's pieces, shared by the dx refinement (`refine`) and the label tool's
-//! right-box proposer: one grey conversion ([`Luma`]), zero-mean normalised cross-correlation
+//! right-box proposer: one grey conversion, of a whole eye ([`Luma`]) or of the pixels a matcher
+//! reads ([`RgbLuma`], both read through [`LumaSource`]), zero-mean normalised cross-correlation
 //! from running sums ([`Sums`]), and the sub-pixel vertex of a correlation peak
 //! ([`parabola_vertex`]).
 

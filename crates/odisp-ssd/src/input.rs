@@ -181,15 +181,18 @@ fn half_normalised_eye(raw: &[u8], w: usize, h: usize, lut: &[f32; 256], planes:
         if interior_row && w2 >= 3 {
             vertical_int(raw, row, y, &mut vi);
             horizontal_int(&vi, &mut hi);
-            for x in 1..w2 - 1 {
-                let s = &hi[6 * x - 3..6 * x];
-                r[x] = lut[((s[0] + 32) >> 6) as usize];
-                g[x] = lut[((s[1] + 32) >> 6) as usize];
-                b[x] = lut[((s[2] + 32) >> 6) as usize];
+            // column x's sums start at 6x - 3; a level is at most 255, so a byte indexes the table
+            let int_level = |s: u16| ((s + 32) >> 6) as u8 as usize;
+            let inner = 1..w2 - 1;
+            let planes = r[inner.clone()].iter_mut().zip(&mut g[inner.clone()]);
+            for (((r, g), b), s) in planes.zip(&mut b[inner]).zip(hi[3..].chunks_exact(6)) {
+                (*r, *g, *b) = (lut[int_level(s[0])], lut[int_level(s[1])], lut[int_level(s[2])]);
             }
-            // the border columns through the float taps, on the same (exact) vertical sums
-            for (d, &s) in v.iter_mut().zip(&vi) {
-                *d = s as f32 * 0.125;
+            // the border columns through the float taps, on the same (exact) vertical sums of
+            // the four pixels at either end they read
+            let ends = [0..row.min(12), row.saturating_sub(12)..row];
+            for i in ends.into_iter().flatten() {
+                v[i] = vi[i] as f32 * 0.125;
             }
             for x in [0, w2 - 1] {
                 let t = float_cols(&v, cols[x]);
