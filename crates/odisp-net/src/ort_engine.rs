@@ -95,6 +95,15 @@ pub fn library_path() -> Option<PathBuf> {
         .map(|(_, p)| p.clone())
 }
 
+/// How long ONNX Runtime's intra-op workers spin for more work before they sleep, in
+/// microseconds. On a 2-core AMD EPYC (Zen 3), `odisp bench --iters 100`, 4-5 alternated rounds,
+/// 2 detections: with ONNX Runtime's default its worker spun through the stages after each run
+/// (preprocessing 0.61-0.76 ms, refinement 1.27-1.56 ms, FP32); 300 and 400 us gave 0.40-0.52 and
+/// 0.79-1.03 ms, the stages' speed beside burn, with inference no slower; 800-1000 us freed
+/// preprocessing but not refinement, and 50-200 us neither.
+const SPIN_US: u32 = 400;
+const SPIN_US_KEY: &str = "session.intra_op.spin_duration_us";
+
 pub struct OrtEngine {
     session: Mutex<Session>,
     outputs: Vec<(String, String)>,
@@ -123,6 +132,12 @@ impl OrtEngine {
             .with_intra_threads(threads.max(1))
             .map_err(|e| err(&e))?
             .with_inter_threads(1)
+            .map_err(|e| err(&e))?
+            // ONNX Runtime's workers spin for a while after a run ends, each holding a core the
+            // stages after the network (decode, refinement) and before the next run
+            // (preprocessing) need for their second thread: spin only as long as a run's gaps
+            // between operators last.
+            .with_config_entry(SPIN_US_KEY, SPIN_US.to_string())
             .map_err(|e| err(&e))?
             .commit_from_file(model)
             .map_err(|e| {
