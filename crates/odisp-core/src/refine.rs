@@ -44,8 +44,8 @@ use crate::detection::Detection;
 use crate::disparity::right_box_from_disparity;
 use crate::geometry::BBox;
 use crate::stereo::StereoPair;
-pub use crate::zncc::{Luma, LumaSource, RgbLuma};
 use crate::zncc::{parabola_vertex, Sums};
+pub use crate::zncc::{Luma, LumaSource, RgbLuma};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -1000,7 +1000,10 @@ mod tests {
             left: p.left.clone(),
             right,
         };
-        let (full_l, full_r) = (Luma::from_rgb(&shifted.left), Luma::from_rgb(&shifted.right));
+        let (full_l, full_r) = (
+            Luma::from_rgb(&shifted.left),
+            Luma::from_rgb(&shifted.right),
+        );
         let (rgb_l, rgb_r) = (RgbLuma::new(&shifted.left), RgbLuma::new(&shifted.right));
         let subsampled = RefineConfig {
             max_samples: 300,
@@ -1009,10 +1012,22 @@ mod tests {
         // a box well inside, one subsampled, one touching the top edge and one far off (the wide
         // search)
         for (b, dx, cfg) in [
-            (BBox::new(60.0, 20.0, 140.0, 50.0), 15.0, RefineConfig::default()),
+            (
+                BBox::new(60.0, 20.0, 140.0, 50.0),
+                15.0,
+                RefineConfig::default(),
+            ),
             (BBox::new(30.0, 5.0, 190.0, 75.0), 14.0, subsampled),
-            (BBox::new(70.0, 0.0, 120.0, 30.0), 11.0, RefineConfig::default()),
-            (BBox::new(60.0, 20.0, 140.0, 50.0), 40.0, RefineConfig::default()),
+            (
+                BBox::new(70.0, 0.0, 120.0, 30.0),
+                11.0,
+                RefineConfig::default(),
+            ),
+            (
+                BBox::new(60.0, 20.0, 140.0, 50.0),
+                40.0,
+                RefineConfig::default(),
+            ),
         ] {
             let want = refine_disparity(&full_l, &full_r, &b, dx, -1.0, &cfg);
             let got = refine_disparity(&rgb_l, &rgb_r, &b, dx, -1.0, &cfg);

@@ -36,7 +36,11 @@ impl Luma {
         Luma {
             width: img.width() as usize,
             height: img.height() as usize,
-            data: img.as_raw().chunks_exact(3).map(|p| luma_of(t, p)).collect(),
+            data: img
+                .as_raw()
+                .chunks_exact(3)
+                .map(|p| luma_of(t, p))
+                .collect(),
         }
     }
 }

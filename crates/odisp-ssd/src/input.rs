@@ -186,7 +186,11 @@ fn half_normalised_eye(raw: &[u8], w: usize, h: usize, lut: &[f32; 256], planes:
             let inner = 1..w2 - 1;
             let planes = r[inner.clone()].iter_mut().zip(&mut g[inner.clone()]);
             for (((r, g), b), s) in planes.zip(&mut b[inner]).zip(hi[3..].chunks_exact(6)) {
-                (*r, *g, *b) = (lut[int_level(s[0])], lut[int_level(s[1])], lut[int_level(s[2])]);
+                (*r, *g, *b) = (
+                    lut[int_level(s[0])],
+                    lut[int_level(s[1])],
+                    lut[int_level(s[2])],
+                );
             }
             // the border columns through the float taps, on the same (exact) vertical sums of
             // the four pixels at either end they read
