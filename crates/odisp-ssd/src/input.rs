@@ -199,20 +199,32 @@ fn half_normalised_eye(raw: &[u8], w: usize, h: usize, lut: &[f32; 256], planes:
                 v[i] = vi[i] as f32 * 0.125;
             }
             for x in [0, w2 - 1] {
-                let t = float_cols(&v, cols[x]);
-                r[x] = lut[level(t[0]) as usize];
-                g[x] = lut[level(t[1]) as usize];
-                b[x] = lut[level(t[2]) as usize];
+                put_float(
+                    &mut [&mut *r, &mut *g, &mut *b],
+                    x,
+                    float_cols(&v, cols[x]),
+                    lut,
+                );
             }
             continue;
         }
         half_rows(raw, row, h, y, &mut v);
         for (x, &taps) in cols.iter().enumerate() {
-            let t = float_cols(&v, taps);
-            r[x] = lut[level(t[0]) as usize];
-            g[x] = lut[level(t[1]) as usize];
-            b[x] = lut[level(t[2]) as usize];
+            put_float(
+                &mut [&mut *r, &mut *g, &mut *b],
+                x,
+                float_cols(&v, taps),
+                lut,
+            );
         }
+    }
+}
+
+/// Output column `x`'s normalised levels of the float filter's three values `t`.
+#[inline]
+fn put_float(planes: &mut [&mut [f32]; 3], x: usize, t: [f32; 3], lut: &[f32; 256]) {
+    for (plane, t) in planes.iter_mut().zip(t) {
+        plane[x] = lut[level(t) as usize];
     }
 }
 
