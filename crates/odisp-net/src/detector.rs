@@ -451,8 +451,9 @@ impl Detector {
     }
 
     /// Detect objects in one pair of any size; boxes and disparities in the pair's own pixels,
-    /// dx and dy refined by box matching unless `refine` is `None`. The steps: preprocessing and
-    /// inference of the pair (and of its stereo mirror image with `--flip`), decoding (the
+    /// dx and dy refined by box matching unless `refine` is `None`. The steps: preprocessing of the
+    /// pair (and of its stereo mirror image with `--flip`, and the zoomed pass's input with
+    /// `--zoom`), inference, decoding (the
     /// [`flip_pass`](Self::flip_pass) merged in), the [`zoom_pass`](Self::zoom_pass) merged in
     /// by [`merge_zoom`](Self::merge_zoom), and the refinement. No size check (no baseline):
     /// see [`detect_at`](Self::detect_at).
@@ -492,6 +493,7 @@ impl Detector {
             let input = prepare(&f, &self.meta.preset, norm.mean, norm.scale).0;
             (f, input)
         });
+        let zoom_input = self.zoom.as_ref().map(|z| self.zoom_prepare(pair, z, zin));
         let t1 = Instant::now();
         let mut raw = match &flipped {
             Some((_, f)) => self.raw(&[std::mem::take(input), f.clone()]),
@@ -517,11 +519,12 @@ impl Detector {
         };
         // other estimates of each detection's dx, for the refinement to try (the zoomed pass's)
         let mut alternatives: Vec<Vec<f32>> = Vec::new();
-        // the zoomed pass: its own preprocessing and inference, added to those stages' times
-        let mut zoom_time = (Duration::ZERO, Duration::ZERO);
-        if let Some(z) = &self.zoom {
+        // the zoomed pass (its input made above): its inference added to that stage's time
+        let mut zoom_inference = Duration::ZERO;
+        if let (Some(z), Some(prepared)) = (&self.zoom, zoom_input) {
             let zoom_pool;
-            (zoom_pool, zoom_time) = self.zoom_pass(pair, z, zin);
+            (zoom_pool, zoom_inference) =
+                self.zoom_pass(pair, z, std::slice::from_ref(&*zin), prepared);
             (dets, alternatives) = self.merge_zoom(dets, zoom_pool, &z.zoom, pair.height() as f32);
         }
         let t3 = Instant::now();
@@ -538,11 +541,11 @@ impl Detector {
         (
             dets,
             Timing {
-                preprocess: t1 - t0 + zoom_time.0,
-                inference: t2 - t1 + zoom_time.1,
+                preprocess: t1 - t0,
+                inference: t2 - t1 + zoom_inference,
                 decode: (t3 - t2)
                     .saturating_sub(flip_refine)
-                    .saturating_sub(zoom_time.0 + zoom_time.1),
+                    .saturating_sub(zoom_inference),
                 refine: t4 - t3 + flip_refine,
             },
             size,
@@ -598,17 +601,16 @@ impl Detector {
         (merged, flip_refine)
     }
 
-    /// `--zoom`: preprocess and run the network over the pair at the zoomed size and decode it
-    /// down to a low score (pair pixels). Returns them and the pass's preprocessing and
-    /// inference times.
-    fn zoom_pass(
+    /// `--zoom`'s input: the pair (or its band of rows) at the zoomed size, normalised into
+    /// `zin`. It does not depend on the first pass, so it is made before the first inference,
+    /// while the cores are this thread pool's. Returns the band and the scale to map back.
+    fn zoom_prepare(
         &self,
         pair: &StereoPair,
         z: &ZoomPass,
         zin: &mut Vec<f32>,
-    ) -> (Vec<Detection>, (Duration, Duration)) {
+    ) -> (Option<(u32, u32)>, Scale) {
         let norm = self.meta.normalisation;
-        let tz0 = Instant::now();
         let band = band_rows(pair.height(), z.zoom.rows[0], z.band);
         let zscale = match band {
             // the band's rows already at the zoomed size (a 640x320 pair at factor 2): normalised
@@ -632,11 +634,23 @@ impl Detector {
             }
             None => prepare_into(pair, &z.preset, norm.mean, norm.scale, zin),
         };
+        (band, zscale)
+    }
+
+    /// `--zoom`: run the network over the zoomed input ([`zoom_prepare`](Self::zoom_prepare))
+    /// and decode it down to a low score (pair pixels). Returns them and the inference time.
+    fn zoom_pass(
+        &self,
+        pair: &StereoPair,
+        z: &ZoomPass,
+        zin: &[Vec<f32>],
+        (band, zscale): (Option<(u32, u32)>, Scale),
+    ) -> (Vec<Detection>, Duration) {
         let tz1 = Instant::now();
         let mut zraw = self
             .engine
             .raw_at(
-                std::slice::from_ref(zin),
+                zin,
                 z.preset.eye_width as usize,
                 z.preset.eye_height as usize,
             )
@@ -656,7 +670,7 @@ impl Detector {
         if let Some((r0, rows)) = band {
             pool = from_band(pool, r0, rows, pair.height());
         }
-        (pool, (tz1 - tz0, tz2 - tz1))
+        (pool, tz2 - tz1)
     }
 
     /// Merge the first pass's detections (all of `first_pool` at the threshold and at least
