@@ -453,9 +453,9 @@ impl Detector {
     /// Detect objects in one pair of any size; boxes and disparities in the pair's own pixels,
     /// dx and dy refined by box matching unless `refine` is `None`. The steps: preprocessing of the
     /// pair (and of its stereo mirror image with `--flip`, and the zoomed pass's input with
-    /// `--zoom`), inference, decoding (the
-    /// [`flip_pass`](Self::flip_pass) merged in), the [`zoom_pass`](Self::zoom_pass) merged in
-    /// by [`merge_zoom`](Self::merge_zoom), and the refinement. No size check (no baseline):
+    /// `--zoom`), inference, decoding (the [`flip_pass`](Self::flip_pass) merged in), the
+    /// [`zoom_pass`](Self::zoom_pass) merged in by [`merge_zoom`](Self::merge_zoom), and the
+    /// refinement. No size check (no baseline):
     /// see [`detect_at`](Self::detect_at).
     pub fn detect(&self, pair: &StereoPair) -> (Vec<Detection>, Timing) {
         self.detect_at(pair, None)
