@@ -247,27 +247,56 @@ pub fn backward_values(
 
 /// Over one row: `(sum of g, sum of g * (x - mu) * is)` with `g` the output gradient masked by
 /// the ReLU, in 16 `f32` lanes per block of 1,024 values and `f64` across blocks.
-fn masked_sums((dy, x, y): (&[f32], &[f32], &[f32]), mu: f32, is: f32, relu: bool) -> (f64, f64) {
+fn masked_sums(rows: (&[f32], &[f32], &[f32]), mu: f32, is: f32, relu: bool) -> (f64, f64) {
+    if relu {
+        masked_sums_of::<true>(rows, mu, is)
+    } else {
+        masked_sums_of::<false>(rows, mu, is)
+    }
+}
+
+/// The gradient `d` through the ReLU whose output is `z`: `0` where `z <= 0`, else `d`, picked
+/// with a bit mask rather than a branch (a branch on the sign of activations is mispredicted
+/// half the time, and it keeps the lanes below from vectorising).
+#[inline(always)]
+fn through_relu<const RELU: bool>(d: f32, z: f32) -> f32 {
+    if RELU {
+        f32::from_bits(d.to_bits() & ((z <= 0.0) as u32).wrapping_sub(1))
+    } else {
+        d
+    }
+}
+
+/// [`masked_sums`] for one setting of the ReLU. The two sums run as two loops over each block
+/// (the block stays in L1): written as one, the compiler pairs lanes of the two accumulators into
+/// shuffled scalar code.
+#[inline(always)]
+fn masked_sums_of<const RELU: bool>(
+    (dy, x, y): (&[f32], &[f32], &[f32]),
+    mu: f32,
+    is: f32,
+) -> (f64, f64) {
     const LANES: usize = 16;
     let mut total = (0.0f64, 0.0f64);
     for ((d, v), z) in dy.chunks(1024).zip(x.chunks(1024)).zip(y.chunks(1024)) {
+        let (d_lanes, d_tail) = d.as_chunks::<LANES>();
+        let (v_lanes, _) = v.as_chunks::<LANES>();
+        let (z_lanes, _) = z.as_chunks::<LANES>();
         let mut acc_g = [0.0f32; LANES];
-        let mut acc_gx = [0.0f32; LANES];
-        let lanes = d
-            .chunks_exact(LANES)
-            .zip(v.chunks_exact(LANES))
-            .zip(z.chunks_exact(LANES));
-        for ((d, v), z) in lanes {
+        for (d, z) in d_lanes.iter().zip(z_lanes) {
             for l in 0..LANES {
-                let g = if relu && z[l] <= 0.0 { 0.0 } else { d[l] };
-                acc_g[l] += g;
-                acc_gx[l] += g * ((v[l] - mu) * is);
+                acc_g[l] += through_relu::<RELU>(d[l], z[l]);
             }
         }
-        let tail = d.len() / LANES * LANES;
+        let mut acc_gx = [0.0f32; LANES];
+        for ((d, v), z) in d_lanes.iter().zip(v_lanes).zip(z_lanes) {
+            for l in 0..LANES {
+                acc_gx[l] += through_relu::<RELU>(d[l], z[l]) * ((v[l] - mu) * is);
+            }
+        }
         let (mut bg, mut bgx): (f32, f32) = (acc_g.iter().sum(), acc_gx.iter().sum());
-        for i in tail..d.len() {
-            let g = if relu && z[i] <= 0.0 { 0.0 } else { d[i] };
+        for i in d.len() - d_tail.len()..d.len() {
+            let g = through_relu::<RELU>(d[i], z[i]);
             bg += g;
             bgx += g * ((v[i] - mu) * is);
         }
@@ -382,5 +411,68 @@ impl<C: CheckpointStrategy> BatchNormReluOps for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(y),
         };
         (y, Self::from_inner(mean), Self::from_inner(var))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sums as first written, one branch per element: the reference the masked, two-loop
+    /// form must match bit for bit (same lanes, same order of additions).
+    fn branchy_sums(dy: &[f32], x: &[f32], y: &[f32], mu: f32, is: f32, relu: bool) -> (f64, f64) {
+        let mut total = (0.0f64, 0.0f64);
+        for ((d, v), z) in dy.chunks(1024).zip(x.chunks(1024)).zip(y.chunks(1024)) {
+            let (mut acc_g, mut acc_gx) = ([0.0f32; 16], [0.0f32; 16]);
+            let whole = d.len() / 16 * 16;
+            for i in 0..whole {
+                let g = if relu && z[i] <= 0.0 { 0.0 } else { d[i] };
+                acc_g[i % 16] += g;
+                acc_gx[i % 16] += g * ((v[i] - mu) * is);
+            }
+            let (mut bg, mut bgx): (f32, f32) = (acc_g.iter().sum(), acc_gx.iter().sum());
+            for i in whole..d.len() {
+                let g = if relu && z[i] <= 0.0 { 0.0 } else { d[i] };
+                bg += g;
+                bgx += g * ((v[i] - mu) * is);
+            }
+            total.0 += bg as f64;
+            total.1 += bgx as f64;
+        }
+        total
+    }
+
+    /// Over lengths with and without a partial block and a lane tail, and outputs that are
+    /// positive, negative, zero, negative zero and NaN (which passes the gradient, as `z <= 0`
+    /// is false for it).
+    #[test]
+    fn masked_sums_equal_the_branchy_reference_bit_for_bit() {
+        let specials = [0.0f32, -0.0, f32::NAN, 1.5, -2.0];
+        for len in [1usize, 15, 16, 17, 1024, 1025, 2100, 3 * 1024 + 7] {
+            let dy: Vec<f32> = (0..len)
+                .map(|i| ((i * 7919 % 211) as f32 - 105.0) / 37.0)
+                .collect();
+            let x: Vec<f32> = (0..len).map(|i| (i * 104729 % 97) as f32 / 13.0).collect();
+            let y: Vec<f32> = (0..len)
+                .map(|i| match i % 7 {
+                    0..=4 => specials[i % 5],
+                    _ => (i * 31 % 19) as f32 - 9.0,
+                })
+                .collect();
+            for relu in [true, false] {
+                let want = branchy_sums(&dy, &x, &y, 0.7, 1.3, relu);
+                let got = masked_sums((&dy, &x, &y), 0.7, 1.3, relu);
+                assert_eq!(
+                    want.0.to_bits(),
+                    got.0.to_bits(),
+                    "len {len} relu {relu}: sum of g"
+                );
+                assert_eq!(
+                    want.1.to_bits(),
+                    got.1.to_bits(),
+                    "len {len} relu {relu}: sum of g x"
+                );
+            }
+        }
     }
 }
