@@ -26,6 +26,7 @@ use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Flex,
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
+use crate::flex_gemm::filled_in_parallel;
 use crate::flex_tensor::{f32_values, from_values, on_flex_f32};
 
 /// The fused training pass as a backend operation.
@@ -76,41 +77,35 @@ fn ncs(shape: &[usize]) -> (usize, usize, usize) {
     (shape[0], shape[1], shape[2] * shape[3])
 }
 
-/// Sum of `f(i)` over `0..len`, accumulated in 16 `f32` lanes per block of 1,024 values and in
-/// `f64` across blocks, so that it vectorises and stays accurate over hundreds of thousands of
-/// terms.
+/// Sum of `f(v)` over the values `v` of `row`, accumulated in 16 `f32` lanes per block of 1,024
+/// values and in `f64` across blocks, so that it vectorises and stays accurate over hundreds of
+/// thousands of terms. The lanes are whole arrays of the slice (no index to bounds-check).
 #[inline(always)]
-fn lane_sum(len: usize, f: impl Fn(usize) -> f32) -> f64 {
+fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f64 {
     const LANES: usize = 16;
-    const BLOCK: usize = 1024;
     let mut total = 0.0f64;
-    let mut start = 0;
-    while start < len {
-        let end = (start + BLOCK).min(len);
+    for block in row.chunks(1024) {
+        let (lanes, tail) = block.as_chunks::<LANES>();
         let mut acc = [0.0f32; LANES];
-        let mut i = start;
-        while i + LANES <= end {
-            for (l, a) in acc.iter_mut().enumerate() {
-                *a += f(i + l);
+        for values in lanes {
+            for l in 0..LANES {
+                acc[l] += f(values[l]);
             }
-            i += LANES;
         }
-        let mut block: f32 = acc.iter().sum();
-        while i < end {
-            block += f(i);
-            i += 1;
+        let mut sum: f32 = acc.iter().sum();
+        for &v in tail {
+            sum += f(v);
         }
-        total += block as f64;
-        start = end;
+        total += sum as f64;
     }
     total
 }
 
-/// Per-channel `sum over (n, s) of f(row, s)`, where `row` is image n's plane of channel c.
+/// Per-channel `sum over (n, s) of f(channel, value)` over image n's plane of each channel.
 fn channel_sums(
     x: &[f32],
     (n, c, s): (usize, usize, usize),
-    f: impl Fn(usize, &[f32], usize) -> f32 + Sync,
+    f: impl Fn(usize, f32) -> f32 + Sync,
 ) -> Vec<f64> {
     (0..c)
         .into_par_iter()
@@ -118,8 +113,7 @@ fn channel_sums(
             (0..n)
                 .map(|img| {
                     let start = (img * c + ch) * s;
-                    let row = &x[start..start + s];
-                    lane_sum(s, |i| f(ch, row, i))
+                    lane_sum(&x[start..start + s], |v| f(ch, v))
                 })
                 .sum()
         })
@@ -137,12 +131,12 @@ pub fn forward_values(
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let (_, c, s) = dims;
     let m = (x.len() / c) as f64;
-    let mean: Vec<f32> = channel_sums(x, dims, |_, row, i| row[i])
+    let mean: Vec<f32> = channel_sums(x, dims, |_, v| v)
         .into_iter()
         .map(|t| (t / m) as f32)
         .collect();
-    let var: Vec<f32> = channel_sums(x, dims, |ch, row, i| {
-        let d = row[i] - mean[ch];
+    let var: Vec<f32> = channel_sums(x, dims, |ch, v| {
+        let d = v - mean[ch];
         d * d
     })
     .into_iter()
@@ -151,23 +145,21 @@ pub fn forward_values(
     let scale: Vec<f32> = (0..c)
         .map(|ch| gamma[ch] / (var[ch] as f64 + epsilon).sqrt() as f32)
         .collect();
-    let mut y = vec![0.0f32; x.len()];
-    y.par_chunks_mut(s)
-        .zip(x.par_chunks(s))
-        .enumerate()
-        .for_each(|(plane, (out, inp))| {
-            let ch = plane % c;
-            let (k, mu, b) = (scale[ch], mean[ch], beta[ch]);
-            if relu {
-                for (o, &v) in out.iter_mut().zip(inp) {
-                    *o = ((v - mu) * k + b).max(0.0);
-                }
-            } else {
-                for (o, &v) in out.iter_mut().zip(inp) {
-                    *o = (v - mu) * k + b;
-                }
+    // every value is written below, so the buffer is not zero-filled first
+    let y = filled_in_parallel(x.len(), s.max(1), |plane, out| {
+        let ch = plane % c;
+        let inp = &x[plane * s..(plane + 1) * s];
+        let (k, mu, b) = (scale[ch], mean[ch], beta[ch]);
+        if relu {
+            for (o, &v) in out.iter_mut().zip(inp) {
+                o.write(((v - mu) * k + b).max(0.0));
             }
-        });
+        } else {
+            for (o, &v) in out.iter_mut().zip(inp) {
+                o.write((v - mu) * k + b);
+            }
+        }
+    });
     (y, mean, var)
 }
 
@@ -219,8 +211,7 @@ pub fn backward_values(
         })
         .collect();
     let dx = want_dx.then(|| {
-        let mut dx = vec![0.0f32; x.len()];
-        dx.par_chunks_mut(s).enumerate().for_each(|(plane, out)| {
+        filled_in_parallel(x.len(), s.max(1), |plane, out| {
             let ch = plane % c;
             let at = plane * s;
             let (mu, is) = (mean[ch], inv_std[ch]);
@@ -233,10 +224,9 @@ pub fn backward_values(
                 .zip(&y[at..at + s]);
             for (o, ((&d, &v), &z)) in out.iter_mut().zip(rows) {
                 let g = if relu && z <= 0.0 { 0.0 } else { d };
-                *o = k * (g - mean_g - (v - mu) * is * mean_gx);
+                o.write(k * (g - mean_g - (v - mu) * is * mean_gx));
             }
-        });
-        dx
+        })
     });
     (
         dx,
