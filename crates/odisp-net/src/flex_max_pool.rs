@@ -117,6 +117,31 @@ fn select_if_better(v: f32, i: u32, best: f32, at: u32) -> (f32, u32) {
     (f32::from_bits(value), (i & mask) | (at & !mask))
 }
 
+/// A row's columns q, q + sw, q + 2 sw, ... written to the start of phase q (`phases` holds
+/// `sw` phases of `phase_len` slots). The stride-2 case (every pool of SqueezeNet) splits pairs
+/// of columns with no index arithmetic, so that it vectorises; the general case is a strided copy
+/// per phase.
+#[inline(always)]
+fn split_into_phases(row: &[f32], sw: usize, phase_len: usize, phases: &mut [f32]) {
+    if sw == 2 {
+        let (even, odd) = phases.split_at_mut(phase_len);
+        let (pairs, tail) = row.as_chunks::<2>();
+        for ((e, o), p) in even.iter_mut().zip(odd.iter_mut()).zip(pairs) {
+            *e = p[0];
+            *o = p[1];
+        }
+        if let [last] = tail {
+            even[pairs.len()] = *last;
+        }
+    } else {
+        for (q, phase) in phases.chunks_mut(phase_len).enumerate() {
+            for (slot, &v) in phase.iter_mut().zip(row.iter().skip(q).step_by(sw)) {
+                *slot = v;
+            }
+        }
+    }
+}
+
 /// One plane pooled: each output's maximum, and with `positions` its position in the plane.
 ///
 /// Rows first: each input row's maximum over each window's columns (and that column), then
@@ -132,16 +157,13 @@ fn pool_plane(plane: &[f32], g: &Geometry, out: &mut [f32], positions: Option<&m
     // (columns q, q + sw, q + 2 sw, ...), padded with -inf (which never wins), so that a window's
     // t-th column is one contiguous array shifted by t / sw and the pass vectorises.
     let phase_len = (ow_n + (kw - 1) / sw + 1).max(w.div_ceil(sw));
+    // Every row writes the same leading slots of each phase, so the -inf padding after them is
+    // laid once per plane.
     let mut phases = vec![f32::NEG_INFINITY; sw * phase_len];
     let mut row_max = vec![0.0f32; h * ow_n];
     let mut row_col = vec![0u32; h * ow_n];
     for r in 0..h {
-        phases.fill(f32::NEG_INFINITY);
-        for (j, chunk) in plane[r * w..(r + 1) * w].chunks(sw).enumerate() {
-            for (q, &v) in chunk.iter().enumerate() {
-                phases[q * phase_len + j] = v;
-            }
-        }
+        split_into_phases(&plane[r * w..(r + 1) * w], sw, phase_len, &mut phases);
         let maxima = &mut row_max[r * ow_n..(r + 1) * ow_n];
         let cols = &mut row_col[r * ow_n..(r + 1) * ow_n];
         maxima.copy_from_slice(&phases[..ow_n]);
