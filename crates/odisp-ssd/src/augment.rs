@@ -75,17 +75,23 @@ fn crop_eye(img: &RgbImage, win: &BBox, out_w: u32, out_h: u32, fill: [u8; 3]) -
         win.width().round().max(1.0) as u32,
         win.height().round().max(1.0) as u32,
     );
-    let mut canvas = RgbImage::from_pixel(ww, wh, Rgb(fill));
-    imageops::replace(
-        &mut canvas,
-        img,
-        -(win.x0.round() as i64),
-        -(win.y0.round() as i64),
-    );
-    if (ww, wh) == (out_w, out_h) {
-        canvas
+    let (x0, y0) = (win.x0.round() as i64, win.y0.round() as i64);
+    let whole = (x0, y0, ww, wh) == (0, 0, img.width(), img.height());
+    let canvas = if whole {
+        std::borrow::Cow::Borrowed(img)
     } else {
-        imageops::resize(&canvas, out_w, out_h, imageops::FilterType::Triangle)
+        let mut canvas = RgbImage::from_pixel(ww, wh, Rgb(fill));
+        imageops::replace(&mut canvas, img, -x0, -y0);
+        std::borrow::Cow::Owned(canvas)
+    };
+    if (ww, wh) == (out_w, out_h) {
+        canvas.into_owned()
+    } else if (ww, wh) == (2 * out_w, 2 * out_h) {
+        // the commonest case (no crop, a pair at twice the preset's size): the exact halving,
+        // the same pixels as the generic filter below several times faster
+        crate::input::half(&canvas)
+    } else {
+        imageops::resize(&*canvas, out_w, out_h, imageops::FilterType::Triangle)
     }
 }
 
@@ -274,10 +280,21 @@ pub fn photometric<R: Rng>(s: &mut AugSample, cfg: &PhotometricConfig, rng: &mut
                 let v = p[k] as f32;
                 let v = grey + (v - grey) * sat;
                 let v = (v - 127.0) * c + 127.0 + b;
-                p[k] = (v * gain + n).round().clamp(0.0, 255.0) as u8;
+                p[k] = round_to_level(v * gain + n);
             }
         }
     }
+}
+
+/// `v.round().clamp(0.0, 255.0) as u8` without `round` (a library call on baseline x86-64, a
+/// tenth of the loader's time): clamping first changes nothing, and on `[0, 255]` rounding half
+/// away from zero is the truncation plus one where the fraction is at least one half (the
+/// fraction `v - trunc(v)` is exact there). NaN gives 0, as before.
+#[inline]
+fn round_to_level(v: f32) -> u8 {
+    let v = v.clamp(0.0, 255.0);
+    let t = v as u8;
+    t + u8::from(v - t as f32 >= 0.5)
 }
 
 /// Settings of the random geometric pipeline.
@@ -378,5 +395,49 @@ pub fn augment<R: Rng>(s: &mut AugSample, cfg: &AugmentConfig, rng: &mut R) {
             let k = if k >= 0 { k + 1 } else { k };
             object_shift(s, i, k);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The rounding without `round` gives the old expression's level for every float from -300
+    /// to 300 in steps of 1/1024 (all halves included), around each half at one ulp, and NaN.
+    #[test]
+    fn round_to_level_equals_round_then_clamp() {
+        let old = |v: f32| v.round().clamp(0.0, 255.0) as u8;
+        let mut values: Vec<f32> = (-300 * 1024..=300 * 1024)
+            .map(|i| i as f32 / 1024.0)
+            .collect();
+        for k in 0..256 {
+            let half = k as f32 + 0.5;
+            values.extend([half.next_down(), half, half.next_up()]);
+        }
+        values.extend([f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 1e9]);
+        for v in values {
+            assert_eq!(round_to_level(v), old(v), "{v}");
+        }
+    }
+
+    /// A window that is the whole image, at half its size, gives the generic triangle filter's
+    /// pixels (the exact halving path), and a crop still goes through the generic filter.
+    #[test]
+    fn crop_eye_halving_equals_the_generic_filter() {
+        let img = RgbImage::from_fn(64, 40, |x, y| {
+            Rgb([
+                (x * 37 + y * 11) as u8,
+                (x * x + 3 * y) as u8,
+                ((x ^ y) * 5) as u8,
+            ])
+        });
+        let whole = BBox::new(0.0, 0.0, 64.0, 40.0);
+        let want = imageops::resize(&img, 32, 20, imageops::FilterType::Triangle);
+        assert_eq!(crop_eye(&img, &whole, 32, 20, [0, 0, 0]), want);
+        let crop = BBox::new(4.0, 2.0, 52.0, 34.0);
+        let mut canvas = RgbImage::from_pixel(48, 32, Rgb([9, 9, 9]));
+        imageops::replace(&mut canvas, &img, -4, -2);
+        let want = imageops::resize(&canvas, 32, 20, imageops::FilterType::Triangle);
+        assert_eq!(crop_eye(&img, &crop, 32, 20, [9, 9, 9]), want);
     }
 }
