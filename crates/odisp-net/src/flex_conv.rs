@@ -118,7 +118,7 @@ impl ConvShape {
         if self.pointwise() {
             return MatRef::row_major(image, self.k(), self.p());
         }
-        *scratch = im2col(image, &self.g);
+        im2col_into(image, &self.g, scratch);
         MatRef::row_major(scratch, self.k(), self.p())
     }
 }
@@ -129,9 +129,14 @@ pub fn forward_values(x: &[f32], w: &[f32], s: &ConvShape) -> Vec<f32> {
     let w = MatRef::row_major(w, s.cout, s.k());
     let out = s.cout * s.p();
     filled_in_parallel(s.images * out, out.max(1), |i, y| {
-        let mut scratch = Vec::new();
-        matmul_uninit(y, w, s.columns(x, i, &mut scratch));
+        COLUMNS.with(|scratch| matmul_uninit(y, w, s.columns(x, i, &mut scratch.borrow_mut())));
     })
+}
+
+thread_local! {
+    /// Each worker thread's columns buffer for the forward, kept between images and layers (the
+    /// product it feeds is single-threaded, so one image's columns at a time per thread).
+    static COLUMNS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// Images per share of the weight gradient. The images are cut into at most this many shares,
@@ -203,23 +208,49 @@ pub fn backward_values(
 /// The columns of the planes in `x` (`[C, H, W]` flattened, any number of planes): `[C * kh *
 /// kw, P]`, row `c * kh * kw + tap`, zero where the tap reads the padding.
 pub fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
-    let taps = g.kernel[0] * g.kernel[1];
+    let mut cols = Vec::new();
+    im2col_into(x, g, &mut cols);
+    cols
+}
+
+/// [`im2col`] into `cols`, reusing its allocation: every value is written (the padding's zeros
+/// explicitly), so a buffer from an earlier image needs no clearing.
+pub fn im2col_into(x: &[f32], g: &Geometry, cols: &mut Vec<f32>) {
+    let [kh, kw] = g.kernel;
+    let [sh, sw] = g.stride;
+    let [ph, pw] = g.padding;
+    let [oh, ow] = g.output;
     let p = g.output_len();
-    let sw = g.stride[1];
-    let mut cols = vec![0.0f32; x.len() / g.input_len() * taps * p];
-    for (rows, plane) in cols.chunks_mut(taps * p).zip(x.chunks(g.input_len())) {
-        for_each_tap(g, |tap, span, row, first| {
-            let out = &mut rows[tap * p + row + span.start..tap * p + row + span.end];
-            if sw == 1 {
-                out.copy_from_slice(&plane[first..first + out.len()]);
-            } else {
-                for (i, o) in out.iter_mut().enumerate() {
-                    *o = plane[first + i * sw];
+    let planes = x.len() / g.input_len();
+    cols.resize(planes * kh * kw * p, 0.0);
+    for (rows, plane) in cols.chunks_mut(kh * kw * p).zip(x.chunks(g.input_len())) {
+        for ty in 0..kh {
+            let valid_rows = g.valid(0, ty);
+            for tx in 0..kw {
+                let span = g.valid(1, tx);
+                let tap_rows = &mut rows[(ty * kw + tx) * p..(ty * kw + tx + 1) * p];
+                for (oy, out) in tap_rows.chunks_mut(ow.max(1)).take(oh).enumerate() {
+                    if !valid_rows.contains(&oy) || span.is_empty() {
+                        out.fill(0.0);
+                        continue;
+                    }
+                    out[..span.start].fill(0.0);
+                    out[span.end..].fill(0.0);
+                    let iy = oy * sh + ty - ph;
+                    let first = iy * g.input[1] + span.start * sw + tx - pw;
+                    let out = &mut out[span.clone()];
+                    if sw == 1 {
+                        out.copy_from_slice(&plane[first..first + out.len()]);
+                    } else {
+                        let reach = &plane[first..first + (out.len() - 1) * sw + 1];
+                        for (o, &v) in out.iter_mut().zip(reach.iter().step_by(sw)) {
+                            *o = v;
+                        }
+                    }
                 }
             }
-        });
+        }
     }
-    cols
 }
 
 /// The columns' gradient `[C * kh * kw, P]` added back to the planes `dx` (`[C, H, W]`).
@@ -492,5 +523,54 @@ mod tests {
         assert_eq!(cols[(taps + 6) * p + wo + 1], x[20 + 3 * 4]);
         // tap (0, 0) at output (0, 0) reads the padding
         assert_eq!(cols[0], 0.0);
+    }
+
+    /// Columns written into a reused buffer full of stale values equal a direct per-element
+    /// definition (zero where a tap reads the padding), on strided, padded and unpadded
+    /// geometries, a 5x3 filter and a plane smaller than the filter's reach.
+    #[test]
+    fn im2col_into_a_used_buffer_equals_the_definition() {
+        let cases = [
+            (
+                [7usize, 6usize],
+                [3usize, 3usize],
+                [2usize, 2usize],
+                [1usize, 1usize],
+            ),
+            ([6, 5], [3, 3], [1, 1], [1, 1]),
+            ([5, 8], [5, 3], [1, 2], [2, 1]),
+            ([4, 4], [3, 3], [1, 1], [0, 0]),
+            ([2, 1], [3, 3], [2, 2], [1, 1]),
+        ];
+        for (input, kernel, stride, padding) in cases {
+            let g = Geometry::new(input, kernel, stride, padding);
+            let planes = 3;
+            let x: Vec<f32> = (0..planes * g.input_len())
+                .map(|i| i as f32 + 0.5)
+                .collect();
+            let (taps, p) = (kernel[0] * kernel[1], g.output_len());
+            let mut want = vec![0.0f32; planes * taps * p];
+            for c in 0..planes {
+                for (ty, tx) in (0..kernel[0]).flat_map(|a| (0..kernel[1]).map(move |b| (a, b))) {
+                    for (oy, ox) in
+                        (0..g.output[0]).flat_map(|a| (0..g.output[1]).map(move |b| (a, b)))
+                    {
+                        let iy = (oy * stride[0] + ty) as i64 - padding[0] as i64;
+                        let ix = (ox * stride[1] + tx) as i64 - padding[1] as i64;
+                        if iy >= 0
+                            && ix >= 0
+                            && (iy as usize) < input[0]
+                            && (ix as usize) < input[1]
+                        {
+                            let v = x[c * g.input_len() + iy as usize * input[1] + ix as usize];
+                            want[(c * taps + ty * kernel[1] + tx) * p + oy * g.output[1] + ox] = v;
+                        }
+                    }
+                }
+            }
+            let mut cols = vec![f32::NAN; want.len() + 7];
+            im2col_into(&x, &g, &mut cols);
+            assert_eq!(cols, want, "{input:?} {kernel:?} {stride:?} {padding:?}");
+        }
     }
 }
