@@ -101,8 +101,74 @@ fn plane_input_grad(dy: &[f32], w: &[f32], g: &Geometry, dx: &mut [f32]) {
     });
 }
 
-/// One plane's contribution to its filter's gradient, added into `dw` (`f64` per tap).
+/// One plane's contribution to its filter's gradient, added into `dw` (`f64` per tap): per tap
+/// and output row, the `f32` sum of `dy * x` along the row, added to the tap's `f64` total.
+///
+/// Each row's sum is one chain of dependent additions, so a tap at a time runs at the adder's
+/// latency; at stride 1 with three columns of taps (every depthwise layer of the network) the
+/// three taps of a kernel row are summed together, three independent chains in one pass, each in
+/// its own order: the same bits as a tap at a time.
 fn plane_weight_grad(dy: &[f32], x: &[f32], g: &Geometry, dw: &mut [f64]) {
+    if g.stride[1] == 1 && g.kernel[1] == 3 {
+        plane_weight_grad_3(dy, x, g, dw);
+    } else {
+        plane_weight_grad_by_tap(dy, x, g, dw);
+    }
+}
+
+/// [`plane_weight_grad`] with the three taps of each kernel row summed in one pass (stride 1
+/// along the row). A tap whose columns start before the others' common range adds those first,
+/// one whose columns end after it adds them last, so that every tap's sum adds its terms in
+/// column order, as [`plane_weight_grad_by_tap`] does (from `-0.0`, as `Iterator::sum` does).
+fn plane_weight_grad_3(dy: &[f32], x: &[f32], g: &Geometry, dw: &mut [f64]) {
+    let kh = g.kernel[0];
+    debug_assert!(g.kernel[1] == 3 && g.stride[1] == 1);
+    let (sh, [ph, pw]) = (g.stride[0], g.padding);
+    let (ow, iw) = (g.output[1], g.input[1]);
+    let spans: [std::ops::Range<usize>; 3] = std::array::from_fn(|tx| g.valid(1, tx));
+    let lo = spans.iter().map(|r| r.start).max().unwrap_or(0);
+    let hi = spans.iter().map(|r| r.end).min().unwrap_or(0);
+    if spans.iter().any(|r| r.is_empty()) || lo >= hi {
+        // a plane narrower than the taps' reach: no common columns
+        return plane_weight_grad_by_tap(dy, x, g, dw);
+    }
+    for ty in 0..kh {
+        for oy in g.valid(0, ty) {
+            let iy = oy * sh + ty - ph;
+            let d = &dy[oy * ow..(oy + 1) * ow];
+            let row = &x[iy * iw..(iy + 1) * iw];
+            // column ox of tap tx reads input column ox + tx - pw
+            let term = |tx: usize, ox: usize| d[ox] * row[ox + tx - pw];
+            let mut acc = [-0.0f32; 3];
+            for (tx, a) in acc.iter_mut().enumerate() {
+                for ox in spans[tx].start..lo {
+                    *a += term(tx, ox);
+                }
+            }
+            // the common columns, as zipped slices (no index to check)
+            let tap = |tx: usize| &row[lo + tx - pw..hi + tx - pw];
+            let cols = d[lo..hi].iter().zip(tap(0)).zip(tap(1)).zip(tap(2));
+            let [mut a0, mut a1, mut a2] = acc;
+            for (((&dv, &x0), &x1), &x2) in cols {
+                a0 += dv * x0;
+                a1 += dv * x1;
+                a2 += dv * x2;
+            }
+            acc = [a0, a1, a2];
+            for (tx, a) in acc.iter_mut().enumerate() {
+                for ox in hi..spans[tx].end {
+                    *a += term(tx, ox);
+                }
+            }
+            for (tx, a) in acc.iter().enumerate() {
+                dw[ty * 3 + tx] += *a as f64;
+            }
+        }
+    }
+}
+
+/// [`plane_weight_grad`] a tap at a time, for any kernel and stride.
+fn plane_weight_grad_by_tap(dy: &[f32], x: &[f32], g: &Geometry, dw: &mut [f64]) {
     let sw = g.stride[1];
     for_each_tap(g, |tap, cols, row, first| {
         let d = &dy[row + cols.start..row + cols.end];
@@ -318,5 +384,42 @@ mod tests {
         assert!(applies(&dw, &x(&dev)));
         assert!(!applies(&full, &x(&dev)));
         assert!(!applies(&dw, &x(&Device::flex())));
+    }
+
+    /// The three taps of a kernel row summed in one pass give the tap-at-a-time sums bit for bit
+    /// (padding 0, 1 and 2, a vertical stride, planes as narrow as the kernel and narrower, values
+    /// with zeros of both signs).
+    #[test]
+    fn joint_weight_gradient_equals_tap_at_a_time_bit_for_bit() {
+        let cases = [
+            ([20usize, 40usize], [1usize, 1usize], [1usize, 1usize]),
+            ([7, 9], [1, 1], [0, 0]),
+            ([6, 5], [2, 1], [2, 2]),
+            ([5, 3], [1, 1], [1, 1]),
+            ([4, 2], [1, 1], [1, 1]),
+            ([3, 1], [1, 1], [1, 1]),
+        ];
+        for (input, stride, padding) in cases {
+            let g = Geometry::new(input, [3, 3], stride, padding);
+            let x: Vec<f32> = (0..g.input_len())
+                .map(|i| match i % 5 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    _ => ((i * 7919 % 101) as f32 - 50.0) / 7.0,
+                })
+                .collect();
+            let dy: Vec<f32> = (0..g.output_len())
+                .map(|i| ((i * 104729 % 89) as f32 - 44.0) / 13.0)
+                .collect();
+            let (mut joint, mut by_tap) = (vec![0.5f64; 9], vec![0.5f64; 9]);
+            plane_weight_grad(&dy, &x, &g, &mut joint);
+            plane_weight_grad_by_tap(&dy, &x, &g, &mut by_tap);
+            let bits = |v: &[f64]| v.iter().map(|t| t.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&joint),
+                bits(&by_tap),
+                "{input:?} {stride:?} {padding:?}"
+            );
+        }
     }
 }
