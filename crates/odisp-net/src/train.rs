@@ -68,7 +68,8 @@ pub struct RunState {
     /// ([`ClassMap::to_json`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub class_map: Option<serde_json::Value>,
-    /// Validations in a row without a better score (early stopping counts these).
+    /// Validations in a row without a better score in the second half of the schedule (early
+    /// stopping counts these).
     #[serde(default)]
     pub stale: usize,
     /// The run ended before its schedule: `patience` validations brought no better score.
@@ -1023,7 +1024,12 @@ pub fn train(run: &TrainRun, progress: &dyn Progress) -> Result<RunState> {
             epoch_done || (cfg.val_every_steps > 0 && state.step % cfg.val_every_steps == 0);
         if val_now {
             let train_loss = steps.take_epoch_loss();
-            let stop = validation.after(&net, meta, &mut state, train_loss, lr, progress)?;
+            // early stopping counts only the second half of the schedule: in the first, at a
+            // high learning rate, the scores of a small validation set wander while the model
+            // still improves
+            let counts = 2 * state.step > p.total_steps;
+            let stop =
+                validation.after(&net, meta, &mut state, (train_loss, lr), counts, progress)?;
             if stop && state.step < p.total_steps {
                 state.stopped_early = true;
                 meta.training = training_record(run, &state, state.step / p.steps_per_epoch);
@@ -1370,14 +1376,16 @@ impl Validation<'_> {
         Validation { run, val }
     }
 
-    /// Validate the network as it stands; true when the run should stop early.
+    /// Validate the network as it stands; true when the run should stop early. A validation
+    /// without a better score counts towards `patience` only where `counts` (the second half of
+    /// the schedule).
     fn after(
         &self,
         net: &OdSsd,
         meta: &ModelMeta,
         state: &mut RunState,
-        train_loss: f64,
-        lr: f64,
+        (train_loss, lr): (f64, f64),
+        counts: bool,
         progress: &dyn Progress,
     ) -> Result<bool> {
         let cfg = &self.run.cfg;
@@ -1421,7 +1429,8 @@ impl Validation<'_> {
             )?;
         }
         let score = v.score();
-        if state.best_score.map_or(true, |b| score > b) {
+        let better = state.best_score.map_or(true, |b| score > b);
+        if better {
             state.best_score = Some(score);
             state.best_epoch = Some(epoch);
             let best = ModelMeta {
@@ -1429,17 +1438,54 @@ impl Validation<'_> {
                 ..meta.clone()
             };
             modelfile::save(&out.join("best.odisp"), &best, net.clone())?;
-            state.stale = 0;
-        } else {
-            state.stale += 1;
         }
-        Ok(cfg.patience > 0 && state.stale >= cfg.patience)
+        Ok(early_stop(&mut state.stale, better, counts, cfg.patience))
     }
+}
+
+/// Early stopping's count after one validation: a better score resets it, one that is not
+/// better adds to it where `counts` (the second half of the schedule); true once it reaches
+/// `patience` (0: never).
+fn early_stop(stale: &mut usize, better: bool, counts: bool, patience: usize) -> bool {
+    if better {
+        *stale = 0;
+    } else if counts {
+        *stale += 1;
+    }
+    patience > 0 && *stale >= patience
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Validations that bring nothing better stop the run after `patience` of them, counted in
+    /// the second half of the schedule only; a better one starts the count again; 0 never stops.
+    #[test]
+    fn early_stopping_counts_the_second_half_only() {
+        // (better, second half) per validation, and whether the run stops after it
+        let run = [
+            (true, false, false),
+            (false, false, false),
+            (false, false, false),
+            (false, false, false),
+            (false, true, false),
+            (true, true, false),
+            (false, true, false),
+            (false, true, false),
+            (false, true, true),
+        ];
+        let mut stale = 0;
+        for (i, &(better, counts, stops)) in run.iter().enumerate() {
+            assert_eq!(
+                early_stop(&mut stale, better, counts, 3),
+                stops,
+                "validation {i}"
+            );
+        }
+        let mut stale = 0;
+        assert!((0..20).all(|_| !early_stop(&mut stale, false, true, 0)));
+    }
 
     #[test]
     fn checkpoints_are_scored_at_their_operating_point() {
