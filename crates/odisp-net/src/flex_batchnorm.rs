@@ -408,7 +408,7 @@ impl<C: CheckpointStrategy> BatchNormReluOps for Autodiff<Flex, C> {
 mod tests {
     use super::*;
 
-    /// The sums as first written, one branch per element: the reference the masked, two-loop
+    /// The sums written plainly, one branch per element: the reference the masked, two-loop
     /// form must match bit for bit (same lanes, same order of additions).
     fn branchy_sums(dy: &[f32], x: &[f32], y: &[f32], mu: f32, is: f32, relu: bool) -> (f64, f64) {
         let mut total = (0.0f64, 0.0f64);

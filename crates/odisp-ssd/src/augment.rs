@@ -286,10 +286,10 @@ pub fn photometric<R: Rng>(s: &mut AugSample, cfg: &PhotometricConfig, rng: &mut
     }
 }
 
-/// `v.round().clamp(0.0, 255.0) as u8` without `round` (a library call on baseline x86-64, a
-/// tenth of the loader's time): clamping first changes nothing, and on `[0, 255]` rounding half
-/// away from zero is the truncation plus one where the fraction is at least one half (the
-/// fraction `v - trunc(v)` is exact there). NaN gives 0, as before.
+/// `v.round().clamp(0.0, 255.0) as u8` without `round` (a library call on baseline x86-64, in
+/// a loop over every pixel of every training sample): clamping first changes nothing, and on
+/// `[0, 255]` rounding half away from zero is the truncation plus one where the fraction is at
+/// least one half (the fraction `v - trunc(v)` is exact there). NaN gives 0.
 #[inline]
 fn round_to_level(v: f32) -> u8 {
     let v = v.clamp(0.0, 255.0);
