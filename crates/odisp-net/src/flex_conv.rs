@@ -213,40 +213,47 @@ pub fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
     cols
 }
 
-/// [`im2col`] into `cols`, reusing its allocation: every value is written (the padding's zeros
-/// explicitly), so a buffer from an earlier image needs no clearing.
+/// [`im2col`] into `cols`, reusing its allocation: the taps' values copied along the shared
+/// tap walk, and zeros written where a tap reads the padding, so that a buffer from an earlier
+/// image needs no clearing.
 pub fn im2col_into(x: &[f32], g: &Geometry, cols: &mut Vec<f32>) {
+    let taps = g.kernel[0] * g.kernel[1];
+    let p = g.output_len();
+    let sw = g.stride[1];
+    cols.resize(x.len() / g.input_len() * taps * p, 0.0);
+    for (rows, plane) in cols.chunks_mut(taps * p).zip(x.chunks(g.input_len())) {
+        zero_padding_reads(g, rows);
+        for_each_tap(g, |tap, span, row, first| {
+            let out = &mut rows[tap * p + row + span.start..tap * p + row + span.end];
+            if sw == 1 {
+                out.copy_from_slice(&plane[first..first + out.len()]);
+            } else {
+                let reach = &plane[first..first + (out.len() - 1) * sw + 1];
+                for (o, &v) in out.iter_mut().zip(reach.iter().step_by(sw)) {
+                    *o = v;
+                }
+            }
+        });
+    }
+}
+
+/// Zeros in one plane's columns (`[kh * kw, P]`) wherever [`for_each_tap`] does not reach: the
+/// output rows and columns whose tap reads the padding.
+fn zero_padding_reads(g: &Geometry, rows: &mut [f32]) {
     let [kh, kw] = g.kernel;
-    let [sh, sw] = g.stride;
-    let [ph, pw] = g.padding;
     let [oh, ow] = g.output;
     let p = g.output_len();
-    let planes = x.len() / g.input_len();
-    cols.resize(planes * kh * kw * p, 0.0);
-    for (rows, plane) in cols.chunks_mut(kh * kw * p).zip(x.chunks(g.input_len())) {
-        for ty in 0..kh {
-            let valid_rows = g.valid(0, ty);
-            for tx in 0..kw {
-                let span = g.valid(1, tx);
-                let tap_rows = &mut rows[(ty * kw + tx) * p..(ty * kw + tx + 1) * p];
-                for (oy, out) in tap_rows.chunks_mut(ow.max(1)).take(oh).enumerate() {
-                    if !valid_rows.contains(&oy) || span.is_empty() {
-                        out.fill(0.0);
-                        continue;
-                    }
+    for ty in 0..kh {
+        let valid_rows = g.valid(0, ty);
+        for tx in 0..kw {
+            let span = g.valid(1, tx);
+            let tap_rows = &mut rows[(ty * kw + tx) * p..(ty * kw + tx + 1) * p];
+            for (oy, out) in tap_rows.chunks_mut(ow.max(1)).take(oh).enumerate() {
+                if valid_rows.contains(&oy) && !span.is_empty() {
                     out[..span.start].fill(0.0);
                     out[span.end..].fill(0.0);
-                    let iy = oy * sh + ty - ph;
-                    let first = iy * g.input[1] + span.start * sw + tx - pw;
-                    let out = &mut out[span.clone()];
-                    if sw == 1 {
-                        out.copy_from_slice(&plane[first..first + out.len()]);
-                    } else {
-                        let reach = &plane[first..first + (out.len() - 1) * sw + 1];
-                        for (o, &v) in out.iter_mut().zip(reach.iter().step_by(sw)) {
-                            *o = v;
-                        }
-                    }
+                } else {
+                    out.fill(0.0);
                 }
             }
         }
