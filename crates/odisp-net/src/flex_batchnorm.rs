@@ -223,7 +223,7 @@ pub fn backward_values(
                 .zip(&x[at..at + s])
                 .zip(&y[at..at + s]);
             for (o, ((&d, &v), &z)) in out.iter_mut().zip(rows) {
-                let g = if relu && z <= 0.0 { 0.0 } else { d };
+                let g = if relu { through_relu::<true>(d, z) } else { d };
                 o.write(k * (g - mean_g - (v - mu) * is * mean_gx));
             }
         })
