@@ -347,7 +347,23 @@ fn match_score(s: &Samples, d: i64, cells: &mut [CellSums]) -> Option<f64> {
     let k_lo = (d - grid.x0 + step - 1).div_euclid(step).max(0);
     let k_hi = (w + d - grid.x0 + step - 1).div_euclid(step);
     cells.fill(CellSums::default());
+    // Each cell column's run of samples at this offset is the same on every row: its first
+    // sampled column `k0`, its length, and where its right samples start in a row's copies (right
+    // column x - d, at copy (x - d) % step, index (x - d) / step).
+    let runs: Vec<Option<(usize, usize, usize)>> = grid
+        .cols
+        .iter()
+        .map(|c| {
+            let (k0, k1) = (c.start.max(k_lo), c.end.min(k_hi));
+            (k1 > k0).then(|| {
+                let xr = grid.x0 + k0 * step - d;
+                let at = (xr % step) as usize * s.wd + (xr / step) as usize;
+                (k0 as usize, (k1 - k0) as usize, at)
+            })
+        })
+        .collect();
     let lp_row = s.nk + 1;
+    let row_len = step as usize * s.wd;
     for (i, &(_, cy)) in grid.ys.iter().enumerate() {
         // The left pixel (x, y) shows in the right eye at (x - dx, y - dy) (docs/FORMAT.md).
         let Some(ri) = s.right_row[i] else {
@@ -355,23 +371,13 @@ fn match_score(s: &Samples, d: i64, cells: &mut [CellSums]) -> Option<f64> {
         };
         let lrow = &s.left[i * s.nk..(i + 1) * s.nk];
         let lpre = &s.left_prefix[i * lp_row..(i + 1) * lp_row];
-        for (j, c) in grid.cols.iter().enumerate() {
-            let (k0, k1) = (c.start.max(k_lo), c.end.min(k_hi));
-            if k1 <= k0 {
+        let rrow = &s.right[ri * row_len..(ri + 1) * row_len];
+        for (j, run) in runs.iter().enumerate() {
+            let Some((k0, n, at)) = *run else {
                 continue;
-            }
-            let (k0, n) = (k0 as usize, (k1 - k0) as usize);
-            // right column x - d, at copy (x - d) % step, index (x - d) / step
-            let xr = grid.x0 + k0 as i64 * step - d;
-            let copy = ri * step as usize + (xr % step) as usize;
-            let at = (xr / step) as usize;
+            };
             let cell = &mut cells[cy * grid.g + j];
-            right_lanes(
-                &mut cell.right,
-                &lrow[k0..],
-                &s.right[copy * s.wd + at..],
-                n,
-            );
+            right_lanes(&mut cell.right, &lrow[k0..], &rrow[at..], n);
             let (la, lb) = (lpre[k0], lpre[k0 + n]);
             cell.left[0] += lb[0] - la[0];
             cell.left[1] += lb[1] - la[1];
@@ -395,9 +401,8 @@ fn match_score(s: &Samples, d: i64, cells: &mut [CellSums]) -> Option<f64> {
     Some(sum / count as f64)
 }
 
-/// [`match_score`] computed sample by sample in f64, without laying the samples out first: for
-/// the few offsets of the row search, where the layout would cost more than it saves (and the
-/// reference the laid-out sums are tested against).
+/// [`match_scores_direct`] at one row offset: the reference the laid-out sums are tested against.
+#[cfg(test)]
 fn match_score_direct(
     left: &impl LumaSource,
     right: &impl LumaSource,
@@ -405,35 +410,55 @@ fn match_score_direct(
     d: i64,
     dy: i64,
 ) -> Option<f64> {
+    match_scores_direct(left, right, grid, d, &[dy])[0]
+}
+
+/// [`match_score`] at offset `d` on each row offset of `dys`, computed sample by sample in f64
+/// without laying the samples out first: for the few offsets of the row search, where the layout
+/// would cost more than it saves. One pass reads each left sample once for all the rows; each
+/// row's sums take the same additions in the same order as on its own.
+fn match_scores_direct(
+    left: &impl LumaSource,
+    right: &impl LumaSource,
+    grid: &Grid,
+    d: i64,
+    dys: &[i64],
+) -> Vec<Option<f64>> {
     let (w, h) = (left.width() as i64, left.height() as i64);
-    let mut cells = vec![Sums::default(); grid.g * grid.g];
+    let gg = grid.g * grid.g;
+    let mut cells = vec![Sums::default(); dys.len() * gg];
     for &(y, cy) in &grid.ys {
-        let yr = y - dy;
-        if yr < 0 || yr >= h {
-            continue;
-        }
         for (j, c) in grid.cols.iter().enumerate() {
-            let cell = &mut cells[cy * grid.g + j];
             for k in c.clone() {
                 let x = grid.x0 + k * grid.step;
                 if x - d < 0 || x - d >= w {
                     continue;
                 }
-                cell.add(
-                    left.at(x as usize, y as usize) as f64,
-                    right.at((x - d) as usize, yr as usize) as f64,
-                );
+                let a = left.at(x as usize, y as usize) as f64;
+                for (v, &dy) in dys.iter().enumerate() {
+                    let yr = y - dy;
+                    if yr < 0 || yr >= h {
+                        continue;
+                    }
+                    let b = right.at((x - d) as usize, yr as usize) as f64;
+                    cells[v * gg + cy * grid.g + j].add(a, b);
+                }
             }
         }
     }
-    let mut whole = Sums::default();
-    cells.iter().for_each(|c| whole.merge(c));
-    let whole = whole.ncc()?;
-    let per_cell: Vec<f64> = cells.iter().filter_map(Sums::ncc).collect();
-    if grid.g == 1 || per_cell.is_empty() {
-        return Some(whole);
-    }
-    Some(per_cell.iter().sum::<f64>() / per_cell.len() as f64)
+    cells
+        .chunks_exact(gg)
+        .map(|cells| {
+            let mut whole = Sums::default();
+            cells.iter().for_each(|c| whole.merge(c));
+            let whole = whole.ncc()?;
+            let per_cell: Vec<f64> = cells.iter().filter_map(Sums::ncc).collect();
+            if grid.g == 1 || per_cell.is_empty() {
+                return Some(whole);
+            }
+            Some(per_cell.iter().sum::<f64>() / per_cell.len() as f64)
+        })
+        .collect()
 }
 
 /// The sub-pixel peak of `scores` (one per offset in `offsets`, consecutive whole pixels): the
@@ -555,10 +580,7 @@ pub fn refine_disparity(
     let mut fy = dy as f64;
     if cfg.dy_radius > 0 {
         let dys: Vec<i64> = (row - cfg.dy_radius as i64..=row + cfg.dy_radius as i64).collect();
-        let scores: Vec<Option<f64>> = dys
-            .iter()
-            .map(|&v| match_score_direct(left, right, &grid, dxs[bi], v))
-            .collect();
+        let scores = match_scores_direct(left, right, &grid, dxs[bi], &dys);
         if let Some((vy, _, yi)) = peak(&dys, &scores, |_, s| s) {
             fy = vy;
             if dys[yi] != row {
@@ -962,6 +984,17 @@ mod tests {
         ] {
             let grid = Grid::new(b, step, g);
             let mut cells = vec![CellSums::default(); g * g];
+            // the row search's several rows in one pass give each row's own scores
+            for d in [0i64, 13, 120] {
+                let rows = [-3i64, 0, 2];
+                let together = match_scores_direct(&l, &r, &grid, d, &rows);
+                let alone = rows.map(|dy| match_score_direct(&l, &r, &grid, d, dy));
+                assert_eq!(
+                    together.iter().map(|s| s.map(f64::to_bits)).collect::<Vec<_>>(),
+                    alone.iter().map(|s| s.map(f64::to_bits)).collect::<Vec<_>>(),
+                    "box {b:?} d {d}"
+                );
+            }
             for dy in [-3i64, 0, 2] {
                 let samples = Samples::new(&l, &r, &grid, dy, 0..=120);
                 for d in [0i64, 3, 9, 13, 14, 40, 120] {

@@ -63,6 +63,7 @@ impl LumaSource for Luma {
     fn height(&self) -> usize {
         self.height
     }
+    #[inline]
     fn at(&self, x: usize, y: usize) -> f32 {
         self.data[y * self.width + x]
     }
@@ -95,6 +96,7 @@ impl LumaSource for RgbLuma<'_> {
     fn height(&self) -> usize {
         self.img.height() as usize
     }
+    #[inline]
     fn at(&self, x: usize, y: usize) -> f32 {
         let i = (y * self.width() + x) * 3;
         luma_of(self.tables, &self.img.as_raw()[i..i + 3])

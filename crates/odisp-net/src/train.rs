@@ -833,6 +833,10 @@ fn initial_net(
         fresh = fresh.with_background_prior(cfg.background_prior);
     }
     let Some(init) = &run.init else {
+        progress.println(format!(
+            "starting from freshly initialised weights (seed {}): a run from scratch; --init MODEL starts from a model's weights instead",
+            cfg.seed
+        ));
         return Ok((fresh, None));
     };
     let mut m =
