@@ -990,8 +990,14 @@ mod tests {
                 let together = match_scores_direct(&l, &r, &grid, d, &rows);
                 let alone = rows.map(|dy| match_score_direct(&l, &r, &grid, d, dy));
                 assert_eq!(
-                    together.iter().map(|s| s.map(f64::to_bits)).collect::<Vec<_>>(),
-                    alone.iter().map(|s| s.map(f64::to_bits)).collect::<Vec<_>>(),
+                    together
+                        .iter()
+                        .map(|s| s.map(f64::to_bits))
+                        .collect::<Vec<_>>(),
+                    alone
+                        .iter()
+                        .map(|s| s.map(f64::to_bits))
+                        .collect::<Vec<_>>(),
                     "box {b:?} d {d}"
                 );
             }
