@@ -200,22 +200,22 @@ const LANES: usize = 4;
 fn right_lanes(acc: &mut [[f32; LANES]; 3], l: &[f32], r: &[f32], n: usize) {
     let (l, r) = (&l[..n], &r[..n]);
     let [mut sb, mut sbb, mut sab] = *acc;
-    let (lc, rc) = (l.chunks_exact(LANES), r.chunks_exact(LANES));
-    let (lt, rt) = (lc.remainder(), rc.remainder());
-    // plain per-lane loops over fixed-size arrays: the compiler makes each a packed operation
-    for (a, b) in lc.zip(rc) {
-        let a: &[f32; LANES] = a.try_into().expect("a chunk");
-        let b: &[f32; LANES] = b.try_into().expect("a chunk");
+    let (lc, lt) = l.as_chunks::<LANES>();
+    let (rc, rt) = r.as_chunks::<LANES>();
+    // Plain per-lane loops over fixed-size arrays: the compiler makes each a packed operation.
+    // The last part-chunk is padded with zeros, which leave every sum as it is (adding +0 to a
+    // sum changes no bits: no sum here is -0), rather than indexing the lanes by a counter, which
+    // keeps the sums out of whole registers.
+    let mut last = ([0f32; LANES], [0f32; LANES]);
+    last.0[..lt.len()].copy_from_slice(lt);
+    last.1[..rt.len()].copy_from_slice(rt);
+    let tail = (!lt.is_empty()).then_some((&last.0, &last.1));
+    for (a, b) in lc.iter().zip(rc).chain(tail) {
         for i in 0..LANES {
             sb[i] += b[i];
             sbb[i] += b[i] * b[i];
             sab[i] += a[i] * b[i];
         }
-    }
-    for (i, (&a, &b)) in lt.iter().zip(rt).enumerate() {
-        sb[i] += b;
-        sbb[i] += b * b;
-        sab[i] += a * b;
     }
     *acc = [sb, sbb, sab];
 }
