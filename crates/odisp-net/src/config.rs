@@ -6,9 +6,10 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Training images seen in a run whose `epochs` is 0 (automatic): at od320, batch 16, 400 steps,
-/// about 9 minutes on a 2-core AVX2 CPU (1.3 s per step), so that a few hundred labelled pairs
+/// about 6 minutes on a 2-core AVX2 CPU (0.9 s per step), so that a few hundred labelled pairs
 /// fine-tune within a quarter of an hour, validation included; early stopping ends it sooner
-/// when the validation score stalls.
+/// when the validation score stalls. Twice as many (30 epochs for 405 images) and a 2.5 times
+/// higher peak learning rate gave no better model (docs/experiments/README.md, dev-cars).
 pub const AUTO_EPOCH_IMAGES: usize = 6400;
 
 /// The released fine-tune recipe (`configs/finetune.toml`): what `odisp train --data DIR` runs
