@@ -1292,12 +1292,35 @@ impl Checkpoints {
 struct StepLog {
     path: PathBuf,
     batch: usize,
-    start_step: usize,
     seconds_before: f64,
     t_run: Instant,
     epoch_loss: (f64, usize),
     recent: std::collections::VecDeque<f32>,
     recent_iou: std::collections::VecDeque<f32>,
+    /// (seconds into this process's run, step) of the last [`RATE_STEPS`] steps and the one
+    /// before them: the images/s on the progress bar.
+    recent_steps: std::collections::VecDeque<(f64, usize)>,
+}
+
+/// The images/s on the progress bar count the last this many steps (with the validations among
+/// them), not the whole run, so that a pause or a slow start stops counting soon after.
+const RATE_STEPS: usize = 100;
+
+/// Images per second over `marks` after adding `(now, step)`: from the oldest of the last
+/// `window` steps' marks to now, `batch` images per step.
+fn images_per_second(
+    marks: &mut std::collections::VecDeque<(f64, usize)>,
+    now: f64,
+    step: usize,
+    batch: usize,
+    window: usize,
+) -> f64 {
+    marks.push_back((now, step));
+    while marks.len() > window + 1 {
+        marks.pop_front();
+    }
+    let (t0, s0) = marks[0];
+    step.saturating_sub(s0) as f64 * batch as f64 / (now - t0).max(1e-9)
 }
 
 impl StepLog {
@@ -1305,12 +1328,12 @@ impl StepLog {
         StepLog {
             path: run.out.join("steps.jsonl"),
             batch: run.cfg.batch,
-            start_step,
             seconds_before,
             t_run: Instant::now(),
             epoch_loss: (0.0, 0),
             recent: Default::default(),
             recent_iou: Default::default(),
+            recent_steps: [(0.0, start_step)].into(),
         }
     }
 
@@ -1339,8 +1362,13 @@ impl StepLog {
         let avg_iou = t
             .positive_iou
             .map(|iou| Self::window_mean(&mut self.recent_iou, iou));
-        let rate = (state.step - self.start_step) as f64 * self.batch as f64
-            / self.t_run.elapsed().as_secs_f64().max(1e-9);
+        let rate = images_per_second(
+            &mut self.recent_steps,
+            self.t_run.elapsed().as_secs_f64(),
+            state.step,
+            self.batch,
+            RATE_STEPS,
+        );
         progress.message(match avg_iou {
             Some(iou) => format!(
                 "loss {avg:.3} lr {lr:.1e} pos {} iou {iou:.3}, {rate:.1} img/s",
@@ -1462,6 +1490,30 @@ fn early_stop(stale: &mut usize, better: bool, counts: bool, patience: usize) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bar's images/s is that of the last `window` steps: a long pause stops counting once
+    /// that many steps are past it.
+    #[test]
+    fn the_image_rate_forgets_a_pause_after_its_window() {
+        let mut marks: std::collections::VecDeque<(f64, usize)> = [(0.0, 0)].into();
+        // steps 1-10 at 0.5 s each, then a 100 s pause before step 11, then 0.5 s each again
+        let mut t = 0.0;
+        let mut rates = Vec::new();
+        for step in 1..=30 {
+            t += if step == 11 { 100.5 } else { 0.5 };
+            rates.push(images_per_second(&mut marks, t, step, 16, 5));
+        }
+        assert_eq!(rates[9], 32.0, "before the pause: 16 images per 0.5 s");
+        assert!(
+            rates[10] < 1.0,
+            "the pause counts while in the window: {}",
+            rates[10]
+        );
+        assert!(rates[14] < 1.0, "still in the last 5 steps: {}", rates[14]);
+        assert_eq!(rates[15], 32.0, "five steps after it, gone");
+        assert_eq!(rates[29], 32.0);
+        assert_eq!(marks.len(), 6);
+    }
 
     /// Validations that bring nothing better stop the run after `patience` of them, counted in
     /// the second half of the schedule only; a better one starts the count again; 0 never stops.

@@ -4,6 +4,7 @@ use anyhow::{anyhow, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use odisp_net::config::TrainConfig;
 use odisp_net::train::{train, Progress, TrainRun};
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Mutex;
@@ -105,15 +106,36 @@ struct Plain {
     /// the steps this process made.
     start_pos: Option<u64>,
     last: Instant,
+    /// (seconds into the stage, position) at the stage's start and at each line since, the
+    /// oldest about [`RATE_WINDOW`] back: the rate of the lines.
+    marks: VecDeque<(f64, u64)>,
 }
+
+/// The plain lines' rate and ETA are those of about the last ten minutes, so that a pause
+/// (a suspended process, a machine asleep) or a slow start stops counting once it is that far
+/// behind; validation passes inside the window are counted, as they recur.
+const RATE_WINDOW: f64 = 600.0;
 
 impl Plain {
     fn new() -> Plain {
         Plain {
             start_pos: None,
             last: Instant::now(),
+            marks: VecDeque::new(),
         }
     }
+}
+
+/// Seconds per step over the marks (see [`Plain::marks`]) after adding `(now, pos)`: from the
+/// newest mark that is at least `window` seconds old (else the oldest) to now. Marks older than
+/// that one are dropped.
+fn seconds_per_step(marks: &mut VecDeque<(f64, u64)>, now: f64, pos: u64, window: f64) -> f64 {
+    marks.push_back((now, pos));
+    while marks.len() > 2 && marks[1].0 <= now - window {
+        marks.pop_front();
+    }
+    let (t0, p0) = marks[0];
+    (now - t0) / pos.saturating_sub(p0).max(1) as f64
 }
 
 impl Bars {
@@ -132,13 +154,15 @@ impl Bars {
         let (pos, len) = (pb.position(), pb.length().unwrap_or(0));
         let mut p = self.plain.lock().expect("plain");
         let start = *p.start_pos.get_or_insert(pos.saturating_sub(1));
+        if p.marks.is_empty() {
+            p.marks.push_back((0.0, start));
+        }
         let now = Instant::now();
         if now.duration_since(p.last) < PLAIN_EVERY && pos < len {
             return;
         }
         p.last = now;
-        let done = pos.saturating_sub(start).max(1) as f64;
-        let per = pb.elapsed().as_secs_f64() / done;
+        let per = seconds_per_step(&mut p.marks, pb.elapsed().as_secs_f64(), pos, RATE_WINDOW);
         let eta = per * len.saturating_sub(pos) as f64;
         eprintln!(
             "{} {pos}/{len} {} ({per:.1} s each, eta {})",
@@ -323,4 +347,33 @@ pub fn run(a: Args) -> Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The plain lines' seconds per step cover about the last window: a pause long behind stops
+    /// counting, one inside it still counts.
+    #[test]
+    fn the_plain_lines_rate_forgets_what_is_a_window_behind() {
+        let mut marks: VecDeque<(f64, u64)> = [(0.0, 0)].into();
+        // a line a minute at 60 steps a minute, a 20-minute pause after the third
+        assert_eq!(seconds_per_step(&mut marks, 60.0, 60, 600.0), 1.0);
+        assert_eq!(seconds_per_step(&mut marks, 120.0, 120, 600.0), 1.0);
+        assert_eq!(seconds_per_step(&mut marks, 180.0, 180, 600.0), 1.0);
+        // after the pause: the line that follows it counts it
+        let after = seconds_per_step(&mut marks, 1440.0, 240, 600.0);
+        assert!(after > 5.0, "{after}");
+        // ten minutes later, from the first line past the pause on: one second a step again
+        let mut t = 1440.0;
+        let mut pos = 240;
+        let mut per = 0.0;
+        for _ in 0..11 {
+            (t, pos) = (t + 60.0, pos + 60);
+            per = seconds_per_step(&mut marks, t, pos, 600.0);
+        }
+        assert_eq!(per, 1.0);
+        assert!(marks.len() <= 12, "{} marks kept", marks.len());
+    }
 }
