@@ -102,12 +102,11 @@ const PLAIN_EVERY: Duration = Duration::from_secs(60);
 
 /// What the plain lines of one stage need beyond the (hidden) bar's own state.
 struct Plain {
-    /// The first position of the stage (a resumed run starts past 0), so the rate counts only
-    /// the steps this process made.
-    start_pos: Option<u64>,
     last: Instant,
     /// (seconds into the stage, position) at the stage's start and at each line since, the
-    /// oldest about [`RATE_WINDOW`] back: the rate of the lines.
+    /// oldest about [`RATE_WINDOW`] back: the rate of the lines. The first is the stage's first
+    /// position (a resumed run starts past 0), so the rate counts only the steps this process
+    /// made.
     marks: VecDeque<(f64, u64)>,
 }
 
@@ -119,7 +118,6 @@ const RATE_WINDOW: f64 = 600.0;
 impl Plain {
     fn new() -> Plain {
         Plain {
-            start_pos: None,
             last: Instant::now(),
             marks: VecDeque::new(),
         }
@@ -153,9 +151,8 @@ impl Bars {
         }
         let (pos, len) = (pb.position(), pb.length().unwrap_or(0));
         let mut p = self.plain.lock().expect("plain");
-        let start = *p.start_pos.get_or_insert(pos.saturating_sub(1));
         if p.marks.is_empty() {
-            p.marks.push_back((0.0, start));
+            p.marks.push_back((0.0, pos.saturating_sub(1)));
         }
         let now = Instant::now();
         if now.duration_since(p.last) < PLAIN_EVERY && pos < len {
