@@ -339,8 +339,13 @@ impl<'a> Samples<'a> {
 /// How well the left box matches the right eye at offset `d` (at the row offset of `s`): the average
 /// correlation of its cells, each normalised on its own, so that one high-contrast part (an
 /// occluder's edge) cannot outvote the rest of the object; the whole box's correlation where it
-/// has one cell. `cells` is scratch space of `grid.g * grid.g` entries.
-fn match_score(s: &Samples, d: i64, cells: &mut [CellSums]) -> Option<f64> {
+/// has one cell. `cells` is scratch space of `grid.g * grid.g` entries, `runs` of one per cell column.
+fn match_score(
+    s: &Samples,
+    d: i64,
+    cells: &mut [CellSums],
+    runs: &mut Vec<Option<(usize, usize, usize)>>,
+) -> Option<f64> {
     let grid = s.grid;
     let (w, step) = (s.width, grid.step);
     // Sampled columns whose right-eye column `x - d` lies inside the image: `k` in `k_lo..k_hi`.
@@ -350,18 +355,15 @@ fn match_score(s: &Samples, d: i64, cells: &mut [CellSums]) -> Option<f64> {
     // Each cell column's run of samples at this offset is the same on every row: its first
     // sampled column `k0`, its length, and where its right samples start in a row's copies (right
     // column x - d, at copy (x - d) % step, index (x - d) / step).
-    let runs: Vec<Option<(usize, usize, usize)>> = grid
-        .cols
-        .iter()
-        .map(|c| {
-            let (k0, k1) = (c.start.max(k_lo), c.end.min(k_hi));
-            (k1 > k0).then(|| {
-                let xr = grid.x0 + k0 * step - d;
-                let at = (xr % step) as usize * s.wd + (xr / step) as usize;
-                (k0 as usize, (k1 - k0) as usize, at)
-            })
+    runs.clear();
+    runs.extend(grid.cols.iter().map(|c| {
+        let (k0, k1) = (c.start.max(k_lo), c.end.min(k_hi));
+        (k1 > k0).then(|| {
+            let xr = grid.x0 + k0 * step - d;
+            let at = (xr % step) as usize * s.wd + (xr / step) as usize;
+            (k0 as usize, (k1 - k0) as usize, at)
         })
-        .collect();
+    }));
     let lp_row = s.nk + 1;
     let row_len = step as usize * s.wd;
     for (i, &(_, cy)) in grid.ys.iter().enumerate() {
@@ -554,8 +556,8 @@ pub fn refine_disparity(
             .par_iter()
             .with_min_len(OFFSETS_PER_TASK)
             .map_init(
-                || vec![CellSums::default(); g * g],
-                |cells, &d| match_score(&samples, d, cells),
+                || (vec![CellSums::default(); g * g], Vec::with_capacity(g)),
+                |(cells, runs), &d| match_score(&samples, d, cells, runs),
             )
             .collect();
         peak(dxs, &scores, |d, s| s - pen * (d as f64 - dx as f64).abs())
@@ -984,6 +986,7 @@ mod tests {
         ] {
             let grid = Grid::new(b, step, g);
             let mut cells = vec![CellSums::default(); g * g];
+            let mut runs = Vec::new();
             // the row search's several rows in one pass give each row's own scores
             for d in [0i64, 13, 120] {
                 let rows = [-3i64, 0, 2];
@@ -1005,11 +1008,11 @@ mod tests {
                 let samples = Samples::new(&l, &r, &grid, dy, 0..=120);
                 for d in [0i64, 3, 9, 13, 14, 40, 120] {
                     let want = match_score_direct(&l, &r, &grid, d, dy);
-                    let got = match_score(&samples, d, &mut cells);
+                    let got = match_score(&samples, d, &mut cells, &mut runs);
                     // laid out for this offset only: the columns it reaches suffice
                     let alone = Samples::new(&l, &r, &grid, dy, d..=d);
                     assert_eq!(
-                        match_score(&alone, d, &mut cells).map(f64::to_bits),
+                        match_score(&alone, d, &mut cells, &mut runs).map(f64::to_bits),
                         got.map(f64::to_bits),
                         "box {b:?} d {d} dy {dy}"
                     );
