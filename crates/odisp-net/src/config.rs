@@ -193,8 +193,9 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         if odisp_ssd::Preset::by_name(&self.preset).is_none() {
             return Err(invalid!(
-                "preset `{}`: expected od320 or od640",
-                self.preset
+                "preset `{}`: expected {}",
+                self.preset,
+                odisp_ssd::Preset::NAMES
             ));
         }
         if self.batch == 0 {

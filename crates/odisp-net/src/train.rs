@@ -847,16 +847,38 @@ fn initial_net(
             init.display()
         );
     }
-    if m.meta.preset != meta.preset {
+    // Presets folded at the same stride share their layers' shapes (od320 and od640f8): the
+    // maps both have start from the model, the others fresh.
+    if m.meta.preset.fold_stride != meta.preset.fold_stride {
         bail!(
-            "--init {}: a {} model, but the config's preset is {} (set preset = \"{}\")",
+            "--init {}: a {} model, but the config's preset is {}, whose layers differ (set preset = \"{}\"{})",
             init.display(),
             m.meta.preset.name,
             meta.preset.name,
-            m.meta.preset.name
+            m.meta.preset.name,
+            if m.meta.preset.fold_stride == 8 { ", or od640f8 for its network on 640x320 eyes" } else { "" }
         );
     }
     progress.println(format!("starting from the weights of {}", init.display()));
+    let (had, has) = (m.net.heads.len(), fresh.heads.len());
+    if m.meta.preset != meta.preset {
+        progress.println(format!(
+            "note: that model is {} ({} maps), this run {} ({} maps): {}",
+            m.meta.preset.name,
+            had,
+            meta.preset.name,
+            has,
+            match had.cmp(&has) {
+                std::cmp::Ordering::Less => format!(
+                    "the last {} map(s) start from fresh weights, the rest from the model's",
+                    has - had
+                ),
+                std::cmp::Ordering::Greater =>
+                    format!("its last {} map(s) are left out", had - has),
+                std::cmp::Ordering::Equal => "every layer starts from the model's weights".into(),
+            }
+        ));
+    }
     if m.meta.variances != meta.variances {
         m.net = crate::dx_unit::convert(m.net, &m.meta.priors, &m.meta.variances, &meta.variances)
             .map_err(|e| invalid!("--init {}: {e}", init.display()))?;
@@ -865,7 +887,7 @@ fn initial_net(
             m.meta.variances.dx_unit, meta.variances.dx_unit
         ));
     }
-    if m.meta.priors != meta.priors {
+    if m.meta.preset == meta.preset && m.meta.priors != meta.priors {
         progress.println(
             "note: that model was trained with another prior layout; this run uses the current one (the heads relearn it)"
                 .to_string(),
@@ -873,7 +895,7 @@ fn initial_net(
     }
     let mut map = ClassMap::between(&m.meta.classes, &meta.classes);
     if map.is_identity() {
-        return Ok((m.net, None));
+        return Ok((with_maps_of(m.net, fresh), None));
     }
     if !map.new_classes().is_empty() {
         choose_starts(&mut map, &m, data, run.device.clone(), progress);
@@ -884,7 +906,21 @@ fn initial_net(
         m.meta.classes
     ));
     let record = map.to_json(&m.meta.classes);
-    Ok((map.apply(m.net, &fresh), Some(record)))
+    let net = map.apply(m.net, &fresh);
+    Ok((with_maps_of(net, fresh), Some(record)))
+}
+
+/// `net` with `fresh`'s number of maps: the extras and heads it lacks taken from `fresh`, those
+/// beyond `fresh`'s count dropped (a model of another preset with the same layers, e.g. od320
+/// weights for an od640f8 run, which has one map more).
+fn with_maps_of(mut net: OdSsd, fresh: OdSsd) -> OdSsd {
+    let (extras, heads) = (fresh.extras.len(), fresh.heads.len());
+    net.extras.truncate(extras);
+    net.heads.truncate(heads);
+    let start = (net.extras.len(), net.heads.len());
+    net.extras.extend(fresh.extras.into_iter().skip(start.0));
+    net.heads.extend(fresh.heads.into_iter().skip(start.1));
+    net
 }
 
 /// Training images the starting model looks at to choose where new classes start.
@@ -1490,6 +1526,45 @@ fn early_stop(stale: &mut usize, better: bool, counts: bool, patience: usize) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// od320 weights in an od640f8 network: its six maps' layers are the model's, the seventh
+    /// map's extra and head the fresh network's; the other way round the seventh is dropped.
+    #[test]
+    fn a_model_of_fewer_maps_lends_the_maps_it_has() {
+        use crate::class_map::values;
+        use crate::model::NetConfig;
+        use odisp_ssd::Preset;
+        let device = Device::flex();
+        device.seed(3);
+        let small = OdSsd::new(&NetConfig::new(Preset::od320(), 4), &device);
+        device.seed(4);
+        let large = OdSsd::new(&NetConfig::new(Preset::od640f8(), 4), &device);
+        assert_eq!((small.heads.len(), large.heads.len()), (6, 7));
+        let w = |h: &crate::model::Head| values(h.loc.weight.val());
+        let (small_heads, large_heads): (Vec<_>, Vec<_>) =
+            (small.heads.iter().map(w).collect(), large.heads.iter().map(w).collect());
+        let large_extra = values(large.extras[5].pointwise.conv.weight.val());
+        let conv1 = values(small.conv1.conv.weight.val());
+        assert_ne!(small_heads[0], large_heads[0], "different seeds");
+        let grown = with_maps_of(small, large);
+        assert_eq!((grown.extras.len(), grown.heads.len()), (6, 7));
+        let got: Vec<_> = grown.heads.iter().map(w).collect();
+        assert_eq!(got[..6], small_heads[..]);
+        assert_eq!(got[6], large_heads[6]);
+        assert_eq!(values(grown.extras[5].pointwise.conv.weight.val()), large_extra);
+        assert_eq!(values(grown.conv1.conv.weight.val()), conv1);
+        // and it runs at the larger size, with one output per map
+        let x = burn::tensor::Tensor::<4>::zeros([1, 3, 640, 640], &device);
+        assert_eq!(grown.forward(x).len(), 7);
+        device.seed(5);
+        let small2 = OdSsd::new(&NetConfig::new(Preset::od320(), 4), &device);
+        let shrunk = with_maps_of(grown, small2);
+        assert_eq!((shrunk.extras.len(), shrunk.heads.len()), (5, 6));
+        assert_eq!(
+            shrunk.heads.iter().map(w).collect::<Vec<_>>()[..],
+            small_heads[..]
+        );
+    }
 
     /// The bar's images/s is that of the last `window` steps: a long pause stops counting once
     /// that many steps are past it.

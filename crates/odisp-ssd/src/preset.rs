@@ -1,4 +1,6 @@
-//! Input presets. `od640`: 640x320 per eye (the paper's 640x640 stacked input); `od320`: 320x160.
+//! Input presets. `od640`: 640x320 per eye (the paper's 640x640 stacked input); `od320`: 320x160;
+//! `od640f8`: 640x320 per eye through od320's network (folded at stride 8, so its layers are
+//! od320's, with one more extra map), which can start from an od320 model's weights.
 //!
 //! The base network reduces the stacked image by `fold_stride` before folding; each folded map
 //! has `eye_h / stride` rows and `eye_w / stride` columns (rounded up, as ceil-mode pooling and
@@ -32,10 +34,26 @@ impl Preset {
             fold_stride: 16,
         }
     }
+    /// od320's network on 640x320 eyes: the first map's cells are 8 px of the eye, not 16 as in
+    /// od640 or od320's 16 px of a halved 640x320 pair, so objects half od320's size get its cells.
+    /// Its layers have od320's shapes (plus one extra map for the larger image), so `--init` can
+    /// start it from an od320 model.
+    pub fn od640f8() -> Self {
+        Preset {
+            name: "od640f8".into(),
+            eye_width: 640,
+            eye_height: 320,
+            fold_stride: 8,
+        }
+    }
+    /// The preset names [`Preset::by_name`] knows, for messages.
+    pub const NAMES: &'static str = "od320, od640 or od640f8";
+
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
             "od320" => Some(Self::od320()),
             "od640" => Some(Self::od640()),
+            "od640f8" => Some(Self::od640f8()),
             _ => None,
         }
     }
@@ -84,6 +102,16 @@ mod tests {
             Preset::od320().feature_maps(),
             vec![(20, 40), (10, 20), (5, 10), (3, 5), (2, 3), (1, 2)]
         );
+        // od320's maps and one more, at twice the size
+        assert_eq!(
+            Preset::od640f8().feature_maps(),
+            vec![(40, 80), (20, 40), (10, 20), (5, 10), (3, 5), (2, 3), (1, 2)]
+        );
+        for name in ["od320", "od640", "od640f8"] {
+            assert_eq!(Preset::by_name(name).unwrap().name, name);
+            assert!(Preset::NAMES.contains(name));
+        }
+        assert!(Preset::by_name("od1280").is_none());
         // od320's six heads on 640x320 eyes
         let zoomed = Preset {
             eye_width: 640,

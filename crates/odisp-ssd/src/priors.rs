@@ -37,8 +37,9 @@ pub struct PriorConfig {
 impl PriorConfig {
     /// The layout of new models (a model file carries its own, see [`PriorConfig::check`]).
     ///
-    /// At 320 px eye width the squares are 16, 40, 80, 140, 200 and 260 px on the six maps (strides
-    /// 8, 16, 32, ~60, ~100, 160), scaled with the eye width. A same-size object can only reach
+    /// At od320 (320 px eye width) the squares are 16, 40, 80, 140, 200 and 260 px on the six maps (strides
+    /// 8, 16, 32, ~60, ~100, 160), scaled with the first map's stride (od640's are twice as large;
+    /// od640f8 has od320's and a seventh map of 320 px). A same-size object can only reach
     /// IoU 0.5 with a prior whose centre is within about 0.18 of its size, so a prior needs to be
     /// some 2-3 strides wide for every object of its size to find one: with these sizes 90 % of
     /// the objects at least 32 px tall in `odisp synth` scenes (at 320 px) have a prior at IoU >= 0.5
@@ -46,7 +47,9 @@ impl PriorConfig {
     /// priors were narrower than their stride; objects under 8 px are matched to their best prior
     /// only, as before. `cargo run --release -p odisp-ssd --example match_stats` measures it.
     pub fn for_preset(p: &Preset) -> Self {
-        let s = p.eye_width as f32 / 320.0;
+        // the sizes follow the first map's cell (the fold stride), so that each map's priors keep
+        // their size in cells: od640 (stride 16) has twice od320's, od640f8 (stride 8) od320's
+        let s = p.fold_stride as f32 / 8.0;
         let base = [16.0f32, 40.0, 80.0, 140.0, 200.0, 260.0, 320.0];
         Self::with_sizes(p, |k, _| {
             s * base
@@ -181,6 +184,12 @@ mod tests {
         assert!(cfg.sizes.windows(2).all(|w| w[1] > w[0]));
         let big = PriorConfig::for_preset(&Preset::od640());
         assert!((big.sizes[0] - 32.0).abs() < 1e-4);
+        // od640f8: od320's sizes in its six maps, and a seventh
+        let f8 = PriorConfig::for_preset(&Preset::od640f8());
+        assert_eq!(f8.sizes[..7], cfg.sizes[..]);
+        assert_eq!(f8.sizes.len(), 8);
+        assert!((f8.sizes[7] - 380.0).abs() < 1e-4);
+        assert_eq!(f8.maps[1..], cfg.maps[..]);
         let old = PriorConfig::geometric_from_7px(&Preset::od320());
         assert!((old.sizes[0] - 7.0).abs() < 1e-4);
     }

@@ -22,7 +22,7 @@ NMS then sees few candidates, so say so when quoting it).\n\n\
 Examples:\n  odisp bench\n  odisp bench --preset od640 --iters 20 --threads 2\n  odisp bench --eye-size 1280x720   # a camera's frame size: its resize is part of preprocessing"
 )]
 pub struct Args {
-    /// Preset to measure: od320 or od640 (default: the model's)
+    /// Preset to measure: od320, od640 or od640f8 (default: the model's)
     #[arg(long)]
     pub preset: Option<String>,
     /// Model file
@@ -130,7 +130,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         } else {
             let name = a.preset.clone().unwrap_or_else(|| "od320".into());
             let Some(preset) = Preset::by_name(&name) else {
-                bail!("--preset `{name}`: expected od320 or od640");
+                bail!("--preset `{name}`: expected {}", Preset::NAMES);
             };
             let classes: Vec<String> = ["car", "cyclist", "pedestrian", "truck"]
                 .map(String::from)

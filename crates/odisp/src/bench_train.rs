@@ -75,7 +75,7 @@ pub fn run(a: &Args) -> Result<ExitCode> {
         None => {
             let name = a.preset.clone().unwrap_or_else(|| cfg.preset.clone());
             let Some(preset) = Preset::by_name(&name) else {
-                bail!("--preset `{name}`: expected od320 or od640");
+                bail!("--preset `{name}`: expected {}", Preset::NAMES);
             };
             let classes = if cfg.classes.is_empty() {
                 ["car", "cyclist", "pedestrian", "truck"]

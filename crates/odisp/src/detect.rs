@@ -58,7 +58,7 @@ pub struct Args {
     /// Model file (default: the bundled models/od320.odisp)
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Refuse a model of another preset (od320, od640)
+    /// Refuse a model of another preset (od320, od640, od640f8)
     #[arg(long)]
     pub preset: Option<String>,
     /// Smallest class score to report (default: the model's operating point, chosen on its

@@ -31,7 +31,7 @@ pub struct Args {
     /// Output ONNX file (--onnx is the older spelling)
     #[arg(long, alias = "onnx", value_name = "FILE")]
     pub out: PathBuf,
-    /// Refuse unless the model is of this preset (od320 or od640)
+    /// Refuse unless the model is of this preset (od320, od640 or od640f8)
     #[arg(long)]
     pub preset: Option<String>,
     /// Quantise to INT8 (QDQ, u8 activations, per-channel s8 weights)

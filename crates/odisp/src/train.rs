@@ -42,7 +42,7 @@ pub struct Args {
     /// Continue the run in --out from its last checkpoint
     #[arg(long)]
     pub resume: bool,
-    /// Override: input preset (od320 or od640)
+    /// Override: input preset (od320, od640 or od640f8)
     #[arg(long)]
     pub preset: Option<String>,
     /// Override: epochs (0 = chosen from the number of training images)
