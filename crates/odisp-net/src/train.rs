@@ -1541,17 +1541,22 @@ mod tests {
         let large = OdSsd::new(&NetConfig::new(Preset::od640f8(), 4), &device);
         assert_eq!((small.heads.len(), large.heads.len()), (6, 7));
         let w = |h: &crate::model::Head| values(h.loc.weight.val());
-        let (small_heads, large_heads): (Vec<_>, Vec<_>) =
-            (small.heads.iter().map(w).collect(), large.heads.iter().map(w).collect());
-        let large_extra = values(large.extras[5].pointwise.conv.weight.val());
+        let (small_heads, large_heads): (Vec<_>, Vec<_>) = (
+            small.heads.iter().map(w).collect(),
+            large.heads.iter().map(w).collect(),
+        );
+        let large_extra = values(large.extras[4].pointwise.conv.weight.val());
         let conv1 = values(small.conv1.conv.weight.val());
         assert_ne!(small_heads[0], large_heads[0], "different seeds");
         let grown = with_maps_of(small, large);
-        assert_eq!((grown.extras.len(), grown.heads.len()), (6, 7));
+        assert_eq!((grown.extras.len(), grown.heads.len()), (5, 7));
         let got: Vec<_> = grown.heads.iter().map(w).collect();
         assert_eq!(got[..6], small_heads[..]);
         assert_eq!(got[6], large_heads[6]);
-        assert_eq!(values(grown.extras[5].pointwise.conv.weight.val()), large_extra);
+        assert_eq!(
+            values(grown.extras[4].pointwise.conv.weight.val()),
+            large_extra
+        );
         assert_eq!(values(grown.conv1.conv.weight.val()), conv1);
         // and it runs at the larger size, with one output per map
         let x = burn::tensor::Tensor::<4>::zeros([1, 3, 640, 640], &device);
@@ -1559,7 +1564,7 @@ mod tests {
         device.seed(5);
         let small2 = OdSsd::new(&NetConfig::new(Preset::od320(), 4), &device);
         let shrunk = with_maps_of(grown, small2);
-        assert_eq!((shrunk.extras.len(), shrunk.heads.len()), (5, 6));
+        assert_eq!((shrunk.extras.len(), shrunk.heads.len()), (4, 6));
         assert_eq!(
             shrunk.heads.iter().map(w).collect::<Vec<_>>()[..],
             small_heads[..]

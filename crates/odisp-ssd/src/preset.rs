@@ -105,7 +105,15 @@ mod tests {
         // od320's maps and one more, at twice the size
         assert_eq!(
             Preset::od640f8().feature_maps(),
-            vec![(40, 80), (20, 40), (10, 20), (5, 10), (3, 5), (2, 3), (1, 2)]
+            vec![
+                (40, 80),
+                (20, 40),
+                (10, 20),
+                (5, 10),
+                (3, 5),
+                (2, 3),
+                (1, 2)
+            ]
         );
         for name in ["od320", "od640", "od640f8"] {
             assert_eq!(Preset::by_name(name).unwrap().name, name);
