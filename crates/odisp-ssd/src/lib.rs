@@ -1,7 +1,7 @@
 //! `odisp-ssd`: everything of OD-SSD that is not the neural network itself, so that it compiles and
 //! tests without a framework.
 //!
-//! * [`preset`]: the input presets `od320` and `od640` and their feature-map sizes.
+//! * [`preset`]: the input presets `od320`, `od640` and `od640f8` and their feature-map sizes.
 //! * [`priors`]: prior (anchor) boxes on the left eye's image plane, non-square maps.
 //! * [`encode`]: SSD centre/size encoding plus the disparity encoding, and its inverse.
 //! * [`matching`]: priors to ground truth (IoU >= 0.5 plus each ground truth's best prior).
