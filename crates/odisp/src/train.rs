@@ -70,8 +70,9 @@ pub struct Args {
     #[arg(long)]
     pub max_steps: Option<usize>,
     /// Start this new run from a model's weights (a run's last.odisp, best.odisp or checkpoint of the
-    /// same preset) with a fresh optimiser and schedule [default without --config: the bundled
-    /// models/od320.odisp]
+    /// same preset, or of one with the same layers: an od320 model starts an od640f8 run, whose
+    /// seventh map starts fresh) with a fresh optimiser and schedule [default without --config: the
+    /// bundled models/od320.odisp]
     #[arg(long, conflicts_with = "resume")]
     pub init: Option<PathBuf>,
     /// Worker threads (default: all cores)
