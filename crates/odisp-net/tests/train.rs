@@ -154,6 +154,31 @@ fn a_new_run_can_start_from_a_models_weights() {
     run_from(&data, &pixels, &recoded, false, Some(1), Some(&start)).unwrap();
     let header = modelfile::read_meta(&pixels.join("last.odisp")).unwrap().0;
     assert_eq!(header.variances.dx_unit, 1.0);
+    // od320 weights start an od640f8 run (the same layers, a seventh map), not an od640 one
+    let large = TrainConfig {
+        preset: "od640f8".into(),
+        ..still.clone()
+    };
+    let f8 = tmp.path().join("f8");
+    run_from(&data, &f8, &large, false, Some(1), Some(&start)).unwrap();
+    let header = modelfile::read_meta(&f8.join("last.odisp")).unwrap().0;
+    assert_eq!(header.preset.name, "od640f8");
+    assert_eq!(header.priors.maps.len(), 7);
+    let paper = TrainConfig {
+        preset: "od640".into(),
+        ..still.clone()
+    };
+    let e = run_from(
+        &data,
+        &tmp.path().join("paper"),
+        &paper,
+        false,
+        Some(1),
+        Some(&start),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("layers differ") && e.contains("od640f8"), "{e}");
 }
 
 /// Bad data is refused in one line before anything is written: no annotated objects, an empty
